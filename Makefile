@@ -1,0 +1,20 @@
+# The two entry points of the README. Both set up .venv on first use (scripts/bootstrap.sh).
+VENV ?= .venv
+RB := $(VENV)/bin/regbench
+
+.PHONY: setup demo test bench
+
+setup:
+	@scripts/bootstrap.sh
+
+# A benchmark of point-to-plane ICP on 50 simulated LiDAR pairs, then its report (tables + ECDF plots).
+demo: setup
+	$(RB) run --method icp-p2l --split sim --limit 50 --out runs/demo-icp-p2l-sim --resume
+	$(RB) report runs/demo-icp-p2l-sim --out reports/demo.md
+	@cat reports/demo.md
+
+test: setup
+	$(VENV)/bin/python -m pytest -q
+
+bench: setup
+	$(VENV)/bin/python benchmarks/run_all.py

@@ -1,0 +1,1 @@
+"""Datasets (frames with poses), pair protocols and named splits."""

@@ -1,0 +1,55 @@
+"""The method interface: ``register(source, target) -> Estimate``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..core import Estimate
+
+
+@dataclass(frozen=True)
+class NoConfig:
+    """For methods without options."""
+
+
+class Method:
+    """Base class of every registration method.
+
+    Subclasses set ``name`` (the registry name, e.g. ``"icp-p2l"``), a one-line ``description`` and ``Config``
+    (a dataclass whose fields have defaults; ``-o key=value`` overrides them and every run records them), and
+    implement :meth:`register`.
+
+    The harness passes the source and target as float32 (N, 3) arrays, validated (non-empty, finite). A method
+    always starts from the identity: where a split supplies an initial guess the harness moves the source by it
+    beforehand and composes the result, so methods never see ``T_init``.
+
+    ``threads`` is the number of CPU threads the method may use (``regbench run --threads``).
+    """
+
+    name: ClassVar[str] = ""
+    description: ClassVar[str] = ""
+    Config: ClassVar[type] = NoConfig
+
+    def __init__(self, config: Any | None = None, threads: int = 1):
+        self.config = config if config is not None else self.Config()
+        self.threads = max(1, int(threads))
+
+    def register(self, source: np.ndarray, target: np.ndarray) -> Estimate:
+        """Return the transform mapping ``source`` (N, 3) into the frame of ``target`` (M, 3)."""
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.config!r})"
+
+
+class Identity(Method):
+    """The do-nothing baseline: how wrong is the initial guess? Also handy for testing the harness."""
+
+    name = "identity"
+    description = "No registration: returns the initial guess (the identity). A floor for every table."
+
+    def register(self, source: np.ndarray, target: np.ndarray) -> Estimate:
+        return Estimate(np.eye(4), {})

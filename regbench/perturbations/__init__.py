@@ -1,0 +1,1 @@
+"""Perturbations: pure, seeded functions (pair, rng) -> pair that record what they did."""

@@ -1,0 +1,81 @@
+"""Synthetic rigid motion as ground truth (the paper's synthetic SE(3) tables)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .. import se3
+from ..core import Cloud, Pair
+from ..errors import ConfigError
+from .base import Perturbation, _copy_meta
+
+MODES = ("same-scan", "compose")
+
+
+@dataclass(frozen=True)
+class SE3Params:
+    """Per-axis uniform ranges: translation in metres (x, y, z in [-max, max]); rotation in degrees
+    (roll, pitch, yaw in [0, max], as the paper states them).
+
+    mode: ``same-scan`` makes the source a moved copy of the target scan (each side keeps an independent random
+    ``keep`` fraction of the points, so no point corresponds exactly); ``compose`` moves the real source and
+    composes the motion into its ground truth.
+    """
+
+    x_m: float = 1.0
+    y_m: float = 2.0
+    z_m: float = 0.5
+    roll_deg: float = 2.0
+    pitch_deg: float = 2.0
+    yaw_deg: float = 15.0
+    mode: str = "same-scan"
+    keep: float = 0.8
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError(f"se3: mode={self.mode!r}, expected one of {', '.join(MODES)}")
+        for key in ("x_m", "y_m", "z_m", "roll_deg", "pitch_deg", "yaw_deg"):
+            if getattr(self, key) < 0:
+                raise ConfigError(f"se3: {key} is a range half-width and must be >= 0, got {getattr(self, key)}")
+        if not 0 < self.keep <= 1:
+            raise ConfigError(f"se3: keep is a fraction in (0, 1], got {self.keep}")
+
+
+class SyntheticSE3(Perturbation):
+    """A random rigid transform becomes (part of) the ground truth."""
+
+    name = "se3"
+    description = "Synthetic SE(3) ground truth (paper ranges: x+-1, y+-2, z+-0.5 m; roll/pitch 0-2, yaw 0-15 deg)"
+    Params = SE3Params
+
+    def draw(self, rng: np.random.Generator) -> np.ndarray:
+        p = self.params
+        t = rng.uniform(-1, 1, 3) * [p.x_m, p.y_m, p.z_m]
+        roll, pitch, yaw = np.radians(rng.uniform(0, 1, 3) * [p.roll_deg, p.pitch_deg, p.yaw_deg])
+        return se3.make_T(se3.euler_zyx_to_R(yaw, pitch, roll), t)
+
+    def apply(self, pair: Pair, rng: np.random.Generator) -> Pair:
+        M = self.draw(rng)
+        if self.params.mode == "same-scan":
+            base = pair.target
+            source = _keep(base, self.params.keep, rng)
+            target = _keep(base, self.params.keep, rng)
+            # target = M @ source, so the source is the scan moved by inv(M).
+            out = replace(pair, source=source.with_points(se3.apply(se3.inv(M), source.points)), target=target,
+                          T_gt=M, gt_provenance="synthetic", meta=_copy_meta(pair.meta))
+        else:
+            # source' = inv(M) source, so target ~ T_gt source = T_gt M source'.
+            source = pair.source.with_points(se3.apply(se3.inv(M), pair.source.points))
+            out = replace(pair, source=source, T_gt=pair.T_gt @ M, gt_provenance=f"{pair.gt_provenance}+synthetic",
+                          meta=_copy_meta(pair.meta))
+        self.record(out, T=se3.to_3x4_row(M))
+        return out
+
+
+def _keep(cloud: Cloud, fraction: float, rng: np.random.Generator) -> Cloud:
+    if fraction >= 1:
+        return cloud
+    mask = rng.random(len(cloud)) < fraction
+    return cloud.select(mask)

@@ -1,0 +1,186 @@
+"""A local process pool that survives its workers: a pair whose worker raises, hangs past the timeout or dies
+(a segfault in native code) comes back as a failed row, the worker is replaced, and the run goes on.
+
+``concurrent.futures`` cannot do this: one dead worker breaks the whole executor. Here each worker has its own
+pipe; the parent waits on the pipes and the process sentinels together, with the nearest deadline as timeout.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import signal
+import time
+from collections import deque
+from collections.abc import Iterable, Iterator
+from multiprocessing.connection import wait
+from typing import Any
+
+import numpy as np
+
+from . import se3
+from .errors import RegbenchError
+from .worker import PairEvaluator, WorkerInit, score_failure
+
+STARTUP_TIMEOUT_S = 300.0
+
+
+def _child(conn, init: WorkerInit) -> None:
+    # The parent handles Ctrl-C and stops its workers; a worker must not die half-way through a reply.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        evaluator = PairEvaluator(init)
+    except Exception as exc:  # noqa: BLE001 - reported to the parent as a fatal, one-line error
+        conn.send(("fatal", _one_line(exc)))
+        return
+    conn.send(("ready", None))
+    while True:
+        spec = conn.recv()
+        if spec is None:
+            return
+        try:
+            row = evaluator.evaluate(spec, on_started=lambda started: conn.send(("started", started)))
+        except Exception as exc:  # noqa: BLE001 - a data error: the run stops with this message
+            conn.send(("fatal", _one_line(exc)))
+            return
+        conn.send(("done", row))
+
+
+def _one_line(exc: BaseException) -> str:
+    return str(exc) if isinstance(exc, RegbenchError) else f"{type(exc).__name__}: {exc}"
+
+
+class _Worker:
+    def __init__(self, ctx, init: WorkerInit):
+        self.conn, child_conn = ctx.Pipe()
+        self.process = ctx.Process(target=_child, args=(child_conn, init), daemon=True)
+        self.process.start()
+        child_conn.close()
+        self.ready = False
+        self.dead = False
+        self.spec = None
+        self.started: dict[str, Any] | None = None
+        self.deadline = time.monotonic() + STARTUP_TIMEOUT_S
+
+    def send(self, spec, timeout_s: float) -> None:
+        self.spec, self.started = spec, None
+        self.deadline = time.monotonic() + timeout_s
+        self.conn.send(spec)
+
+    def stop(self) -> None:
+        """Ask an idle worker to finish (it exits after reading None)."""
+        try:
+            self.conn.send(None)
+        except OSError:
+            pass
+
+    def kill(self) -> None:
+        self.dead = True
+        if self.process.is_alive():
+            self.process.kill()
+        self.process.join(5)
+        self.conn.close()
+
+
+def _exit_reason(code: int | None) -> str:
+    if code is not None and code < 0:
+        try:
+            return f"worker process killed by {signal.Signals(-code).name}"
+        except ValueError:
+            pass
+    return f"worker process exited with code {code}"
+
+
+class LocalPool:
+    """Evaluate pair specs on ``workers`` processes; yields one row per spec, in completion order."""
+
+    def __init__(self, init: WorkerInit, workers: int = 1, timeout_s: float = 600.0):
+        if workers < 1:
+            raise RegbenchError(f"--workers must be >= 1, got {workers}")
+        if timeout_s <= 0:
+            raise RegbenchError(f"--timeout must be > 0 seconds, got {timeout_s}")
+        self.init, self.workers, self.timeout_s = init, workers, timeout_s
+        self.ctx = mp.get_context("spawn")  # fork after OpenMP / TBB use can deadlock; spawn is safe everywhere
+        self.pool: list[_Worker] = []
+        self.retired: list[_Worker] = []
+
+    def __enter__(self) -> LocalPool:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for worker in self.pool:
+            if worker.spec is None and worker.ready:
+                worker.stop()
+        for worker in self.pool + self.retired:
+            worker.process.join(2)
+            worker.kill()
+        self.pool, self.retired = [], []
+
+    def imap(self, specs: Iterable) -> Iterator[dict[str, Any]]:
+        todo = deque(specs)
+        self.pool = [_Worker(self.ctx, self.init) for _ in range(min(self.workers, len(todo)))]
+        while self.pool:
+            for worker in list(self.pool):
+                if worker.ready and worker.spec is None:
+                    if todo:
+                        worker.send(todo.popleft(), self.timeout_s)
+                    else:
+                        worker.stop()
+                        self.pool.remove(worker)
+                        self.retired.append(worker)
+            if not self.pool:
+                break
+            timeout = max(0.0, min(w.deadline for w in self.pool) - time.monotonic())
+            ready = wait([w.conn for w in self.pool] + [w.process.sentinel for w in self.pool], timeout)
+            for worker in list(self.pool):
+                row = self._service(worker, ready)
+                if row is not None:
+                    yield row
+                if worker.dead:
+                    self.pool.remove(worker)
+                    if todo:
+                        self.pool.append(_Worker(self.ctx, self.init))
+
+    def _service(self, worker: _Worker, ready: list) -> dict[str, Any] | None:
+        """Read what a worker said, or notice its death or timeout; returns a finished row, if any."""
+        if worker.conn in ready:
+            try:
+                kind, payload = worker.conn.recv()
+            except (EOFError, OSError):
+                kind, payload = "died", None
+            if kind == "ready":
+                worker.ready = True
+            elif kind == "started":
+                worker.started = payload
+            elif kind == "done":
+                worker.spec = None
+                return payload
+            elif kind == "fatal":
+                raise RegbenchError(payload)
+            if kind != "died":
+                return None
+        if worker.spec is not None and time.monotonic() > worker.deadline:
+            row = self._failed(worker, f"timeout: no result after {self.timeout_s:g} s")
+            worker.kill()
+            return row
+        if not worker.ready and time.monotonic() > worker.deadline:
+            raise RegbenchError(f"a worker did not start within {STARTUP_TIMEOUT_S:g} s")
+        if not worker.process.is_alive() or worker.process.sentinel in ready:
+            worker.process.join(5)
+            if not worker.ready:
+                raise RegbenchError(f"a worker failed to start ({_exit_reason(worker.process.exitcode)})")
+            row = self._failed(worker, _exit_reason(worker.process.exitcode)) if worker.spec is not None else None
+            worker.kill()
+            return row
+        return None
+
+    def _failed(self, worker: _Worker, reason: str) -> dict[str, Any]:
+        spec, started = worker.spec, worker.started
+        worker.spec = None
+        if started is None:  # died while reading the pair: scored at the protocol's ground truth from the identity
+            started = {"pair_id": spec.pair_id, "idx": spec.index, "gt_provenance": None, "meta": {},
+                       **{f"gt_{k}": v for k, v in enumerate(se3.to_3x4_row(spec.T_gt))},
+                       **{f"est_{k}": v for k, v in enumerate(se3.to_3x4_row(np.eye(4)))}}
+        return score_failure(started, reason)

@@ -1,0 +1,145 @@
+"""Names -> plugins: built-ins (imported lazily), entry points and ``--plugin path/to/file.py``.
+
+A built-in is listed as ``"module:attr"`` so that nothing is imported until a name is used. Third-party packages
+add methods through the entry-point group ``regbench.methods`` (and ``regbench.perturbations``); a single file
+is loaded with :func:`load_plugin_file`, which registers every :class:`~regbench.methods.Method` subclass (or
+perturbation) that the file defines with a ``name``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import sys
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import Any
+
+from .errors import RegbenchError, UnknownNameError
+
+
+class Registry:
+    """A name -> class table of one kind of plugin."""
+
+    def __init__(self, kind: str, group: str, builtins: dict[str, str], base_path: str):
+        self.kind = kind
+        self.group = group
+        self._builtins = dict(builtins)
+        self._base_path = base_path
+        self._classes: dict[str, type] = {}
+        self._entry_points_loaded = False
+
+    @property
+    def base(self) -> type:
+        module, attr = self._base_path.split(":")
+        return getattr(importlib.import_module(module), attr)
+
+    def _load_entry_points(self) -> None:
+        if self._entry_points_loaded:
+            return
+        self._entry_points_loaded = True
+        for ep in entry_points(group=self.group):
+            if ep.name not in self._builtins and ep.name not in self._classes:
+                self._builtins[ep.name] = ep.value
+
+    def names(self) -> list[str]:
+        self._load_entry_points()
+        return sorted(set(self._builtins) | set(self._classes))
+
+    def get(self, name: str) -> type:
+        """The class registered as ``name``; an unknown name raises with suggestions."""
+        if name in self._classes:
+            return self._classes[name]
+        self._load_entry_points()
+        if name not in self._builtins:
+            raise UnknownNameError(self.kind, name, self.names())
+        module, _, attr = self._builtins[name].partition(":")
+        try:
+            cls = getattr(importlib.import_module(module), attr)
+        except (ImportError, AttributeError) as exc:
+            raise RegbenchError(f"{self.kind} {name!r} could not be loaded from {self._builtins[name]}: {exc}") from None
+        self._classes[name] = cls
+        return cls
+
+    def add(self, cls: type, name: str | None = None) -> type:
+        """Register ``cls`` (usable as a decorator); a name clash with a different class is an error."""
+        name = name or getattr(cls, "name", "")
+        if not name:
+            raise RegbenchError(f"{cls.__name__} has no name; set the class attribute `name`")
+        existing = self._classes.get(name)
+        if existing is not None and existing is not cls and existing.__qualname__ != cls.__qualname__:
+            raise RegbenchError(f"{self.kind} {name!r} is already registered by {existing.__module__}.{existing.__qualname__}")
+        self._classes[name] = cls
+        return cls
+
+
+methods = Registry(
+    "method",
+    "regbench.methods",
+    {
+        "identity": "regbench.methods.base:Identity",
+        "icp": "regbench.methods.open3d_icp:PointToPointICP",
+        "icp-p2l": "regbench.methods.open3d_icp:PointToPlaneICP",
+        "gicp": "regbench.methods.open3d_icp:GeneralizedICP",
+        "small-gicp": "regbench.methods.small_gicp:SmallGICP",
+        "vgicp": "regbench.methods.small_gicp:SmallVGICP",
+        "kiss-icp": "regbench.methods.kiss_icp:KissICP",
+        "fpfh-ransac": "regbench.methods.fpfh:FpfhRansac",
+        "kiss-matcher": "regbench.methods.kiss_matcher:KissMatcher",
+    },
+    "regbench.methods.base:Method",
+)
+
+perturbations = Registry(
+    "perturbation",
+    "regbench.perturbations",
+    {
+        "gaussian": "regbench.perturbations.noise:Gaussian",
+        "se3": "regbench.perturbations.se3:SyntheticSE3",
+    },
+    "regbench.perturbations.base:Perturbation",
+)
+
+datasets = Registry(
+    "dataset",
+    "regbench.datasets",
+    {
+        "sim": "regbench.datasets.sim:SimDataset",
+        "kitti": "regbench.datasets.kitti:KittiDataset",
+    },
+    "regbench.datasets.base:Dataset",
+)
+
+_REGISTRIES = (methods, perturbations, datasets)
+
+
+def load_plugin_file(path: str | Path) -> list[str]:
+    """Import a Python file and register the plugins it defines; returns the names it added."""
+    path = Path(path).expanduser().resolve()
+    if not path.is_file():
+        raise RegbenchError(f"plugin file not found: {path}")
+    module_name = f"regbench_plugin_{path.stem}"
+    spec = importlib.util.spec_from_file_location(module_name, path)
+    if spec is None or spec.loader is None:
+        raise RegbenchError(f"cannot import plugin file {path} (is it a .py file?)")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[module_name] = module
+    try:
+        spec.loader.exec_module(module)
+    except Exception as exc:  # a plugin's own bug: report it in one line, with where it happened
+        raise RegbenchError(f"plugin {path.name} failed to import: {type(exc).__name__}: {exc}") from None
+    added = []
+    for registry in _REGISTRIES:
+        base = registry.base
+        for obj in vars(module).values():
+            if isinstance(obj, type) and issubclass(obj, base) and obj is not base and obj.__module__ == module_name:
+                if getattr(obj, "name", ""):
+                    registry.add(obj)
+                    added.append(obj.name)
+    if not added:
+        raise RegbenchError(f"plugin {path.name} defines no Method (or Perturbation) subclass with a `name`")
+    return added
+
+
+def describe(obj: Any) -> str:
+    return (getattr(obj, "description", "") or (obj.__doc__ or "").strip().splitlines()[0:1] or [""])[0]

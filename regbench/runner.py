@@ -1,0 +1,150 @@
+"""(method, split) -> a run folder: resolve, prepare, schedule the pairs not done yet, store, summarise.
+
+    run_dir/results.sqlite   the store (one row per pair; the source of truth)
+    run_dir/pairs.csv        every pair: est_0..est_11, gt_0..gt_11 (3x4 row-major), errors, time, status
+    run_dir/summary.json     run metadata + aggregated metrics (both conventions, both recall presets)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from . import config as cfg
+from .environment import describe_environment
+from .errors import RegbenchError
+from .store import Store, read_run
+from .worker import WorkerInit, build_method
+
+DEFAULT_RUNS_DIR = Path("runs")
+
+
+@dataclass
+class RunOptions:
+    """One ``regbench run`` invocation."""
+
+    method: str
+    split: str
+    seed: int = 0
+    limit: int | None = None
+    workers: int = 1
+    threads: int = 1
+    timeout_s: float = 600.0
+    out: Path | None = None
+    resume: bool = False
+    method_overrides: dict[str, str] = field(default_factory=dict)
+    split_overrides: dict[str, str] = field(default_factory=dict)
+    perturb: list[str] = field(default_factory=list)
+    plugins: list[str] = field(default_factory=list)
+    data_root: str | None = None
+    command: list[str] = field(default_factory=list)
+
+
+@dataclass
+class RunResult:
+    run_dir: Path
+    summary: dict[str, Any]
+    new_pairs: int
+    skipped_pairs: int
+
+
+class Progress:
+    """Callbacks the CLI turns into progress bars; the defaults do nothing."""
+
+    def preparing(self, done: int, total: int) -> None: ...
+    def start(self, total: int, already_done: int) -> None: ...
+    def advance(self, row: dict[str, Any]) -> None: ...
+
+
+def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
+    """Run a method over a split; an existing run folder is continued only with ``resume``."""
+    from .datasets.split import Split
+    from .registry import load_plugin_file
+
+    progress = progress or Progress()
+    for plugin in opts.plugins:
+        load_plugin_file(plugin)
+    method = build_method(opts.method, opts.method_overrides, opts.threads)  # validates -o before any work
+    split = Split(opts.split, opts.split_overrides, Path(opts.data_root) if opts.data_root else None, opts.perturb)
+    if opts.limit is not None and opts.limit < 1:
+        raise RegbenchError(f"--limit must be >= 1, got {opts.limit}")
+
+    identity = {"method": opts.method, "method_config": cfg.as_dict(method.config), "split": split.resolved(),
+                "seed": opts.seed}
+    fingerprint = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:12]
+    run_dir = Path(opts.out) if opts.out else DEFAULT_RUNS_DIR / f"{opts.method}_{split.name}_seed{opts.seed}_{fingerprint[:6]}"
+    store = _open_store(run_dir, fingerprint, opts.resume)
+    try:
+        split.dataset.prepare(progress.preparing)
+        specs = split.pairs()
+        if not specs:
+            raise RegbenchError(f"split {split.name!r} has no pairs with these parameters")
+        specs = specs[: opts.limit] if opts.limit else specs
+        done = store.done_ids()
+        todo = [s for s in specs if s.pair_id not in done]
+        meta = {
+            "run_id": run_dir.name, "fingerprint": fingerprint, **identity, "split": split.name,
+            "split_config": split.resolved(), "split_description": split.description,
+            "gt_provenance": split.dataset.gt_provenance, "method_description": type(method).description,
+            "limit": opts.limit, "workers": opts.workers, "threads": opts.threads, "timeout_s": opts.timeout_s,
+            "command": opts.command, **describe_environment(opts.threads),
+        }
+        store.write_meta(meta)
+        progress.start(len(specs), len(specs) - len(todo))
+        if todo:
+            _evaluate(store, todo, opts, progress)
+    finally:
+        store.close()
+    summary = write_outputs(run_dir)
+    return RunResult(run_dir, summary, len(todo), len(specs) - len(todo))
+
+
+def _open_store(run_dir: Path, fingerprint: str, resume: bool) -> Store:
+    existing = (run_dir / "results.sqlite").is_file()
+    store = Store(run_dir)
+    if existing:
+        meta, n = store.read_meta(), len(store.done_ids())
+        if meta.get("fingerprint", fingerprint) != fingerprint:
+            store.close()
+            raise RegbenchError(f"{run_dir} holds a run with another method, split, config or seed; "
+                                f"choose another --out")
+        if n and not resume:
+            store.close()
+            raise RegbenchError(f"{run_dir} already holds {n} finished pairs: add --resume to continue it, "
+                                f"or choose another --out")
+    return store
+
+
+def _evaluate(store: Store, todo: list, opts: RunOptions, progress: Progress) -> None:
+    from .pool import LocalPool
+
+    init = WorkerInit(opts.method, opts.method_overrides, opts.split, opts.split_overrides, opts.seed, opts.threads,
+                      opts.perturb, [str(Path(p).resolve()) for p in opts.plugins], opts.data_root)
+    with LocalPool(init, workers=opts.workers, timeout_s=opts.timeout_s) as pool:
+        for row in pool.imap(todo):
+            store.add(row)
+            progress.advance(row)
+
+
+def write_outputs(run_dir: Path) -> dict[str, Any]:
+    """(Re)write pairs.csv and summary.json from the store; returns the summary."""
+    from .metrics import THRESHOLD_PRESETS, PAIR_COLUMNS, summarize
+
+    meta, df = read_run(run_dir)
+    first = ["pair_id"] + [f"est_{k}" for k in range(12)] + [f"gt_{k}" for k in range(12)] + \
+        ["rte_m", "rre_deg", "time_s", "status"]
+    df[first + [c for c in df.columns if c not in first]].to_csv(Path(run_dir) / "pairs.csv", index=False)
+    errors = {c: df[c].to_numpy(dtype=float) for c in PAIR_COLUMNS}
+    ok = (df["status"] == "ok").to_numpy()
+    metrics = {name: summarize(errors, ok, df["time_s"].to_numpy(dtype=float), df["mem_mb"].to_numpy(dtype=float),
+                               thresholds) for name, thresholds in THRESHOLD_PRESETS.items()}
+    summary = {"meta": meta, "metrics": metrics}
+    tmp = Path(run_dir) / f"summary.json.tmp{os.getpid()}"
+    tmp.write_text(json.dumps(summary, indent=2, default=str, allow_nan=True))
+    os.replace(tmp, Path(run_dir) / "summary.json")
+    return summary

@@ -1,0 +1,118 @@
+"""The results store: one SQLite file per run folder, in WAL mode, one row per pair.
+
+Every finished pair is committed at once, so a run killed at any point (even ``kill -9``) keeps every pair it
+finished; the primary key on ``pair_id`` makes a resumed run unable to duplicate one. Reports and exports are
+queries over this file (:func:`read_run`).
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import RegbenchError
+from .metrics import PAIR_COLUMNS
+
+DB_NAME = "results.sqlite"
+MATRIX_COLUMNS = tuple(f"est_{k}" for k in range(12)) + tuple(f"gt_{k}" for k in range(12))
+_REAL_COLUMNS = MATRIX_COLUMNS + PAIR_COLUMNS + ("time_s", "mem_mb")
+COLUMNS = ("pair_id", "idx", "status", "error", "gt_provenance") + _REAL_COLUMNS + ("info", "meta", "finished_at")
+
+_SCHEMA = f"""
+CREATE TABLE IF NOT EXISTS run (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS pairs (
+    pair_id TEXT PRIMARY KEY,
+    idx INTEGER NOT NULL,
+    status TEXT NOT NULL CHECK (status IN ('ok', 'failed')),
+    error TEXT,
+    gt_provenance TEXT,
+    {", ".join(f"{c} REAL" for c in _REAL_COLUMNS)},
+    info TEXT,
+    meta TEXT,
+    finished_at REAL
+);
+"""
+
+
+class Store:
+    """A run's SQLite file. Open one per process; writes happen only in the run's main process."""
+
+    def __init__(self, run_dir: Path | str):
+        self.path = Path(run_dir) / DB_NAME
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.db = sqlite3.connect(self.path, timeout=30)
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable against process death
+            self.db.executescript(_SCHEMA)
+        except sqlite3.DatabaseError as exc:
+            raise RegbenchError(f"cannot open results store {self.path}: {exc}") from None
+
+    def close(self) -> None:
+        self.db.close()
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def write_meta(self, meta: dict[str, Any]) -> None:
+        with self.db:
+            self.db.executemany("INSERT OR REPLACE INTO run VALUES (?, ?)",
+                                [(k, json.dumps(v, default=str)) for k, v in meta.items()])
+
+    def read_meta(self) -> dict[str, Any]:
+        return {k: json.loads(v) for k, v in self.db.execute("SELECT key, value FROM run")}
+
+    def done_ids(self) -> set[str]:
+        return {row[0] for row in self.db.execute("SELECT pair_id FROM pairs")}
+
+    def add(self, row: dict[str, Any]) -> None:
+        """Commit one finished pair (a dict with the keys of :data:`COLUMNS`; missing reals are NULL)."""
+        values = []
+        for column in COLUMNS:
+            value = row.get(column)
+            if column in ("info", "meta") and value is not None:
+                value = json.dumps(value, default=_json_default)
+            elif column in _REAL_COLUMNS and value is not None:
+                value = float(value)
+            values.append(value)
+        with self.db:
+            self.db.execute(f"INSERT INTO pairs ({', '.join(COLUMNS)}) VALUES ({', '.join('?' * len(COLUMNS))})", values)
+
+    def frame(self):
+        """All pairs as a pandas DataFrame, in pair order."""
+        import pandas as pd
+
+        return pd.read_sql_query(f"SELECT {', '.join(COLUMNS)} FROM pairs ORDER BY idx", self.db)
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return str(value)
+
+
+def matrices(df, prefix: str) -> np.ndarray:
+    """(N, 4, 4) transforms from the ``est_*`` or ``gt_*`` columns of a pairs frame (NaN rows stay NaN)."""
+    values = df[[f"{prefix}_{k}" for k in range(12)]].to_numpy(dtype=np.float64).reshape(-1, 3, 4)
+    out = np.zeros((len(values), 4, 4))
+    out[:, :3, :4] = values
+    out[:, 3, 3] = 1.0
+    return out
+
+
+def read_run(run_dir: Path | str) -> tuple[dict[str, Any], Any]:
+    """(run metadata, pairs DataFrame) of a run folder; a folder without a store is a clear error."""
+    run_dir = Path(run_dir)
+    if not (run_dir / DB_NAME).is_file():
+        raise RegbenchError(f"{run_dir} is not a regbench run folder (no {DB_NAME}); make one with `regbench run`")
+    with Store(run_dir) as store:
+        return store.read_meta(), store.frame()

@@ -1,0 +1,106 @@
+"""Terminal presentation with rich: progress bars, the end-of-run summary, listings."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from .runner import Progress as RunProgress
+from .runner import RunResult
+
+console = Console(stderr=True)
+
+
+class RichProgress(RunProgress):
+    """Progress bars for data preparation and for pairs (with pairs/s and ETA)."""
+
+    def __init__(self, title: str):
+        self.title = title
+        self.bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                            TextColumn("{task.fields[rate]}"), TextColumn("failed {task.fields[failed]}"),
+                            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console,
+                            transient=False)
+        self.prep_task = None
+        self.pair_task = None
+        self.failed = 0
+
+    def __enter__(self) -> RichProgress:
+        self.bar.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def stop(self) -> None:
+        self.bar.stop()
+
+    def preparing(self, done: int, total: int) -> None:
+        if self.prep_task is None:
+            self.prep_task = self.bar.add_task("simulating scans", total=total, rate="", failed="-")
+        self.bar.update(self.prep_task, completed=done, total=total)
+
+    def start(self, total: int, already_done: int) -> None:
+        if already_done:
+            console.print(f"resuming: {already_done} of {total} pairs already done")
+        self.pair_task = self.bar.add_task(self.title, total=total, completed=already_done, rate="", failed=0)
+
+    def advance(self, row: dict[str, Any]) -> None:
+        self.failed += row["status"] != "ok"
+        task = self.bar.tasks[self.pair_task]
+        self.bar.update(self.pair_task, advance=1, failed=self.failed)
+        speed = task.finished_speed or task.speed
+        self.bar.update(self.pair_task, rate=f"{speed:.2f} pairs/s" if speed else "")
+
+
+def _fmt(value: float, scale: float = 1.0, digits: int = 2) -> str:
+    return "-" if value != value else f"{value * scale:.{digits}f}"
+
+
+def print_summary(result: RunResult) -> None:
+    metrics = result.summary["metrics"]["geotransformer"]
+    meta = result.summary["meta"]
+    table = Table(title=f"{meta['method']} on {meta['split']} ({metrics['pairs']} pairs, {metrics['failed']} failed)")
+    for column in ("RTE MAE cm", "RTE RMSE cm", "RRE MAE deg", "RRE RMSE deg", "RR %", "RTE median cm",
+                   "time/pair s"):
+        table.add_column(column, justify="right")
+    paper, iso, recall = metrics["paper"], metrics["isotropic"], metrics["recall"]
+    table.add_row(_fmt(paper["rte_mae_m"], 100), _fmt(paper["rte_rmse_m"], 100), _fmt(paper["rre_mae_deg"], 1, 3),
+                  _fmt(paper["rre_rmse_deg"], 1, 3), _fmt(recall["rr"], 100, 1), _fmt(iso["rte_median_m"], 100),
+                  _fmt(metrics.get("time", {}).get("mean_s", float("nan")), 1, 3))
+    Console().print(table)
+    console.print("RTE / RRE MAE, RMSE: paper convention (per-axis Euler 'zyx', wrapped); RR: "
+                  f"RRE < {recall['thresholds']['rot_deg']:g} deg and RTE < {recall['thresholds']['trans_m']:g} m")
+    console.print(f"{result.new_pairs} pairs evaluated, {result.skipped_pairs} already done")
+    console.print(f"run folder: [bold]{result.run_dir}[/bold]")
+
+
+def print_listing(what: str) -> None:
+    from . import config as cfg
+    from .registry import methods, perturbations
+
+    out = Console()
+    if what == "splits":
+        from .datasets.split import builtin_splits, read_split_file
+
+        table = Table("split", "dataset", "protocol", "perturbations", "description")
+        for name in builtin_splits():
+            _, raw = read_split_file(name)
+            perturb = ", ".join(p.get("name", "?") for p in raw.get("perturb", [])) or "-"
+            table.add_row(name, raw.get("dataset", {}).get("name", "?"), raw.get("protocol", {}).get("name", "?"),
+                          perturb, raw.get("description", ""))
+        out.print(table)
+        return
+    registry = methods if what == "methods" else perturbations
+    attr = "Config" if what == "methods" else "Params"
+    table = Table(what[:-1], "description", "defaults (override with " + ("-o" if what == "methods" else "NAME:k=v") + ")")
+    for name in registry.names():
+        try:
+            cls = registry.get(name)
+            defaults = ", ".join(f"{k}={v}" for k, v in cfg.describe(getattr(cls, attr)).items()) or "-"
+            table.add_row(name, cls.description, defaults)
+        except Exception as exc:  # noqa: BLE001 - a broken plugin must not hide the others
+            table.add_row(name, f"[red]cannot load: {exc}[/red]", "")
+    out.print(table)

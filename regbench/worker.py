@@ -1,0 +1,158 @@
+"""What a worker process does with one pair: read it, perturb it, register it, score it.
+
+Everything here runs inside the pool's child processes (and in-process for tests). Only the registration call
+is timed and measured; reading and perturbing the scans are not part of a method's cost.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import config as cfg
+from . import se3
+from .metrics import pair_errors
+
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
+               "VECLIB_MAXIMUM_THREADS", "TBB_NUM_THREADS")
+
+
+@dataclass
+class WorkerInit:
+    """Everything a worker needs to rebuild the method and split on its own (sent once, at start)."""
+
+    method: str
+    method_overrides: dict[str, str]
+    split: str
+    split_overrides: dict[str, str]
+    seed: int
+    threads: int = 1
+    perturb: list[str] = field(default_factory=list)
+    plugins: list[str] = field(default_factory=list)
+    data_root: str | None = None
+
+
+def limit_threads(threads: int) -> None:
+    """Cap native thread pools; must run before the native libraries are imported to take full effect."""
+    for var in THREAD_VARS:
+        os.environ[var] = str(threads)
+
+
+def build_method(name: str, overrides: dict[str, str], threads: int = 1):
+    from .registry import methods
+
+    cls = methods.get(name)
+    return cls(cfg.build(cls.Config, overrides, what=f"{name} option"), threads=threads)
+
+
+class _PeakMemory:
+    """Peak resident memory of this process during a block, in MB, via Linux's resettable high-water mark."""
+
+    def __enter__(self) -> _PeakMemory:
+        self.supported = _reset_peak()
+        self.before = _status_kb("VmRSS")
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.mb = max(0.0, (_status_kb("VmHWM") - self.before) / 1024.0) if self.supported else float("nan")
+
+
+def _reset_peak() -> bool:
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def _status_kb(key: str) -> float:
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith(key + ":"):
+                    return float(line.split()[1])
+    except OSError:
+        pass
+    return float("nan")
+
+
+class PairEvaluator:
+    """Builds the method and split once, then evaluates pairs one by one."""
+
+    def __init__(self, init: WorkerInit):
+        from .datasets.split import Split
+        from .registry import load_plugin_file
+
+        limit_threads(init.threads)
+        for plugin in init.plugins:
+            load_plugin_file(plugin)
+        self.init = init
+        self.method = build_method(init.method, init.method_overrides, init.threads)
+        self.split = Split(init.split, init.split_overrides, Path(init.data_root) if init.data_root else None,
+                           init.perturb)
+        self._torch_threads(init.threads)
+
+    @staticmethod
+    def _torch_threads(threads: int) -> None:
+        import sys
+
+        if "torch" in sys.modules:
+            sys.modules["torch"].set_num_threads(threads)
+
+    def evaluate(self, spec, on_started=None) -> dict[str, Any]:
+        """Score one pair. Data errors propagate (the run stops with a clear message); anything the method
+        does wrong (raises, returns a non-finite or non-rigid T) becomes a failed pair."""
+        from .datasets.split import pair_seed
+
+        seq = pair_seed(self.init.seed, spec.pair_id)
+        data_seq, method_seq = seq.spawn(2)
+        pair = self.split.load_pair(spec, np.random.default_rng(data_seq))
+        row: dict[str, Any] = {"pair_id": spec.pair_id, "idx": spec.index, "gt_provenance": pair.gt_provenance,
+                               "meta": pair.meta, **_flat(pair.T_gt, "gt")}
+        if on_started is not None:
+            on_started({**row, **_flat(pair.T_init, "est")})
+        # Methods that use global random state get a stream of their own per pair.
+        method_seed = int(method_seq.generate_state(1)[0])
+        random.seed(method_seed)
+        np.random.seed(method_seed)
+        source = se3.apply(pair.T_init, pair.source.points) if not np.allclose(pair.T_init, np.eye(4)) \
+            else pair.source.points
+        T, status, error, info = pair.T_init, "ok", None, {}
+        elapsed = mem = float("nan")
+        try:
+            with _PeakMemory() as peak:
+                start = time.perf_counter()
+                estimate = self.method.register(source, pair.target.points)
+                elapsed = time.perf_counter() - start
+            mem = peak.mb
+            T = se3.check_rigid(estimate.T) @ pair.T_init
+            info = estimate.info
+        except Exception as exc:  # noqa: BLE001 - a method's failure is data for the report
+            status, error = "failed", f"{type(exc).__name__}: {exc}"[:2000]
+            T = pair.T_init
+            info = {"traceback": traceback.format_exc(limit=-3)[-1500:]}
+        errors = pair_errors(T, pair.T_gt)
+        row.update(status=status, error=error, time_s=elapsed, mem_mb=mem, info=info, finished_at=time.time(),
+                   **_flat(T, "est"), **{k: float(v) for k, v in errors.items()})
+        return row
+
+
+def score_failure(started: dict[str, Any], error: str) -> dict[str, Any]:
+    """A failed row for a pair whose worker died or timed out: scored at its initial guess."""
+    T_gt = se3.from_3x4_row([started[f"gt_{k}"] for k in range(12)])
+    T_init = se3.from_3x4_row([started[f"est_{k}"] for k in range(12)])
+    errors = pair_errors(T_init, T_gt)
+    return {**started, "status": "failed", "error": error, "time_s": float("nan"), "mem_mb": float("nan"),
+            "info": {}, "finished_at": time.time(), **{k: float(v) for k, v in errors.items()}}
+
+
+def _flat(T: np.ndarray, prefix: str) -> dict[str, float]:
+    return {f"{prefix}_{k}": v for k, v in enumerate(se3.to_3x4_row(T))}

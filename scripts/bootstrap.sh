@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# Creates the virtual environment when missing and installs regbench with its pinned dependencies.
+# Idempotent and quick when nothing changed (a stamp holds the hash of the dependency files).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+VENV=${REGBENCH_VENV:-.venv}
+PYTHON=${PYTHON:-$(command -v python3.11 || command -v python3)}
+
+if [ ! -x "$VENV/bin/python" ]; then
+  echo "creating $VENV with $PYTHON"
+  "$PYTHON" -m venv "$VENV"
+fi
+
+want=$(cat pyproject.toml constraints.txt | sha256sum | cut -d' ' -f1)
+stamp="$VENV/.regbench-deps"
+if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
+  echo "installing regbench and its pinned dependencies into $VENV"
+  "$VENV/bin/python" -m pip install -q --upgrade pip
+  # constraints.txt pins every transitive version we test with; torch==2.13.0 is the CPU build on disk here.
+  "$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[learned,test]"
+  echo "$want" > "$stamp"
+fi
+
+# Open3D's wheel links against the system's libusb-1.0.
+if ! "$VENV/bin/python" -c "import open3d" >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "installing libusb-1.0-0 (needed by Open3D)"
+    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0) >/dev/null
+  else
+    echo "error: Open3D needs the system library libusb-1.0: run 'sudo apt-get install libusb-1.0-0' (Debian/Ubuntu)" >&2
+    exit 1
+  fi
+  "$VENV/bin/python" -c "import open3d" || { echo "error: open3d still fails to import" >&2; exit 1; }
+fi
