@@ -14,10 +14,17 @@ import click
 from .errors import RegbenchError
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    click.echo(f"warning: {message}", err=True)
+
+
 class _Group(click.Group):
     """Turns user errors into one line and an exit code, and suggests close command names."""
 
     def invoke(self, ctx):
+        import warnings
+
+        warnings.showwarning = _show_warning
         try:
             return super().invoke(ctx)
         except RegbenchError as exc:

@@ -18,6 +18,10 @@ class ConfigError(RegbenchError):
     """A configuration value, override or split file is invalid."""
 
 
+class DataWarning(UserWarning):
+    """Something in the data is incomplete but usable (e.g. frames without a scan are skipped)."""
+
+
 class UnknownNameError(RegbenchError):
     """A name (method, split, perturbation, option) is not known; the message suggests the close ones."""
 

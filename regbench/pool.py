@@ -10,6 +10,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import signal
 import time
+import warnings
 from collections import deque
 from collections.abc import Iterable, Iterator
 from multiprocessing.connection import wait
@@ -18,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from . import se3
-from .errors import RegbenchError
+from .errors import DataWarning, RegbenchError
 from .worker import PairEvaluator, WorkerInit, score_failure
 
 STARTUP_TIMEOUT_S = 300.0
@@ -27,6 +28,7 @@ STARTUP_TIMEOUT_S = 300.0
 def _child(conn, init: WorkerInit) -> None:
     # The parent handles Ctrl-C and stops its workers; a worker must not die half-way through a reply.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    warnings.simplefilter("ignore", DataWarning)  # the parent has already said it once
     try:
         evaluator = PairEvaluator(init)
     except Exception as exc:  # noqa: BLE001 - reported to the parent as a fatal, one-line error

@@ -41,14 +41,15 @@ def structured_scene(rng: np.random.Generator, n: int = 3000) -> np.ndarray:
 
 
 def write_kitti(root: Path, seq: str = "00", frames: int = 6, step_m: float = 0.5, seed: int = 0) -> np.ndarray:
-    """A tiny KITTI-layout sequence of one static scene seen from a sensor moving along x; returns LiDAR poses."""
+    """A tiny KITTI-layout sequence of one static scene seen from a sensor moving along x; returns LiDAR poses.
+    Frame k has 4000 - k points, so a test method can tell the frames apart."""
     rng = np.random.default_rng(seed)
     world = structured_scene(rng, 4000)
     lidar_poses = np.stack([se3.make_T(se3.rot_z(0.01 * k), [step_m * k, 0.02 * k, 0.0]) for k in range(frames)])
     scan_dir = root / "sequences" / seq / "velodyne"
     scan_dir.mkdir(parents=True, exist_ok=True)
     for k, W in enumerate(lidar_poses):
-        points = se3.apply(se3.inv(W), world)
+        points = se3.apply(se3.inv(W), world[k:])
         kitti.write_bin(scan_dir / f"{k:06d}.bin", points, rng.uniform(0, 1, len(points)))
     (root / "poses").mkdir(exist_ok=True)
     kitti.write_poses(root / "poses" / f"{seq}.txt", TR[None] @ lidar_poses @ se3.inv(TR)[None])

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core import Cloud
-from ..errors import DataError
+from ..errors import DataError, DataWarning
 from .. import se3
 from .base import Dataset
 
@@ -107,9 +107,9 @@ class KittiSequence:
         if not self.frames:
             raise DataError(f"no scans with poses in {self.scan_dir}\n{LAYOUT}")
         missing = len(cam_poses) - len(self.frames)
-        if missing and os.environ.get("REGBENCH_QUIET_MISSING") != "1":
+        if missing:
             warnings.warn(f"sequence {seq}: {missing} of {len(cam_poses)} posed frames have no scan; they are skipped",
-                          stacklevel=2)
+                          DataWarning, stacklevel=2)
 
     def poses(self) -> np.ndarray:
         return self.lidar_poses[self.frames]

@@ -1,0 +1,132 @@
+"""The command line: clean one-line errors for bad input, plugins, listings, a fast --help."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from regbench.cli import main
+from regbench.datasets import kitti
+
+from .conftest import write_split
+
+EXAMPLE = str(Path(__file__).resolve().parents[1] / "examples" / "my_baseline.py")
+
+
+def _run(*args: str):
+    result = CliRunner().invoke(main, list(args))
+    return result.exit_code, result.output + (result.stderr if hasattr(result, "stderr") else "")
+
+
+def _assert_clean_error(code: int, out: str, *needles: str) -> None:
+    assert code == 2, out
+    assert "Traceback" not in out
+    error_lines = [line for line in out.splitlines() if line.startswith("error:")]
+    assert error_lines, out
+    for needle in needles:
+        assert needle in out, out
+
+
+def test_help_does_not_import_heavy_libraries():
+    code = ("import sys; from regbench.cli import main\n"
+            "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+            "heavy = [m for m in ('open3d', 'torch', 'pandas', 'matplotlib', 'scipy', 'rich') if m in sys.modules]\n"
+            "print('HEAVY', heavy)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60).stdout
+    assert "HEAVY []" in out, out
+    assert "run" in out and "report" in out and "list" in out
+
+
+def test_unknown_method_suggests_close_names(tiny_kitti):
+    root, split, _ = tiny_kitti
+    code, out = _run("run", "--method", "icp-p2p", "--split", str(split), "--data-root", str(root))
+    _assert_clean_error(code, out, "unknown method 'icp-p2p'", "'icp-p2l'")
+
+
+def test_unknown_split_suggests_close_names():
+    code, out = _run("run", "--method", "icp", "--split", "sim-nosie")
+    _assert_clean_error(code, out, "unknown split 'sim-nosie'", "'sim-noise'")
+
+
+def test_unknown_command_suggests():
+    result = CliRunner().invoke(main, ["rnu"])
+    assert result.exit_code == 2 and "Did you mean 'run'" in result.output
+
+
+@pytest.mark.parametrize("args, needles", [
+    (["-o", "max_iterations=lots"], ["bad value 'lots'", "max_iterations"]),
+    (["-o", "voxel_sise=0.3"], ["unknown icp option 'voxel_sise'", "voxel_size"]),
+    (["-o", "voxel_size"], ["-o expects key=value"]),
+    (["-s", "sequencs=00"], ["unknown split parameter 'sequencs'", "'sequences'"]),
+    (["-s", "stride=0"], ["stride and every must be >= 1"]),
+    (["--perturb", "gaussian:sigma=-1"], ["sigma must be >= 0"]),
+    (["--perturb", "gausian"], ["unknown perturbation 'gausian'", "'gaussian'"]),
+    (["--limit", "0"], ["--limit must be >= 1"]),
+])
+def test_bad_overrides_are_one_line_errors(tiny_kitti, args, needles):
+    root, split, _ = tiny_kitti
+    code, out = _run("run", "--method", "icp", "--split", str(split), "--data-root", str(root), *args)
+    _assert_clean_error(code, out, *needles)
+
+
+def test_missing_data_folder_shows_expected_layout(tmp_path):
+    split = write_split(tmp_path / "k.toml")
+    code, out = _run("run", "--method", "identity", "--split", str(split), "--data-root", str(tmp_path / "nowhere"))
+    _assert_clean_error(code, out, "has no 'sequences' folder", "sequences/XX/velodyne/NNNNNN.bin", "poses/XX.txt")
+
+
+def test_corrupt_scan_is_a_clear_error(tiny_kitti, tmp_path):
+    root, split, _ = tiny_kitti
+    scan = root / "sequences" / "00" / "velodyne" / "000001.bin"
+    scan.write_bytes(scan.read_bytes()[:-6])
+    code, out = _run("run", "--method", "identity", "--split", str(split), "--data-root", str(root),
+                     "--out", str(tmp_path / "run"))
+    _assert_clean_error(code, out, "corrupt scan", "000001.bin", "not a multiple of 16")
+
+
+@pytest.mark.parametrize("content, needle", [("nan", "NaN or infinite"), ("empty", "is empty")])
+def test_nan_points_and_empty_clouds_are_clear_errors(tiny_kitti, tmp_path, content, needle):
+    root, split, _ = tiny_kitti
+    scan = root / "sequences" / "00" / "velodyne" / "000002.bin"
+    points = np.zeros((0, 3)) if content == "empty" else np.array([[1.0, 2.0, np.nan], [0, 0, 0]])
+    kitti.write_bin(scan, points, np.zeros(len(points)))
+    code, out = _run("run", "--method", "identity", "--split", str(split), "--data-root", str(root),
+                     "--out", str(tmp_path / "run"))
+    _assert_clean_error(code, out, needle, "scan 00/000002")
+
+
+def test_example_plugin_runs_through_the_cli(tiny_kitti, tmp_path):
+    root, split, poses = tiny_kitti
+    code, out = _run("list", "methods", "--plugin", EXAMPLE)
+    assert code == 0 and "centroid" in out and "max_range_m=60.0" in out
+    out_dir = tmp_path / "run"
+    code, out = _run("run", "--plugin", EXAMPLE, "--method", "centroid", "--split", str(split), "--data-root",
+                     str(root), "--out", str(out_dir), "-o", "max_range_m=100")
+    assert code == 0, out
+    assert "run folder" in out and str(out_dir) in out.replace("\n", "")
+    from regbench.store import read_run
+
+    meta, df = read_run(out_dir)
+    assert meta["method_config"] == {"max_range_m": 100.0}
+    assert (df["status"] == "ok").all()
+
+
+def test_listings_name_the_builtins():
+    code, out = _run("list", "methods")
+    assert code == 0
+    for name in ("icp", "icp-p2l", "gicp", "small-gicp", "vgicp", "kiss-icp", "fpfh-ransac", "kiss-matcher"):
+        assert name in out
+    code, out = _run("list", "splits")
+    assert code == 0 and all(s in out for s in ("sim", "sim-noise", "sim-synthetic", "sim-10m"))
+    code, out = _run("list", "perturbations")
+    assert code == 0 and "gaussian" in out and "sigma=0.25" in out and "se3" in out
+
+
+def test_report_on_a_folder_that_is_not_a_run(tmp_path):
+    code, out = _run("report", str(tmp_path))
+    _assert_clean_error(code, out, "is not a regbench run folder")
