@@ -1,0 +1,216 @@
+"""Render the report tables as Markdown (GitHub), CSV (tidy, one row per method and split) or LaTeX (booktabs)."""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable
+
+from ..errors import RegbenchError, UnknownNameError
+from ..metrics import PAIR_COLUMNS, THRESHOLD_PRESETS, Thresholds
+from .tables import Run, Table, build_tables, provenance_by_split, summary_frame, unique_runs
+
+FORMATS = ("md", "csv", "latex")
+
+MARKUP = {
+    "md": {"best": "**{}**", "second": "<u>{}</u>", "": "{}"},
+    "latex": {"best": "\\textbf{{{}}}", "second": "\\underline{{{}}}", "": "{}"},
+}
+NAN_TEXT = {"md": "–", "latex": "--"}
+
+
+def conventions(thresholds: Thresholds) -> list[str]:
+    """The sentences that say how every number of the report was computed."""
+    return [
+        "Paper convention (DCP / VCR-Net, the PosDiffNet tables): R_est and R_gt are each converted to Euler angles "
+        "(scipy order 'zyx', degrees) and the per-axis differences are wrapped into (-180, 180] (the released "
+        "PosDiffNet code does not wrap); MAE and RMSE are pooled over pairs x 3 axes. Translation likewise on the "
+        "three components of t, printed in cm.",
+        "Isotropic convention (GeoTransformer): RRE = `arccos((trace(R_est^T R_gt) - 1) / 2)` in degrees, "
+        "RTE = `||t_est - t_gt||`, printed in cm.",
+        "All pairs count in both conventions; a failed pair is scored at its initial guess.",
+        f"Registration recall: a pair succeeds when {thresholds.label()}; RR is the share of all pairs, "
+        "TE / RE are averaged over the successful pairs.",
+        "Per split and column, the best value is in bold and the second best (exactly one value better) underlined, "
+        "compared as printed; ties share a mark, and a second best is marked only when at least three methods "
+        "have a value. Blank cells: no run of that method on that split; a dash: "
+        "no value (e.g. no successful pair).",
+    ]
+
+
+def _run_notes(runs: list[Run]) -> list[str]:
+    notes = []
+    for run in runs:
+        missing = int(run.pairs[list(PAIR_COLUMNS)].isna().any(axis=1).sum())
+        if missing:
+            notes.append(f"run {run.run_id}: {missing} pair(s) have no stored errors, so its accuracy numbers are NaN")
+    return notes
+
+
+def _cell_text(value: float, decimals: int, mark: str, fmt: str) -> str:
+    if math.isnan(value):
+        return NAN_TEXT[fmt]
+    return MARKUP[fmt][mark].format(f"{value:.{decimals}f}")
+
+
+def _grid(table: Table, fmt: str) -> list[list[str]]:
+    """Body cells, one row per method: the method name, then each split group's columns in order."""
+    cells = {(r.method, r.split, r.column): (r.value, r.mark) for r in table.values.itertuples(index=False)}
+    rows = []
+    for method in table.methods:
+        row = []
+        for split in table.splits:
+            for column in table.spec.columns:
+                found = cells.get((method, split, column.key))
+                row.append("" if found is None else _cell_text(found[0], column.decimals, found[1], fmt))
+        rows.append(row)
+    return rows
+
+
+# --- Markdown -------------------------------------------------------------------------------------------------
+
+def _md_escape(text: str) -> str:
+    return str(text).replace("|", "\\|")
+
+
+def _md_table(header: list[str], rows: list[list[str]], numeric: bool = True) -> list[str]:
+    """A GitHub table; ``numeric`` right-aligns every column but the first."""
+    aligns = [":--" if (i == 0 or not numeric) else "--:" for i in range(len(header))]
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(aligns) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return lines
+
+
+def _md_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
+    lines = ["# regbench report", "", "## Conventions", ""]
+    lines += [f"- {sentence}" for sentence in conventions(thresholds)]
+    lines += ["", f"Recall thresholds: {thresholds.label()}.", "", "## Ground truth per split", ""]
+    descriptions = {run.split: run.meta.get("split_description") for run in runs}
+    for split, provenance in provenance_by_split(runs).items():
+        description = f" — {descriptions[split]}" if descriptions.get(split) else ""
+        lines.append(f"- `{split}`: {provenance}{description}")
+    lines += ["", f"## Runs ({len(runs)})", ""]
+    rows = [[_md_escape(run.run_id), _md_escape(run.method), _md_escape(run.split),
+             str(run.meta.get("seed", "")), str(run.meta.get("created", "")), _md_escape(run.meta.get("device", "")),
+             str(run.meta.get("threads", "")), str(len(run.pairs)), str(int((run.pairs["status"] != "ok").sum()))]
+            for run in runs]
+    lines += _md_table(["run id", "method", "split", "seed", "created", "device", "threads", "pairs", "failed"],
+                       rows, numeric=False)
+    notes = _run_notes(runs)
+    if notes:
+        lines += ["", "Notes:", ""] + [f"- {note}" for note in notes]
+    return lines
+
+
+def _md_render(table: Table, thresholds: Thresholds) -> list[str]:
+    spec = table.spec
+    header = ["Method"] + [f"{_md_escape(split)}<br>{c.family} {c.stat}".rstrip()
+                           for split in table.splits for c in spec.columns]
+    rows = [[_md_escape(method)] + row for method, row in zip(table.methods, _grid(table, "md"))]
+    return [f"## {spec.title}", "", spec.note.format(thresholds=thresholds.label()), "", *_md_table(header, rows)]
+
+
+# --- LaTeX ----------------------------------------------------------------------------------------------------
+
+_LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
+                  "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}", "|": r"\textbar{}",
+                  "<": r"$<$", ">": r"$>$"}
+
+
+def _tex(text: str) -> str:
+    escaped = re.sub(r"[\\&%$#_{}~^|<>]", lambda m: _LATEX_SPECIAL[m.group()], str(text))
+    return escaped.replace("(deg)", "($^\\circ$)")
+
+
+def _spans(labels: list[str], start: int) -> list[tuple[str, int, int]]:
+    """Runs of equal consecutive labels as (label, first column, last column), columns counted from ``start``."""
+    spans: list[tuple[str, int, int]] = []
+    for i, label in enumerate(labels, start):
+        if spans and spans[-1][0] == label:
+            spans[-1] = (label, spans[-1][1], i)
+        else:
+            spans.append((label, i, i))
+    return spans
+
+
+def _multicolumns(spans: list[tuple[str, int, int]]) -> str:
+    return " & ".join(f"\\multicolumn{{{hi - lo + 1}}}{{c}}{{{_tex(label)}}}" for label, lo, hi in spans)
+
+
+def _cmidrules(spans: list[tuple[str, int, int]]) -> str:
+    return " ".join(f"\\cmidrule(lr){{{lo}-{hi}}}" for _, lo, hi in spans)
+
+
+def _latex_render(table: Table, thresholds: Thresholds) -> list[str]:
+    """A booktabs table like the paper's: split groups, then quantity (with unit), then statistic."""
+    spec = table.spec
+    k, n = len(spec.columns), len(table.splits)
+    split_spans = [(split, 2 + i * k, 1 + (i + 1) * k) for i, split in enumerate(table.splits)]
+    family_spans = [span for i in range(n) for span in _spans([c.family for c in spec.columns], 2 + i * k)]
+    lines = ["\\begin{table}[htbp]", "\\centering", "\\small",
+             f"\\begin{{tabular}}{{l {' '.join(['c' * k] * n)}}}", "\\toprule",
+             " & " + _multicolumns(split_spans) + " \\\\", _cmidrules(split_spans)]
+    if any(c.stat for c in spec.columns):
+        stats = [f"\\textit{{{_tex(c.stat)}}}" if c.stat else "" for c in spec.columns] * n
+        lines += [" & " + _multicolumns(family_spans) + " \\\\", _cmidrules(family_spans),
+                  "Method & " + " & ".join(stats) + " \\\\"]
+    else:
+        lines.append("Method & " + _multicolumns(family_spans) + " \\\\")
+    lines.append("\\midrule")
+    for method, row in zip(table.methods, _grid(table, "latex")):
+        lines.append(" & ".join([_tex(method), *row]) + " \\\\")
+    caption = f"{spec.title}. {spec.note.format(thresholds=thresholds.label())}"
+    lines += ["\\bottomrule", "\\end{tabular}", f"\\caption{{{_tex(caption)}}}",
+              f"\\label{{tab:regbench_{spec.name}}}", "\\end{table}"]
+    return lines
+
+
+def _latex_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
+    lines = ["% regbench report (needs \\usepackage{booktabs})", "% Conventions:"]
+    lines += [f"% - {sentence}" for sentence in conventions(thresholds)]
+    lines.append(f"% Recall thresholds: {thresholds.label()}")
+    lines.append("% Ground truth per split:")
+    lines += [f"% - {split}: {provenance}" for split, provenance in provenance_by_split(runs).items()]
+    lines.append("% Runs:")
+    lines += [f"% - {run.run_id}: {run.method} on {run.split} (seed {run.meta.get('seed', '?')}, "
+              f"device {run.meta.get('device', '?')}, created {run.meta.get('created', '?')})" for run in runs]
+    lines += [f"% Note: {note}" for note in _run_notes(runs)]
+    return lines
+
+
+# --- the report -----------------------------------------------------------------------------------------------
+
+def build_report(runs: Iterable[Run], fmt: str = "md",
+                 thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"]) -> str:
+    """The whole report over ``runs`` as text: a header, then the accuracy (paper and isotropic), recall and
+    compute tables, with one row per method and one column group per split.
+
+    Args:
+        runs: one run per (method, split); the order of first appearance orders the rows and the split groups.
+        fmt: ``"md"`` (GitHub Markdown), ``"latex"`` (booktabs tables, the header as ``%`` comments) or ``"csv"``
+            (one row per (method, split) with every number in report units, no markup; the conventions are in
+            the column names: ``paper_*`` / ``iso_*``, units ``_cm`` / ``_deg`` / ``_pct`` / ``_ms`` / ``_mb``,
+            and the recall thresholds in ``rr_thresholds``).
+        thresholds: registration-recall thresholds.
+
+    Raises:
+        RegbenchError: no runs, an unknown format, or two different runs of the same (method, split).
+    """
+    if fmt not in FORMATS:
+        raise UnknownNameError("report format", fmt, FORMATS)
+    runs = unique_runs(runs)
+    if not runs:
+        raise RegbenchError("no runs to report")
+    if fmt == "csv":
+        return summary_frame(runs, thresholds).to_csv(index=False)
+    tables = build_tables(runs, thresholds)
+    if fmt == "md":
+        lines = _md_header(runs, thresholds)
+        for table in tables:
+            lines += ["", *_md_render(table, thresholds)]
+    else:
+        lines = _latex_header(runs, thresholds)
+        for table in tables:
+            lines += ["", *_latex_render(table, thresholds)]
+    return "\n".join(lines) + "\n"
+
