@@ -18,8 +18,35 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     click.echo(f"warning: {message}", err=True)
 
 
+# Commands that live in their own modules, imported only when invoked (or listed by --help).
+_LAZY_COMMANDS = {
+    "data": "regbench.commands.data:data",
+    "show": "regbench.commands.show:show",
+}
+
+
 class _Group(click.Group):
-    """Turns user errors into one line and an exit code, and suggests close command names."""
+    """Turns user errors into one line and an exit code, suggests close command names, loads commands lazily."""
+
+    def list_commands(self, ctx):
+        return sorted(set(super().list_commands(ctx)) | set(self._available_lazy()))
+
+    def get_command(self, ctx, name):
+        command = super().get_command(ctx, name)
+        if command is None and name in self._available_lazy():
+            import importlib
+
+            module, attr = _LAZY_COMMANDS[name].split(":")
+            command = getattr(importlib.import_module(module), attr)
+            self.add_command(command, name)
+        return command
+
+    @staticmethod
+    def _available_lazy() -> list[str]:
+        import importlib.util
+
+        return [name for name, target in _LAZY_COMMANDS.items()
+                if importlib.util.find_spec(target.split(":")[0]) is not None]
 
     def invoke(self, ctx):
         import warnings
@@ -35,8 +62,9 @@ class _Group(click.Group):
         import difflib
 
         name = args[0] if args else None
-        if name and name not in self.commands and not name.startswith("-"):
-            close = difflib.get_close_matches(name, list(self.commands), n=2)
+        known = self.list_commands(ctx)
+        if name and name not in known and not name.startswith("-"):
+            close = difflib.get_close_matches(name, known, n=2)
             hint = f" Did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
             ctx.fail(f"no such command {name!r}.{hint}")
         return super().resolve_command(ctx, args)

@@ -13,7 +13,6 @@ import importlib.util
 import sys
 from importlib.metadata import entry_points
 from pathlib import Path
-from typing import Any
 
 from .errors import RegbenchError, UnknownNameError
 
@@ -96,6 +95,13 @@ perturbations = Registry(
     {
         "gaussian": "regbench.perturbations.noise:Gaussian",
         "se3": "regbench.perturbations.se3:SyntheticSE3",
+        "rain": "regbench.perturbations.weather:Rain",
+        "snow": "regbench.perturbations.weather:Snow",
+        "fog": "regbench.perturbations.weather:Fog",
+        "outliers": "regbench.perturbations.clutter:Outliers",
+        "dropout": "regbench.perturbations.sampling:Dropout",
+        "subsample": "regbench.perturbations.sampling:Subsample",
+        "crop": "regbench.perturbations.sampling:Crop",
     },
     "regbench.perturbations.base:Perturbation",
 )
@@ -106,6 +112,9 @@ datasets = Registry(
     {
         "sim": "regbench.datasets.sim:SimDataset",
         "kitti": "regbench.datasets.kitti:KittiDataset",
+        "boreas": "regbench.datasets.boreas:BoreasDataset",
+        "3dmatch": "regbench.datasets.threedmatch:ThreeDMatchDataset",
+        "generic": "regbench.datasets.generic:GenericDataset",
     },
     "regbench.datasets.base:Dataset",
 )
@@ -139,7 +148,3 @@ def load_plugin_file(path: str | Path) -> list[str]:
     if not added:
         raise RegbenchError(f"plugin {path.name} defines no Method (or Perturbation) subclass with a `name`")
     return added
-
-
-def describe(obj: Any) -> str:
-    return (getattr(obj, "description", "") or (obj.__doc__ or "").strip().splitlines()[0:1] or [""])[0]
