@@ -85,6 +85,12 @@ methods = Registry(
         "kiss-icp": "regbench.methods.kiss_icp:KissICP",
         "fpfh-ransac": "regbench.methods.fpfh:FpfhRansac",
         "kiss-matcher": "regbench.methods.kiss_matcher:KissMatcher",
+        "posdiffnet": "regbench.methods.posdiffnet.method:PosDiffNet",
+        "posdiffnet-nodiff": "regbench.methods.posdiffnet.method:PosDiffNetNoDiff",
+        "posdiffnet-gat": "regbench.methods.posdiffnet.method:PosDiffNetGAT",
+        "posdiffnet-attnknn": "regbench.methods.posdiffnet.method:PosDiffNetAttnKNN",
+        "posdiffnet-pointpn": "regbench.methods.posdiffnet.method:PosDiffNetPointPN",
+        "posdiffnet-featrewire": "regbench.methods.posdiffnet.method:PosDiffNetFeatRewire",
     },
     "regbench.methods.base:Method",
 )
