@@ -130,3 +130,51 @@ def test_listings_name_the_builtins():
 def test_report_on_a_folder_that_is_not_a_run(tmp_path):
     code, out = _run("report", str(tmp_path))
     _assert_clean_error(code, out, "is not a regbench run folder")
+
+
+SMALL_SIM = ["-s", "frames=8", "-s", "beams=16", "-s", "azimuth_step_deg=0.6"]
+
+
+def test_sim_end_to_end_run_and_report(tmp_path):
+    """The product's main path: run two methods on a simulated split, then report tables and plots."""
+    runs = []
+    for method in ("icp-p2l", "identity"):
+        out = tmp_path / method
+        code, text = _run("run", "--method", method, "--split", "sim-noise", "--limit", "4", "--out", str(out),
+                          "--threads", "1", *SMALL_SIM)
+        assert code == 0, text
+        runs.append(str(out))
+    report_path = tmp_path / "report.md"
+    code, text = _run("report", *runs, "--out", str(report_path))
+    assert code == 0, text
+    report = report_path.read_text()
+    assert "| icp-p2l |" in report and "| identity |" in report and "simulator" in report
+    # icp-p2l must beat doing nothing: it is the bold (best) row of the RTE MAE column
+    accuracy = report.split("## Accuracy, paper convention")[1].split("##")[0]
+    icp_row = next(line for line in accuracy.splitlines() if line.startswith("| icp-p2l"))
+    assert icp_row.split("|")[2].strip().startswith("**"), accuracy
+    plots = sorted(p.name for p in (tmp_path / "report-plots").iterdir())
+    assert plots == ["ecdf_sim-noise_rre.png", "ecdf_sim-noise_rre.svg", "ecdf_sim-noise_rte.png",
+                     "ecdf_sim-noise_rte.svg"]
+    code, text = _run("report", *runs, "--format", "latex", "--no-plots")
+    assert code == 0 and "\\begin{tabular}" in text and "\\textbf" in text
+
+
+def test_sim_splits_follow_their_recipes():
+    from regbench.datasets.split import Split
+
+    overrides = {"frames": "40", "beams": "8", "azimuth_step_deg": "1.0"}
+    far = Split("sim-10m", overrides).pairs()
+    assert far, "no 10 m pairs"
+    assert all(np.linalg.norm(p.T_gt[:3, 3]) > 7.0 for p in far)  # 10 m minus one stepped-back frame
+    near = Split("sim", overrides).pairs()
+    assert len(near) == 39 and all(np.linalg.norm(p.T_gt[:3, 3]) < 2.0 for p in near)
+    synthetic = Split("sim-synthetic", overrides)
+    pair = synthetic.load_pair(near[0], np.random.default_rng(0))
+    assert pair.gt_provenance == "synthetic"
+    assert not np.allclose(pair.T_gt, near[0].T_gt)
+    noisy = Split("sim-noise", overrides)
+    clean = Split("sim", overrides)
+    a = noisy.load_pair(near[0], np.random.default_rng(0)).source.points
+    b = clean.load_pair(near[0], np.random.default_rng(0)).source.points
+    assert np.std(a - b) == pytest.approx(0.25, rel=0.05)
