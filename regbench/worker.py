@@ -96,6 +96,7 @@ class PairEvaluator:
             load_plugin_file(plugin)
         self.init = init
         self.method = build_method(init.method, init.method_overrides, init.threads)
+        self.method.warm_up()
         self.split = Split(init.split, init.split_overrides, Path(init.data_root) if init.data_root else None,
                            init.perturb)
         self._torch_threads(init.threads)

@@ -193,3 +193,16 @@ def test_importing_the_methods_loads_no_native_library() -> None:
         "assert not loaded, loaded\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_warm_up_imports_the_native_library_before_any_pair():
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom regbench.registry import methods\n"
+            "for name, lib in [('icp-p2l', 'open3d'), ('vgicp', 'small_gicp'), ('kiss-icp', 'kiss_icp'),"
+            " ('kiss-matcher', 'kiss_matcher')]:\n"
+            "    m = methods.get(name)()\n    assert lib not in sys.modules, lib\n    m.warm_up()\n"
+            "    assert lib in sys.modules, lib\nprint('OK')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "OK", out.stderr

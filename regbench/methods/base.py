@@ -32,10 +32,19 @@ class Method:
     name: ClassVar[str] = ""
     description: ClassVar[str] = ""
     Config: ClassVar[type] = NoConfig
+    #: Modules :meth:`warm_up` imports, so that no pair's timing pays for a library's import.
+    libraries: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, config: Any | None = None, threads: int = 1):
         self.config = config if config is not None else self.Config()
         self.threads = max(1, int(threads))
+
+    def warm_up(self) -> None:
+        """Once per worker, before the first pair and outside every timing: import libraries, load weights."""
+        import importlib
+
+        for module in self.libraries:
+            importlib.import_module(module)
 
     def register(self, source: np.ndarray, target: np.ndarray) -> Estimate:
         """Return the transform mapping ``source`` (N, 3) into the frame of ``target`` (M, 3)."""

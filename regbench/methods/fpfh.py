@@ -76,6 +76,7 @@ class FpfhRansacConfig:
 
 class FpfhRansac(Method):
     name = "fpfh-ransac"
+    libraries = ("open3d",)
     description = "Open3D FPFH features + RANSAC (global), refined by point-to-plane ICP."
     Config = FpfhRansacConfig
 

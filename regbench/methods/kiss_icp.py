@@ -55,6 +55,7 @@ class KissIcpConfig:
 
 class KissICP(Method):
     name = "kiss-icp"
+    libraries = ("kiss_icp.mapping", "kiss_icp.registration")
     description = "KISS-ICP's registration step, pairwise: source to a fresh voxel map of the target (local)."
     Config = KissIcpConfig
 

@@ -60,6 +60,7 @@ class KissMatcherConfig:
 
 class KissMatcher(Method):
     name = "kiss-matcher"
+    libraries = ("kiss_matcher",)
     description = "KISS-Matcher global registration (Faster-PFH, ROBIN pruning, GNC solver); optional ICP refine."
     Config = KissMatcherConfig
 

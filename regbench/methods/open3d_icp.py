@@ -105,6 +105,7 @@ class _Open3dIcp(Method):
 
     kind: ClassVar[IcpKind]
     Config: ClassVar[type] = IcpConfig
+    libraries = ("open3d",)
 
     def register(self, source: np.ndarray, target: np.ndarray) -> Estimate:
         cfg = self.config

@@ -66,6 +66,7 @@ class _SmallGicpBase(Method):
     """Shared pipeline: downsample and estimate covariances for both clouds, then align source to target."""
 
     Config: ClassVar[type] = SmallGicpConfig
+    libraries = ("small_gicp",)
 
     def register(self, source: np.ndarray, target: np.ndarray) -> Estimate:
         import small_gicp

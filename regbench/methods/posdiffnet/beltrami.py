@@ -1,0 +1,77 @@
+"""Beltrami neural diffusion with positional rewiring (the paper's eq. GRAPH_pde_BND).
+
+The state is Z = [H, I] (N, 2d): features and position embeddings. Its dynamics dZ/dt = f_BND(Z) is a graph
+learner on the kNN graph of the *positional half* I(t), rebuilt at every evaluation of the ODE function (the
+rewiring: as the positions diffuse, the neighbourhoods follow them). I(0) = alpha * [x, y, z, 0, ..., 0], the
+coordinates written into the first three channels as in the released code; with ``rewiring="feature"`` (the
+original Beltrami diffusion, BLEND) I(0) = alpha * W H is learnt from the features instead.
+Integrating over [0, T_f] gives [F, E] = [H(T_f), I(T_f)].
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .graph import check_shape, knn_graph
+from .graph_learners import make_learner
+from .ode import ODESettings, State, integrate
+
+
+def seed_positions(points: torch.Tensor, dim: int, scale: float) -> torch.Tensor:
+    """The coordinate position embedding: (N, 3) points -> (N, dim) ``scale * [x, y, z, 0, ...]``."""
+    check_shape("points", points, None, 3)
+    return scale * torch.cat([points, points.new_zeros(points.shape[0], dim - 3)], dim=1)
+
+
+class BeltramiFunc(nn.Module):
+    """The ODE function: ``f_BND`` on the kNN graph of the positional half of the state.
+
+    ``evaluations`` and ``graph_builds`` count the calls, so a test (or a profile) can see the rewiring happen.
+    """
+
+    def __init__(self, dim: int, learner: nn.Module, k: int):
+        super().__init__()
+        self.dim, self.k, self.learner = dim, k, learner
+        self.evaluations = 0
+        self.graph_builds = 0
+
+    def forward(self, t: torch.Tensor, state: State) -> State:
+        (z,) = state
+        positions = z[:, self.dim:]
+        graph = knn_graph(positions, self.k)
+        self.graph_builds += 1
+        self.evaluations += 1
+        return (self.learner(z, graph, positions),)
+
+
+class BeltramiDiffusion(nn.Module):
+    """[H, x] -> [F, E] for one cloud at one level (patches or points)."""
+
+    def __init__(self, dim: int, config):
+        super().__init__()
+        self.dim, self.scale, self.t_end = dim, config.position_scale, config.beltrami_time
+        self.settings = ODESettings.from_config(config)
+        self.position_encoder = nn.Linear(dim, dim) if config.rewiring == "feature" else None
+        self.func = BeltramiFunc(dim, make_learner(config.graph_learner, 2 * dim, config.edge_hidden), config.knn_k)
+
+    def initial_positions(self, features: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+        """I(0): (N, d) from the coordinates (positional rewiring) or from the features (original rewiring)."""
+        if self.position_encoder is not None:
+            return self.scale * self.position_encoder(features)
+        return seed_positions(points, self.dim, self.scale)
+
+    def forward(self, features: torch.Tensor, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Diffuse.
+
+        Args:
+            features: (N, d) H, from the backbone.
+            points: (N, 3) coordinates of the nodes.
+
+        Returns:
+            F (N, d) and E (N, d): the feature and position embeddings at T_f.
+        """
+        check_shape("features", features, points.shape[0], self.dim)
+        z0 = torch.cat([features, self.initial_positions(features, points)], dim=1)
+        (z,) = integrate(self.func, (z0,), self.t_end, self.settings)
+        return z[:, :self.dim], z[:, self.dim:]

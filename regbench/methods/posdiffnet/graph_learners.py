@@ -1,0 +1,145 @@
+"""The graph learner f_BND of the Beltrami diffusion: (N, s) state on a kNN graph -> (N, s) derivative.
+
+``edgeconv`` is the paper's (two EdgeConv layers, [2s -> h] and [2h + s -> s]: with d = 256, s = 2d = 512 and
+h = 512 these are its [1024, 512] and [1536, 512]); ``gat``, ``attnknn`` and ``pointpn`` are the graph learners of
+its ablation table (GAT, self-attention over the kNN, Point-PN). Every learner is two layers, s -> h -> s.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from .graph import check_shape
+
+
+def edge_linear(linear: nn.Linear, x: torch.Tensor, graph: torch.Tensor,
+                centre_extra: torch.Tensor | None = None) -> torch.Tensor:
+    """``linear(cat(x_j - x_i, x_i[, extra_i]))`` on every edge (i, j), without building the concatenation.
+
+    The weight splits as [W_a | W_b | W_c], so the result is ``W_a x_j + (W_b - W_a) x_i + W_c extra_i + b``:
+    the same function as DGCNN's edge features, but the (N, k, 2C) edge tensor is never materialised.
+
+    Args:
+        linear: maps 2C (+ E) -> C_out.
+        x: (N, C) node features; ``graph`` (N, k) neighbour indices; ``centre_extra`` (N, E) or None.
+
+    Returns:
+        (N, k, C_out).
+    """
+    c = x.shape[1]
+    w = linear.weight
+    check_shape("linear.weight", w, None, 2 * c + (0 if centre_extra is None else centre_extra.shape[1]))
+    neighbour = x @ w[:, :c].t()
+    centre = x @ (w[:, c:2 * c] - w[:, :c]).t() + linear.bias
+    if centre_extra is not None:
+        centre = centre + centre_extra @ w[:, 2 * c:].t()
+    return neighbour[graph] + centre[:, None]
+
+
+class EdgeConvLearner(nn.Module):
+    """Two EdgeConv layers (Wang et al. 2019) with max aggregation; the second also sees the input state."""
+
+    def __init__(self, state: int, hidden: int):
+        super().__init__()
+        self.first = nn.Linear(2 * state, hidden)
+        self.norm = nn.LayerNorm(hidden)
+        self.second = nn.Linear(2 * hidden + state, state)
+
+    def forward(self, z: torch.Tensor, graph: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
+        h = nn.functional.leaky_relu(self.norm(edge_linear(self.first, z, graph)), 0.2).max(dim=1).values
+        return edge_linear(self.second, h, graph, centre_extra=z).max(dim=1).values
+
+
+class GATLayer(nn.Module):
+    """Graph attention (Velickovic et al. 2018) over the kNN neighbourhood: (N, C_in) -> (N, heads * C_out)."""
+
+    def __init__(self, c_in: int, c_out: int, heads: int):
+        super().__init__()
+        self.heads, self.c_out = heads, c_out
+        self.linear = nn.Linear(c_in, heads * c_out, bias=False)
+        self.att_src = nn.Parameter(torch.randn(heads, c_out) / math.sqrt(c_out))
+        self.att_dst = nn.Parameter(torch.randn(heads, c_out) / math.sqrt(c_out))
+
+    def forward(self, x: torch.Tensor, graph: torch.Tensor) -> torch.Tensor:
+        h = self.linear(x).view(-1, self.heads, self.c_out)
+        logits = (h * self.att_dst).sum(-1)[:, None] + (h * self.att_src).sum(-1)[graph]  # (N, k, heads)
+        alpha = torch.softmax(nn.functional.leaky_relu(logits, 0.2), dim=1)
+        return (alpha[..., None] * h[graph]).sum(1).reshape(x.shape[0], -1)
+
+
+class GATLearner(nn.Module):
+    """Two GAT layers: four heads concatenated to ``hidden``, then one head back to the state width."""
+
+    def __init__(self, state: int, hidden: int, heads: int = 4):
+        super().__init__()
+        self.first = GATLayer(state, hidden // heads, heads)
+        self.second = GATLayer(hidden // heads * heads, state, 1)
+
+    def forward(self, z: torch.Tensor, graph: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
+        return self.second(nn.functional.elu(self.first(z, graph)), graph)
+
+
+class KNNAttention(nn.Module):
+    """Scaled dot-product attention of each node over its kNN neighbourhood (CoFiNet-style local attention)."""
+
+    def __init__(self, c_in: int, c_out: int, heads: int):
+        super().__init__()
+        self.heads, self.dh = heads, c_out // heads
+        self.qkv = nn.Linear(c_in, 3 * heads * self.dh)
+        self.out = nn.Linear(heads * self.dh, c_out)
+
+    def forward(self, x: torch.Tensor, graph: torch.Tensor) -> torch.Tensor:
+        q, k, v = self.qkv(x).view(x.shape[0], 3, self.heads, self.dh).unbind(1)
+        logits = (q[:, None] * k[graph]).sum(-1) / math.sqrt(self.dh)  # (N, k, heads)
+        alpha = torch.softmax(logits, dim=1)
+        return self.out((alpha[..., None] * v[graph]).sum(1).reshape(x.shape[0], -1))
+
+
+class AttnKNNLearner(nn.Module):
+    """Two kNN self-attention layers, s -> h -> s."""
+
+    def __init__(self, state: int, hidden: int, heads: int = 4):
+        super().__init__()
+        self.first = KNNAttention(state, hidden, heads)
+        self.norm = nn.LayerNorm(hidden)
+        self.second = KNNAttention(hidden, state, heads if state % heads == 0 else 1)
+
+    def forward(self, z: torch.Tensor, graph: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
+        return self.second(nn.functional.leaky_relu(self.norm(self.first(z, graph)), 0.2), graph)
+
+
+def trig_encoding(offsets: torch.Tensor, width: int, base: float = 100.0) -> torch.Tensor:
+    """Point-NN's non-parametric trigonometric encoding of 3-D offsets (..., 3) -> (..., width)."""
+    per_axis = math.ceil(width / 6)
+    freqs = base ** (-torch.arange(per_axis, dtype=offsets.dtype, device=offsets.device) / per_axis)
+    angles = offsets[..., None] * freqs  # (..., 3, F)
+    return torch.cat([angles.sin(), angles.cos()], dim=-1).flatten(-2)[..., :width]
+
+
+class PointPNLearner(nn.Module):
+    """Point-PN (Zhang et al. 2023): edge features weighted by a trigonometric encoding of the neighbour's offset,
+    ``(x + PE) * PE``, max + mean pooled, then a linear layer. The offsets are those of the first three positional
+    channels, the ones seeded with the coordinates."""
+
+    def __init__(self, state: int, hidden: int):
+        super().__init__()
+        self.hidden = hidden
+        self.first = nn.Linear(2 * state, hidden)
+        self.norm = nn.LayerNorm(hidden)
+        self.second = nn.Linear(hidden, state)
+
+    def forward(self, z: torch.Tensor, graph: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
+        xyz = positions[:, :3]
+        pe = trig_encoding(xyz[graph] - xyz[:, None], self.hidden)
+        x = (edge_linear(self.first, z, graph) + pe) * pe
+        x = nn.functional.leaky_relu(self.norm(x.max(dim=1).values + x.mean(dim=1)), 0.2)
+        return self.second(x)
+
+
+def make_learner(name: str, state: int, hidden: int) -> nn.Module:
+    """The graph learner called ``name`` for an (N, state) diffusion state."""
+    learners = {"edgeconv": EdgeConvLearner, "gat": GATLearner, "attnknn": AttnKNNLearner, "pointpn": PointPNLearner}
+    return learners[name](state, hidden)
