@@ -103,10 +103,12 @@ def _plugin_option(f):
 @click.option("--perturb", multiple=True, metavar="NAME:K=V,...",
               help="Add a perturbation after the split's own (repeatable, applied in order).")
 @click.option("--data-root", type=click.Path(file_okay=False), default=None, help="Root folder of a real dataset.")
+@click.option("--gt-refine", type=click.Choice(["none", "icp"]), default=None,
+              help="Ground truth: the dataset's own, or refined by ICP (cached) [default: the split's].")
 @click.option("--resume", is_flag=True, help="Continue an interrupted run in the same folder.")
 @_plugin_option
 def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opts, split_opts, perturb, data_root,
-        resume, plugins) -> None:
+        gt_refine, resume, plugins) -> None:
     """Run METHOD over the pairs of SPLIT and store the results in a run folder."""
     from .config import parse_assignments
     from .runner import RunOptions
@@ -118,10 +120,13 @@ def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opt
     threads = threads or max(1, (os.cpu_count() or 1) // workers)
     if threads < 1:
         raise RegbenchError(f"--threads must be >= 1, got {threads}")
+    split_overrides = parse_assignments(split_opts, "-s")
+    if gt_refine:
+        split_overrides["gt.refine"] = gt_refine
     opts = RunOptions(method=method, split=split, seed=seed, limit=limit, workers=workers, threads=threads,
                       timeout_s=timeout_s, out=out, resume=resume,
                       method_overrides=parse_assignments(method_opts, "-o"),
-                      split_overrides=parse_assignments(split_opts, "-s"), perturb=list(perturb),
+                      split_overrides=split_overrides, perturb=list(perturb),
                       plugins=list(plugins), data_root=data_root, command=["regbench", *sys.argv[1:]])
     with RichProgress(f"{method} on {split}") as progress:
         try:

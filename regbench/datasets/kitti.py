@@ -5,6 +5,7 @@
     ROOT/poses/XX.txt                       one 3x4 row-major cam0 pose per line
 
 The simulator writes its sequences in this same layout, so one reader serves real and simulated data.
+The root comes from ``--data-root``, ``$REGBENCH_KITTI_ROOT`` or the user config (see roots.py).
 LiDAR poses are ``W_k = inv(Tr) @ P_k @ Tr`` (world <- velodyne, world = cam0 frame of frame 0 moved into the
 velodyne convention), so that ``inv(W_i) @ W_j = inv(Tr) inv(P_i) P_j Tr`` as in PROTOCOLS.md.
 """
@@ -22,6 +23,8 @@ from ..core import Cloud
 from ..errors import DataError, DataWarning
 from .. import se3
 from .base import Dataset
+from .protocols import Track
+from .roots import CheckReport, resolve_root
 
 LAYOUT = """expected KITTI odometry layout:
   ROOT/sequences/XX/velodyne/NNNNNN.bin  (float32 x, y, z, reflectance)
@@ -39,7 +42,7 @@ def read_bin(path: Path, fields: int = 4) -> np.ndarray:
     if size % (4 * fields):
         raise DataError(
             f"corrupt scan {path}: {size} bytes is not a multiple of {4 * fields} "
-            f"({fields} float32 values per point); the file is truncated or not a KITTI .bin"
+            f"({fields} float32 values per point); the file is truncated or not such a scan"
         )
     return np.fromfile(path, dtype=np.float32).reshape(-1, fields)
 
@@ -55,11 +58,17 @@ def write_bin(path: Path, points: np.ndarray, intensity: np.ndarray) -> None:
 def read_poses(path: Path) -> np.ndarray:
     """(F, 4, 4) poses from a KITTI pose file."""
     try:
-        values = np.loadtxt(path, dtype=np.float64, ndmin=2)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # an empty file is reported below, as a DataError
+            values = np.loadtxt(path, dtype=np.float64, ndmin=2)
     except FileNotFoundError:
         raise DataError(f"pose file not found: {path}\n{LAYOUT}") from None
-    except ValueError as exc:
+    except (ValueError, UnicodeDecodeError) as exc:
         raise DataError(f"corrupt pose file {path}: {exc}") from None
+    if values.size == 0:
+        raise DataError(f"pose file {path} is empty")
+    if not np.isfinite(values).all():
+        raise DataError(f"corrupt pose file {path}: NaN or infinite values")
     if values.shape[1] != 12:
         raise DataError(f"corrupt pose file {path}: {values.shape[1]} numbers per line, expected 12")
     poses = np.tile(np.eye(4), (len(values), 1, 1))
@@ -77,6 +86,8 @@ def read_calib_tr(path: Path) -> np.ndarray:
         lines = Path(path).read_text().splitlines()
     except FileNotFoundError:
         raise DataError(f"calibration file not found: {path}\n{LAYOUT}") from None
+    except UnicodeDecodeError:
+        raise DataError(f"corrupt calibration file {path} (not text)") from None
     for line in lines:
         key, _, rest = line.partition(":")
         if key.strip() == "Tr":
@@ -92,59 +103,87 @@ def write_calib_tr(path: Path, Tr: np.ndarray) -> None:
 
 
 class KittiSequence:
-    """One sequence of a KITTI-layout root: its scans, calibration and LiDAR poses."""
+    """One sequence of a KITTI-layout root: its scans, calibration and poses.
 
-    def __init__(self, root: Path, seq: str):
+    ``frames`` are the frames with both a pose and a scan (a frame without a scan is skipped, with one warning);
+    ``cam_poses`` / ``lidar_poses`` cover every posed frame. With ``require_scans=False`` a sequence without a
+    velodyne folder is accepted (pairs from poses alone, ``regbench data pairs --poses-only``).
+    """
+
+    def __init__(self, root: Path, seq: str, require_scans: bool = True):
         self.root, self.seq = Path(root), seq
         self.scan_dir = self.root / "sequences" / seq / "velodyne"
+        if require_scans and not self.scan_dir.is_dir():
+            raise DataError(f"missing folder {self.scan_dir}\n{LAYOUT}")
+        self.Tr = read_calib_tr(self.root / "sequences" / seq / "calib.txt")
+        self.cam_poses = read_poses(self.root / "poses" / f"{seq}.txt")
+        self.lidar_poses = se3.inv(self.Tr)[None] @ self.cam_poses @ self.Tr[None]
+        self.has_scan = np.zeros(len(self.cam_poses), dtype=bool)
+        self.has_scan[[f for f in self._scan_numbers() if f < len(self.cam_poses)]] = True
+        self.frames = [int(f) for f in np.flatnonzero(self.has_scan)]
+        self._checked = False
+        if require_scans:
+            self.require_scans()
+
+    def require_scans(self) -> None:
+        """Raise when the sequence has no usable scan; warn once about posed frames without one."""
+        if self._checked:
+            return
         if not self.scan_dir.is_dir():
             raise DataError(f"missing folder {self.scan_dir}\n{LAYOUT}")
-        Tr = read_calib_tr(self.root / "sequences" / seq / "calib.txt")
-        cam_poses = read_poses(self.root / "poses" / f"{seq}.txt")
-        self.lidar_poses = se3.inv(Tr)[None] @ cam_poses @ Tr[None]
-        present = sorted(int(p.stem) for p in self.scan_dir.glob("*.bin") if p.stem.isdigit())
-        self.frames = [f for f in present if f < len(cam_poses)]
         if not self.frames:
             raise DataError(f"no scans with poses in {self.scan_dir}\n{LAYOUT}")
-        missing = len(cam_poses) - len(self.frames)
+        self._checked = True
+        missing = len(self.cam_poses) - len(self.frames)
         if missing:
-            warnings.warn(f"sequence {seq}: {missing} of {len(cam_poses)} posed frames have no scan; they are skipped",
-                          DataWarning, stacklevel=2)
+            warnings.warn(f"sequence {self.seq}: {missing} of {len(self.cam_poses)} posed frames have no scan; "
+                          f"they are skipped", DataWarning, stacklevel=3)
+
+    def _scan_numbers(self) -> list[int]:
+        if not self.scan_dir.is_dir():
+            return []
+        return sorted(int(p.stem) for p in self.scan_dir.glob("*.bin") if p.stem.isdigit())
 
     def poses(self) -> np.ndarray:
         return self.lidar_poses[self.frames]
 
+    def scan_path(self, frame: int) -> Path:
+        return self.scan_dir / f"{frame:06d}.bin"
+
     def load(self, frame: int) -> Cloud:
-        data = read_bin(self.scan_dir / f"{frame:06d}.bin")
+        data = read_bin(self.scan_path(frame))
         return Cloud(data[:, :3], {"intensity": data[:, 3].copy()})
 
 
 @dataclass(frozen=True)
 class KittiParams:
+    """sequences: the two-digit sequence names to use (PosDiffNet tests on 10; the 10 m protocol on 08-10)."""
+
     sequences: tuple[str, ...] = ("10",)
 
 
 class KittiDataset(Dataset):
-    """KITTI odometry (velodyne scans, official poses) from ``--data-root`` or ``$REGBENCH_KITTI_ROOT``."""
+    """KITTI odometry (velodyne scans, official poses); root from ``--data-root``, ``$REGBENCH_KITTI_ROOT`` or
+    ``[data_roots] kitti`` in the user config."""
 
     name = "kitti"
     description = "KITTI odometry in its own layout (sequences/XX/velodyne, calib.txt, poses/XX.txt)"
     Params = KittiParams
     gt_provenance = "official"
+    scan_reader = "kitti-bin4"
 
     def __init__(self, params=None, data_root: Path | None = None):
         super().__init__(params, data_root)
-        root = data_root or os.environ.get("REGBENCH_KITTI_ROOT")
-        if not root:
-            raise DataError(f"no KITTI data root: pass --data-root DIR or set REGBENCH_KITTI_ROOT\n{LAYOUT}")
-        self.root = Path(root).expanduser()
+        self.root, self.root_source = resolve_root(self.name, data_root, LAYOUT)
         if not (self.root / "sequences").is_dir():
             raise DataError(f"KITTI data root {self.root} has no 'sequences' folder\n{LAYOUT}")
         self._seqs: dict[str, KittiSequence] = {}
 
-    def _seq(self, seq: str) -> KittiSequence:
+    def _seq(self, seq: str, require_scans: bool = True) -> KittiSequence:
         if seq not in self._seqs:
-            self._seqs[seq] = KittiSequence(self.root, seq)
+            self._seqs[seq] = KittiSequence(self.root, seq, require_scans=False)
+        if require_scans:
+            self._seqs[seq].require_scans()
         return self._seqs[seq]
 
     def sequences(self) -> list[str]:
@@ -156,5 +195,67 @@ class KittiDataset(Dataset):
     def poses(self, seq: str) -> np.ndarray:
         return self._seq(seq).poses()
 
+    def track(self, seq: str, require_scans: bool = True) -> Track:
+        """Every posed frame, with cam0 positions for the distance walk (what the reference walk measures)."""
+        s = self._seq(seq, require_scans)
+        return Track(list(range(len(s.cam_poses))), s.lidar_poses, s.cam_poses[:, :3, 3], s.has_scan.copy())
+
+    def scan_path(self, seq: str, frame: int) -> Path:
+        return self._seq(seq, require_scans=False).scan_path(frame)
+
     def load(self, seq: str, frame: int) -> Cloud:
-        return self._seq(seq).load(frame)
+        return self._seq(seq, require_scans=False).load(frame)
+
+    @classmethod
+    def check(cls, root: Path, root_source: str = "") -> CheckReport:
+        return check(root, root_source)
+
+
+def check(root: Path, root_source: str = "") -> CheckReport:
+    """Counts scans and poses per sequence; reports calibration, mismatches and truncated scans (by size)."""
+    report = CheckReport("kitti", Path(root), root_source, LAYOUT)
+    root = Path(root)
+    if not root.is_dir():
+        report.problems.append(f"data root {root} does not exist")
+        return report
+    for sub in ("sequences", "poses"):
+        if not (root / sub).is_dir():
+            report.problems.append(f"missing folder {root / sub}")
+    names = {p.name for p in (root / "sequences").glob("*") if p.is_dir()} | \
+        {p.stem for p in (root / "poses").glob("*.txt")}
+    if not names and not report.problems:
+        report.problems.append(f"no sequences under {root / 'sequences'} and no pose files under {root / 'poses'}")
+    for seq in sorted(names):
+        report.rows.append(_check_sequence(root, seq, report.problems))
+    return report
+
+
+def _check_sequence(root: Path, seq: str, problems: list[str]) -> dict:
+    scan_dir = root / "sequences" / seq / "velodyne"
+    scans = sorted(scan_dir.glob("*.bin")) if scan_dir.is_dir() else []
+    row = {"sequence": seq, "scans": len(scans), "poses": 0, "paired": 0, "notes": []}
+    try:
+        n_poses = len(read_poses(root / "poses" / f"{seq}.txt"))
+        row["poses"] = n_poses
+    except DataError as exc:
+        n_poses = None
+        problems.append(f"{seq}: {str(exc).splitlines()[0]}")
+    try:
+        read_calib_tr(root / "sequences" / seq / "calib.txt")
+    except DataError as exc:
+        problems.append(f"{seq}: {str(exc).splitlines()[0]}")
+    if not scan_dir.is_dir():
+        row["notes"].append("no velodyne folder (poses only)")
+    bad = [p.name for p in scans if not p.stem.isdigit() or p.stat().st_size % 16 or p.stat().st_size == 0]
+    if bad:
+        problems.append(f"{seq}: {len(bad)} corrupt or misnamed scan(s) (size not a multiple of 16 bytes, empty, "
+                        f"or not NNNNNN.bin): {', '.join(bad[:5])}{' ...' if len(bad) > 5 else ''}")
+    numbers = {int(p.stem) for p in scans if p.stem.isdigit()}
+    if n_poses is not None:
+        row["paired"] = sum(1 for f in numbers if f < n_poses)
+        extra = sorted(f for f in numbers if f >= n_poses)
+        if extra:
+            problems.append(f"{seq}: {len(extra)} scan(s) beyond the last pose (frame {extra[0]} and on)")
+        if scan_dir.is_dir() and row["paired"] < n_poses:
+            row["notes"].append(f"{n_poses - row['paired']} posed frames without a scan (skipped)")
+    return row

@@ -1,4 +1,11 @@
-"""Pair protocols: which frames of a sequence make pairs. They work from poses alone (no scan is read)."""
+"""Pair protocols: which frames of a sequence make pairs.
+
+The pose-based protocols (``consecutive``, ``distance``) work from poses alone: no scan is read. They see a
+sequence as a :class:`Track`: every frame that has a pose, in order, whether or not its scan is on disk, so a
+partial download yields a subset of the very pairs a complete one yields (the split drops the pairs whose scans
+are missing). ``listed`` takes the pairs a dataset lists with their own ground truth (3DMatch ``gt.log``, a
+generic folder's ``pairs.txt``); ``pair-list`` reads pairs frozen in a pair-list file.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +18,42 @@ from ..errors import ConfigError
 
 
 @dataclass(frozen=True)
-class ConsecutiveParams:
+class Track:
+    """What a pose-based protocol sees of one sequence.
+
+    Attributes:
+        frames: (F,) frame numbers that have a pose, ascending.
+        poses: (F, 4, 4) world <- LiDAR poses of those frames.
+        positions: (F, 3) the positions the distance walk measures. KITTI: the cam0 positions, as the reference
+            walk measures them (the LiDAR sits ~0.27 m behind cam0, so LiDAR positions pick other pairs in turns).
+        has_scan: (F,) whether the frame's scan file exists.
+    """
+
+    frames: list[int]
+    poses: np.ndarray
+    positions: np.ndarray
+    has_scan: np.ndarray
+
+
+def track_of(dataset, seq: str, require_scans: bool = True) -> Track:
+    """``dataset.track(seq, require_scans)`` where the dataset provides it; else every frame of ``frame_ids``
+    with its LiDAR position (the simulator and third-party datasets)."""
+    if hasattr(dataset, "track"):
+        return dataset.track(seq, require_scans=require_scans)
+    frames = list(dataset.frame_ids(seq))
+    poses = np.asarray(dataset.poses(seq), dtype=np.float64)
+    return Track(frames, poses, poses[:, :3, 3], np.ones(len(frames), dtype=bool))
+
+
+@dataclass(frozen=True)
+class ProtocolParams:
+    """exclude: pair ids (``SEQ/TTTTTT-SSSSSS``) dropped from the split, e.g. the 10 m protocol's bad pair."""
+
+    exclude: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class ConsecutiveParams(ProtocolParams):
     """stride: frames between source and target (1 = adjacent, the PosDiffNet protocol);
     every: step between consecutive pairs' first frames; start / stop: frame index range (stop -1 = to the end)."""
 
@@ -28,7 +70,7 @@ class ConsecutiveParams:
 
 
 @dataclass(frozen=True)
-class DistanceParams:
+class DistanceParams(ProtocolParams):
     """The 10 m protocol (FCGF / Predator / GeoTransformer): from the current frame take the first frame within
     ``window`` frames whose position is more than ``min_dist_m`` away, step back one frame (as the reference
     implementation does), record the pair and continue from there."""
@@ -42,7 +84,25 @@ class DistanceParams:
             raise ConfigError(f"distance protocol: min_dist_m must be > 0 and window >= 1, got {self}")
 
 
-def consecutive(frames: list[int], poses: np.ndarray, p: ConsecutiveParams) -> list[tuple[int, int]]:
+@dataclass(frozen=True)
+class ListedParams(ProtocolParams):
+    """The pairs the dataset lists itself, each with its own ground truth."""
+
+
+@dataclass(frozen=True)
+class PairListParams(ProtocolParams):
+    """path: a pair-list file (``regbench data pairs`` writes them). In a split file a relative path is relative
+    to the split file's folder; on the command line (``-s path=FILE``) to the current folder."""
+
+    path: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.path:
+            raise ConfigError("pair-list protocol: set path to a pair-list file (-s path=FILE)")
+
+
+def consecutive(frames: list[int], poses: np.ndarray, p: ConsecutiveParams,
+                positions: np.ndarray | None = None) -> list[tuple[int, int]]:
     """Index pairs (i, j) into ``frames``: j = i + stride where the frame numbers are also stride apart."""
     stop = len(frames) if p.stop < 0 else min(p.stop, len(frames))
     index = {f: k for k, f in enumerate(frames)}
@@ -54,31 +114,44 @@ def consecutive(frames: list[int], poses: np.ndarray, p: ConsecutiveParams) -> l
     return out
 
 
-def distance(frames: list[int], poses: np.ndarray, p: DistanceParams) -> list[tuple[int, int]]:
-    """Index pairs of the 10 m walk over positions ``poses[:, :3, 3]``, as FCGF's KITTI loader walks it:
-    search frames [i, i + window) for the first one more than ``min_dist_m`` from frame i; none found -> move
-    on to i + 1; found at k -> record (i, k - 1) (the step back) and continue from k (= (k - 1) + 1)."""
-    positions = poses[:, :3, 3]
+def distance(frames: list[int], poses: np.ndarray, p: DistanceParams,
+             positions: np.ndarray | None = None) -> list[tuple[int, int]]:
+    """Index pairs of the 10 m walk, exactly as FCGF's ``KITTINMPairDataset`` walks it.
+
+    From frame i, search frames [i, i + window) for the first one more than ``min_dist_m`` (strictly) from
+    frame i. None -> move on to i + 1. Found at k -> record (i, k - 1) (the step back) and continue from k. Like
+    the reference, a step back onto i itself records the self-pair (i, i); that needs a frame-to-frame motion
+    above ``min_dist_m``, which no KITTI sequence has. ``positions`` defaults to the poses' translations; the
+    KITTI dataset passes cam0 positions, which is what the reference measures.
+    """
+    positions = poses[:, :3, 3] if positions is None else np.asarray(positions, dtype=np.float64)
+    back = 1 if p.step_back else 0
     out, i = [], 0
     while i < len(frames):
         window = positions[i:i + p.window]
-        far = np.nonzero(np.linalg.norm(window - positions[i], axis=1) > p.min_dist_m)[0]
+        far = np.flatnonzero(np.linalg.norm(window - positions[i], axis=1) > p.min_dist_m)
         if far.size == 0:
             i += 1
             continue
-        j = i + int(far[0]) - (1 if p.step_back else 0)
-        if j > i:
-            out.append((i, j))
+        j = i + int(far[0]) - back
+        out.append((i, j))
         i = j + 1
     return out
 
 
+# name -> (params class, index-pair function or None for the protocols that carry their own ground truth, blurb)
 PROTOCOLS = {
     "consecutive": (ConsecutiveParams, consecutive, "frames (i, i + stride)"),
     "distance": (DistanceParams, distance, "pairs at least min_dist_m apart (the 10 m protocol)"),
+    "listed": (ListedParams, None, "the pairs the dataset lists (3DMatch gt.log, a generic pairs.txt)"),
+    "pair-list": (PairListParams, None, "pairs frozen in a pair-list file"),
 }
 
 
 def relative(poses: np.ndarray, i: int, j: int) -> np.ndarray:
     """Ground truth of pair (i, j): maps scan j into the frame of scan i."""
     return se3.inv(poses[i]) @ poses[j]
+
+
+def pair_id(seq: str, target: int, source: int) -> str:
+    return f"{seq}/{target:06d}-{source:06d}"

@@ -1,8 +1,11 @@
-"""Named splits: a versioned recipe of dataset + protocol + perturbations, stored as TOML.
+"""Named splits: a versioned recipe of dataset + protocol + ground truth + scan preparation + perturbations, as TOML.
 
 Built-in splits live in ``regbench/datasets/splits/*.toml``; a path to any ``.toml`` file works as a split name.
-``-s key=value`` overrides a dataset or protocol parameter (``-s frames=20``, ``-s stride=2``), or a
-perturbation's (``-s gaussian.sigma=0.5``); ``dataset.KEY`` / ``protocol.KEY`` disambiguate.
+Sections: ``[dataset]`` (name + the dataset's parameters), ``[protocol]`` (name + its parameters), ``[gt]``
+(ground-truth refinement, refine.py), ``[scans]`` (voxel grid / crop, cached, scan_cache.py) and ``[[perturb]]``.
+``-s key=value`` overrides any of their parameters (``-s sequences=08,09``, ``-s stride=2``, ``-s voxel_m=0.3``),
+a perturbation's (``-s gaussian.sigma=0.5``), or the protocol itself (``-s protocol=distance``);
+``SECTION.KEY`` disambiguates, and ``-s gt_refine=icp`` is short for ``-s gt.refine=icp``.
 """
 
 from __future__ import annotations
@@ -19,7 +22,11 @@ import numpy as np
 from .. import config as cfg
 from ..core import Pair
 from ..errors import ConfigError, UnknownNameError
-from .protocols import PROTOCOLS, relative
+from . import pairlist
+from .pairlist import PairEntry
+from .protocols import PROTOCOLS, pair_id, relative, track_of
+from .refine import GtParams, provenance, refine_entries
+from .scan_cache import ScanCache, ScanParams, load_prepared
 
 SPLIT_DIR = Path(__file__).parent / "splits"
 
@@ -28,27 +35,32 @@ def builtin_splits() -> dict[str, Path]:
     return {p.stem: p for p in sorted(SPLIT_DIR.glob("*.toml"))}
 
 
-def read_split_file(name: str) -> tuple[str, dict[str, Any]]:
-    """(split name, parsed TOML) for a built-in name or a path to a .toml file."""
+def split_path(name: str) -> Path:
+    """The file of a built-in split name or of a path to a .toml file."""
     path = Path(name)
     if path.suffix == ".toml":
         if not path.is_file():
             raise ConfigError(f"split file not found: {path}")
-        name = path.stem
-    else:
-        known = builtin_splits()
-        if name not in known:
-            raise UnknownNameError("split", name, known)
-        path = known[name]
+        return path
+    known = builtin_splits()
+    if name not in known:
+        raise UnknownNameError("split", name, known)
+    return known[name]
+
+
+def read_split_file(name: str) -> tuple[str, dict[str, Any]]:
+    """(split name, parsed TOML) for a built-in name or a path to a .toml file."""
+    path = split_path(name)
     try:
-        return name, tomllib.loads(path.read_text())
+        return path.stem, tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"split file {path} is not valid TOML: {exc}") from None
 
 
 @dataclass(frozen=True)
 class PairSpec:
-    """A pair before its scans are read: frames (i, j) of a sequence and the ground truth mapping j into i."""
+    """A pair before its scans are read: frames (i, j) of a sequence, the ground truth mapping j into i, and
+    where that ground truth came from."""
 
     index: int
     pair_id: str
@@ -56,21 +68,30 @@ class PairSpec:
     target_frame: int
     source_frame: int
     T_gt: np.ndarray = field(compare=False)
+    gt_provenance: str = ""
 
 
 class Split:
-    """A resolved split: dataset, protocol and perturbation chain, with every parameter typed."""
+    """A resolved split: dataset, protocol, ground truth, scan preparation and perturbations, every parameter typed.
+
+    ``poses_only`` forms pose-based pairs as on a complete download, even where scans are missing (for freezing a
+    protocol from poses alone: ``regbench data pairs --poses-only``).
+    """
 
     def __init__(self, name: str, overrides: dict[str, str] | None = None, data_root: Path | None = None,
-                 extra_perturb: list[str] | None = None):
+                 extra_perturb: list[str] | None = None, poses_only: bool = False):
         from ..perturbations.base import build as build_perturbation, parse_spec
         from ..registry import datasets
 
+        path = split_path(name)
         self.name, raw = read_split_file(name)
         self.description = str(raw.get("description", ""))
         self.version = int(raw.get("version", 1))
+        self.poses_only = poses_only
+        overrides = dict(overrides or {})
         dataset_raw = dict(raw.get("dataset", {}))
         protocol_raw = dict(raw.get("protocol", {"name": "consecutive"}))
+        gt_raw, scans_raw = dict(raw.get("gt", {})), dict(raw.get("scans", {}))
         perturb_raw = [dict(p) for p in raw.get("perturb", [])]
         for spec in extra_perturb or []:
             pname, params = parse_spec(spec)
@@ -78,19 +99,34 @@ class Split:
         if "name" not in dataset_raw:
             raise ConfigError(f"split {self.name!r} has no [dataset] name")
         dataset_cls = datasets.get(dataset_raw.pop("name"))
+
         protocol_name = protocol_raw.pop("name", "consecutive")
+        if "path" in protocol_raw:  # a pair list named in a split file is found beside it
+            protocol_raw["path"] = str(path.parent / str(protocol_raw["path"]))
+        switched = overrides.pop("protocol.name", None)
+        switched = overrides.pop("protocol", None) or switched
+        if switched and switched != protocol_name:  # only the parameters every protocol has carry over
+            protocol_name = switched
+            protocol_raw = {k: v for k, v in protocol_raw.items() if k == "exclude"}
         if protocol_name not in PROTOCOLS:
             raise UnknownNameError("protocol", protocol_name, PROTOCOLS)
         protocol_cls, self._protocol_fn, _ = PROTOCOLS[protocol_name]
+
         perturb_names = [p.get("name", "") for p in perturb_raw]
-        _apply_overrides(overrides or {}, dataset_raw, dataset_cls.Params, protocol_raw, protocol_cls,
-                         perturb_raw, perturb_names)
+        sections = {"dataset": (dataset_raw, dataset_cls.Params), "protocol": (protocol_raw, protocol_cls),
+                    "gt": (gt_raw, GtParams), "scans": (scans_raw, ScanParams)}
+        _apply_overrides(overrides, sections, perturb_raw, perturb_names)
 
         self.dataset = dataset_cls(cfg.build(dataset_cls.Params, dataset_raw, what=f"{dataset_cls.name} parameter"),
                                    data_root=data_root)
         self.protocol_name = protocol_name
         self.protocol = cfg.build(protocol_cls, protocol_raw, what=f"{protocol_name} protocol parameter")
+        self.gt = cfg.build(GtParams, gt_raw, what="gt parameter")
+        self.scans = cfg.build(ScanParams, scans_raw, what="scans parameter")
         self.perturbations = [build_perturbation(p.pop("name"), p) for p in perturb_raw]
+        base = self.dataset.gt_provenance
+        self.gt_provenance = provenance(self.gt, base) if self.gt.refine == "icp" else base
+        self._scan_cache: ScanCache | None = None
 
     def resolved(self) -> dict[str, Any]:
         """Every parameter as it will be used, for the run's metadata."""
@@ -100,55 +136,84 @@ class Split:
             "description": self.description,
             "dataset": {"name": self.dataset.name, **cfg.as_dict(self.dataset.params)},
             "protocol": {"name": self.protocol_name, **cfg.as_dict(self.protocol)},
+            "gt": cfg.as_dict(self.gt),
+            "scans": cfg.as_dict(self.scans),
             "perturb": [{"name": p.name, **cfg.as_dict(p.params)} for p in self.perturbations],
         }
 
-    def pairs(self) -> list[PairSpec]:
-        """All pairs of the split, from poses alone."""
-        out: list[PairSpec] = []
+    def entries(self, progress=None, limit: int | None = None) -> list[PairEntry]:
+        """The split's pairs (the first ``limit``) with their ground truth and its provenance, excluded pairs
+        dropped, refined when ``gt.refine = "icp"`` (which reads the scans of the pairs not refined before;
+        ``progress(done, total)``)."""
+        excluded = set(self.protocol.exclude)
+        entries = [e for e in self._select() if pair_id(e.seq, e.target, e.source) not in excluded]
+        entries = entries[:limit] if limit else entries
+        if self.gt.refine == "icp":
+            entries = refine_entries(self.dataset, entries, self.gt, progress)
+        kinds = sorted({e.provenance for e in entries})
+        if kinds:
+            self.gt_provenance = kinds[0] if len(kinds) == 1 else "mixed: " + "; ".join(kinds)
+        return entries
+
+    def pairs(self, progress=None, limit: int | None = None) -> list[PairSpec]:
+        """The pairs of the split (the first ``limit``); from poses alone unless the ground truth is refined."""
+        return [PairSpec(k, pair_id(e.seq, e.target, e.source), e.seq, e.target, e.source, e.T, e.provenance)
+                for k, e in enumerate(self.entries(progress, limit))]
+
+    def _select(self) -> list[PairEntry]:
+        if self.protocol_name == "pair-list":
+            return pairlist.read(Path(self.protocol.path))
+        if self.protocol_name == "listed":
+            if not hasattr(self.dataset, "listed_pairs"):
+                raise ConfigError(f"dataset {self.dataset.name!r} lists no pairs of its own; "
+                                  f"use protocol consecutive or distance")
+            return [e for seq in self.dataset.sequences() for e in self.dataset.listed_pairs(seq)]
+        out = []
         for seq in self.dataset.sequences():
-            frames = self.dataset.frame_ids(seq)
-            poses = self.dataset.poses(seq)
-            for a, b in self._protocol_fn(frames, poses, self.protocol):
-                target, source = frames[a], frames[b]
-                out.append(PairSpec(len(out), f"{seq}/{target:06d}-{source:06d}", seq, target, source,
-                                    relative(poses, a, b)))
+            track = track_of(self.dataset, seq, require_scans=not self.poses_only)
+            for a, b in self._protocol_fn(track.frames, track.poses, self.protocol, positions=track.positions):
+                if self.poses_only or (track.has_scan[a] and track.has_scan[b]):
+                    out.append(PairEntry(seq, track.frames[a], track.frames[b], relative(track.poses, a, b),
+                                         self.dataset.gt_provenance))
         return out
 
     def load_pair(self, spec: PairSpec, rng: np.random.Generator) -> Pair:
-        """Read the scans of ``spec`` and apply the perturbation chain with ``rng``."""
-        target = self.dataset.load(spec.seq, spec.target_frame).validate(f"scan {spec.seq}/{spec.target_frame:06d}")
-        source = self.dataset.load(spec.seq, spec.source_frame).validate(f"scan {spec.seq}/{spec.source_frame:06d}")
-        pair = Pair(spec.pair_id, source, target, np.array(spec.T_gt), gt_provenance=self.dataset.gt_provenance)
+        """Read (or take from the scan cache) the scans of ``spec`` and apply the perturbation chain with ``rng``."""
+        if self.scans.active and self._scan_cache is None:
+            self._scan_cache = ScanCache()
+        target = load_prepared(self.dataset, spec.seq, spec.target_frame, self.scans, self._scan_cache)
+        source = load_prepared(self.dataset, spec.seq, spec.source_frame, self.scans, self._scan_cache)
+        pair = Pair(spec.pair_id, source, target, np.array(spec.T_gt),
+                    gt_provenance=spec.gt_provenance or self.dataset.gt_provenance)
         for perturbation in self.perturbations:
             pair = perturbation.apply(pair, rng)
         return pair
 
 
-def _apply_overrides(overrides: dict[str, str], dataset_raw: dict, dataset_params: type, protocol_raw: dict,
-                     protocol_params: type, perturb_raw: list[dict], perturb_names: list[str]) -> None:
-    dataset_keys = {f.name for f in dataclasses.fields(dataset_params)}
-    protocol_keys = {f.name for f in dataclasses.fields(protocol_params)}
+def _apply_overrides(overrides: dict[str, str], sections: dict[str, tuple[dict, type]], perturb_raw: list[dict],
+                     perturb_names: list[str]) -> None:
+    keys = {name: {f.name for f in dataclasses.fields(cls)} for name, (_, cls) in sections.items()}
     for key, value in overrides.items():
         section, dot, leaf = key.rpartition(".")
-        if dot and section == "dataset":
-            dataset_raw[leaf] = value
-        elif dot and section == "protocol":
-            protocol_raw[leaf] = value
-        elif dot:
-            if section not in perturb_names:
-                raise UnknownNameError("split section", section, ["dataset", "protocol", *perturb_names])
-            for params, pname in zip(perturb_raw, perturb_names):
-                if pname == section:
-                    params[leaf] = value
-        elif key in dataset_keys and key in protocol_keys:
-            raise ConfigError(f"-s {key} is ambiguous: write dataset.{key} or protocol.{key}")
-        elif key in dataset_keys:
-            dataset_raw[key] = value
-        elif key in protocol_keys:
-            protocol_raw[key] = value
-        else:
-            raise UnknownNameError("split parameter", key, dataset_keys | protocol_keys)
+        if dot:
+            if section in sections:
+                sections[section][0][leaf] = value  # an unknown leaf is reported with suggestions when built
+            elif section in perturb_names:
+                for params, pname in zip(perturb_raw, perturb_names):
+                    if pname == section:
+                        params[leaf] = value
+            else:
+                raise UnknownNameError("split section", section, [*sections, *perturb_names])
+            continue
+        owners = [name for name, fields in keys.items() if key in fields]
+        if not owners and key.startswith("gt_") and key[3:] in keys["gt"]:
+            owners, key = ["gt"], key[3:]
+        if len(owners) > 1:
+            raise ConfigError(f"-s {key} is ambiguous: write {' or '.join(f'{o}.{key}' for o in owners)}")
+        if not owners:
+            known = set().union(*keys.values()) | {f"gt_{k}" for k in keys["gt"]} | {"protocol"}
+            raise UnknownNameError("split parameter", key, known)
+        sections[owners[0]][0][key] = value
 
 
 def pair_seed(seed: int, pair_id: str) -> np.random.SeedSequence:

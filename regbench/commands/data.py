@@ -1,0 +1,103 @@
+"""``regbench data``: check a dataset folder against its expected layout; freeze a split's pairs into a file.
+
+    regbench data check kitti --data-root /data/kitti/dataset
+    regbench data pairs --split kitti-10m --out kitti-10m-test.pairs
+    regbench run --method icp-p2l --split kitti-10m -s protocol=pair-list -s path=kitti-10m-test.pairs
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+
+@click.group()
+def data() -> None:
+    """Inspect real datasets and freeze pair lists."""
+
+
+@data.command()
+@click.argument("name")
+@click.option("--data-root", type=click.Path(file_okay=False), default=None,
+              help="The dataset's root [default: $REGBENCH_<NAME>_ROOT, then the user config].")
+def check(name, data_root) -> None:
+    """Count the scans and poses of dataset NAME (kitti, boreas, 3dmatch, generic), report mismatches and
+    corrupt files, and say what is missing against the expected layout. Exit code 1 when something is wrong."""
+    import importlib
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from ..datasets.roots import resolve_root
+    from ..errors import RegbenchError
+    from ..registry import datasets
+
+    cls = datasets.get(name)
+    if not hasattr(cls, "check"):
+        raise RegbenchError(f"dataset {name!r} is not read from a folder; there is nothing to check")
+    layout = getattr(importlib.import_module(cls.__module__), "LAYOUT", "")
+    root, source = resolve_root(name, data_root, layout)
+    report = cls.check(root, source)
+    out = Console()
+    out.print(f"{name} at {report.root} (from {report.root_source})")
+    if report.rows:
+        table = Table("sequence", "scans", "poses", "scans with a pose", "notes")
+        table.columns[0].overflow = "fold"  # a sequence name is never cut short
+        for row in report.rows:
+            table.add_row(row["sequence"], str(row["scans"]), str(row["poses"]), str(row["paired"]),
+                          "; ".join(row["notes"]))
+        out.print(table)
+    if report.ok:
+        out.print("no problems found")
+        return
+    for problem in report.problems:
+        click.echo(f"problem: {problem}", err=True)
+    click.echo(report.layout, err=True)
+    sys.exit(1)
+
+
+@data.command()
+@click.option("--split", "split_name", required=True, help="Split name or path to a split .toml.")
+@click.option("-s", "split_opts", multiple=True, metavar="KEY=VALUE", help="Override a split parameter.")
+@click.option("--data-root", type=click.Path(file_okay=False), default=None, help="Root folder of the dataset.")
+@click.option("--no-refine", is_flag=True, help="Keep the dataset's own ground truth where the split refines it.")
+@click.option("--poses-only", is_flag=True,
+              help="Form the pairs as on a complete download, even where scans are missing.")
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path), help="The pair-list file.")
+def pairs(split_name, split_opts, data_root, no_refine, poses_only, out) -> None:
+    """Write the pairs of a split (frames, ground truth, provenance) to a pair-list file. Works from poses
+    alone; scans are read only where the split refines its ground truth by ICP (unless --no-refine)."""
+    import json
+    from datetime import datetime, timezone
+    from importlib.metadata import version
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from ..config import parse_assignments
+    from ..datasets import pairlist
+    from ..datasets.split import Split
+
+    overrides = parse_assignments(split_opts, "-s")
+    if no_refine:
+        overrides["gt.refine"] = "none"
+    split = Split(split_name, overrides, Path(data_root) if data_root else None, poses_only=poses_only)
+    split.dataset.prepare()
+    with Progress(TextColumn("refining ground truth by ICP"), BarColumn(), MofNCompleteColumn(),
+                  TimeRemainingColumn(), transient=True) as bar:
+        task = None
+
+        def refining(done: int, total: int) -> None:
+            nonlocal task
+            if task is None:
+                task = bar.add_task("refine", total=total)
+            bar.update(task, completed=done)
+
+        entries = split.entries(refining)
+    config = {k: v for k, v in split.resolved().items() if k in ("dataset", "protocol", "gt")}
+    header = [f"split: {split.name} (version {split.version}){' poses only' if poses_only else ''}",
+              f"config: {json.dumps(config, sort_keys=True)}",
+              f"written: {datetime.now(timezone.utc).isoformat(timespec='seconds')} by regbench {version('regbench')}"]
+    n = pairlist.write(out, entries, header)
+    click.echo(f"{n} pairs written to {out} (ground truth: {split.gt_provenance})", err=True)

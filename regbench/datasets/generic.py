@@ -1,0 +1,302 @@
+"""A generic folder of scans with poses (KITTI or TUM format) or a pair list.
+
+    ROOT/[SEQ/]scans/<frame>.bin|.ply|.pcd    .bin: float32 N x bin_fields (x, y, z[, intensity, ...]);
+                                              .ply / .pcd: read by Open3D (an 'intensity' attribute is kept)
+    ROOT/[SEQ/]poses.txt                      KITTI format: one 3x4 row-major world <- sensor pose per line
+    ROOT/[SEQ/]poses_tum.txt                  TUM format: 'timestamp tx ty tz qx qy qz qw' per line
+    ROOT/[SEQ/]pairs.txt                      a regbench pair list (protocol "listed"), instead of or beside poses;
+                                              its frame numbers are this folder's, its sequence column is ignored
+
+Sequences are the sub-folders that hold a ``scans/`` folder, or ROOT itself (sequence ".") when it holds one.
+Frame numbers: with KITTI poses, line k is frame k and a scan named by an integer is that frame (``000012.ply``
+is frame 12; with other names the k-th scan in sorted order is frame k). With TUM poses, row k is frame k and a
+scan belongs to it when its name, read as seconds, is within ``tum_max_dt_s`` of the row's timestamp. The poses
+are sensor poses: no calibration is applied.
+"""
+
+from __future__ import annotations
+
+import re
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from ..core import Cloud
+from ..errors import ConfigError, DataError, DataWarning
+from . import pairlist
+from .base import Dataset
+from .kitti import read_bin, read_poses
+from .pairlist import PairEntry
+from .protocols import Track
+from .roots import CheckReport, resolve_root
+
+SCAN_SUFFIXES = (".bin", ".ply", ".pcd")
+LAYOUT = """expected generic layout (one sequence per sub-folder, or ROOT itself as sequence '.'):
+  ROOT/[SEQ/]scans/<frame>.bin|.ply|.pcd   (.bin: float32 x, y, z[, intensity])
+  ROOT/[SEQ/]poses.txt                     (KITTI format: 12 numbers per line)  or
+  ROOT/[SEQ/]poses_tum.txt                 (TUM format: timestamp tx ty tz qx qy qz qw)  and/or
+  ROOT/[SEQ/]pairs.txt                     (a regbench pair list, for protocol 'listed')"""
+
+
+def read_point_file(path: Path, bin_fields: int = 4) -> Cloud:
+    """A cloud from .bin (float32, ``bin_fields`` per point) or .ply / .pcd (Open3D); corrupt files are DataErrors."""
+    path = Path(path)
+    if path.suffix == ".bin":
+        data = read_bin(path, fields=bin_fields)
+        return Cloud(data[:, :3], {"intensity": data[:, 3].copy()} if bin_fields >= 4 else {})
+    if not path.is_file():
+        raise DataError(f"scan file not found: {path}")
+    import open3d as o3d
+
+    pcd = o3d.t.io.read_point_cloud(str(path))
+    if "positions" not in pcd.point or pcd.is_empty():
+        if path.stat().st_size > 0 and not _empty_header(path):
+            raise DataError(f"corrupt point cloud {path}: Open3D could not read it")
+        return Cloud(np.zeros((0, 3), dtype=np.float32))
+    points = pcd.point.positions.numpy()
+    attrs = {"intensity": pcd.point.intensity.numpy().reshape(-1).astype(np.float32)} \
+        if "intensity" in pcd.point else {}
+    return Cloud(points, attrs)
+
+
+def _empty_header(path: Path) -> bool:
+    """Whether a .ply / .pcd declares zero points (a valid empty cloud rather than a corrupt file)."""
+    head = path.read_bytes()[:4096].decode("ascii", "replace")
+    return bool(re.search(r"^element vertex 0\s*$|^POINTS 0\s*$", head, re.M))
+
+
+def read_tum(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(timestamps (F,), poses (F, 4, 4)) from a TUM trajectory; '#' lines are comments."""
+    from scipy.spatial.transform import Rotation
+
+    try:
+        values = np.loadtxt(path, dtype=np.float64, ndmin=2, comments="#")
+    except FileNotFoundError:
+        raise DataError(f"pose file not found: {path}\n{LAYOUT}") from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise DataError(f"corrupt TUM pose file {path}: {exc}") from None
+    if values.size == 0 or values.shape[1] != 8 or not np.isfinite(values).all():
+        raise DataError(f"corrupt TUM pose file {path}: expected 8 finite numbers per line "
+                        f"(timestamp tx ty tz qx qy qz qw)")
+    quats = values[:, 4:8]
+    norms = np.linalg.norm(quats, axis=1)
+    if np.any(np.abs(norms - 1) > 1e-3):
+        raise DataError(f"corrupt TUM pose file {path}: quaternion of line {int(np.argmax(np.abs(norms - 1))) + 1} "
+                        f"is not unit length")
+    poses = np.tile(np.eye(4), (len(values), 1, 1))
+    poses[:, :3, :3] = Rotation.from_quat(quats / norms[:, None]).as_matrix()  # scipy order: x, y, z, w
+    poses[:, :3, 3] = values[:, 1:4]
+    return values[:, 0], poses
+
+
+def write_tum(path: Path, stamps: np.ndarray, poses: np.ndarray) -> None:
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(np.asarray(poses)[:, :3, :3]).as_quat()
+    rows = np.column_stack([stamps, np.asarray(poses)[:, :3, 3], q])
+    np.savetxt(path, rows, fmt="%.9f")
+
+
+@dataclass(frozen=True)
+class GenericParams:
+    """sequences: sub-folder names ("." = ROOT itself; empty = every folder with a scans/ folder);
+    pose_format: "auto" picks poses.txt or poses_tum.txt, whichever exists; bin_fields: float32 values per point
+    in .bin scans; tum_max_dt_s: how far a scan's name (seconds) may be from its TUM timestamp."""
+
+    sequences: tuple[str, ...] = ()
+    pose_format: Literal["auto", "kitti", "tum"] = "auto"
+    bin_fields: int = 4
+    tum_max_dt_s: float = 0.005
+
+    def __post_init__(self) -> None:
+        if self.bin_fields < 3:
+            raise ConfigError(f"generic: bin_fields must be >= 3 (x, y, z), got {self.bin_fields}")
+
+
+class GenericSequence:
+    def __init__(self, root: Path, seq: str, p: GenericParams):
+        self.seq, self.dir, self.p = seq, (root if seq == "." else root / seq), p
+        scan_dir = self.dir / "scans"
+        if not scan_dir.is_dir():
+            raise DataError(f"missing folder {scan_dir}\n{LAYOUT}")
+        files = sorted(f for f in scan_dir.iterdir() if f.suffix in SCAN_SUFFIXES)
+        stems = [f.stem for f in files]
+        if len(set(stems)) != len(stems):
+            raise DataError(f"{scan_dir}: two scans share a name with different extensions")
+        self.files = dict(zip(stems, files))
+        self.pose_file = self._pose_file()
+        self.frame_file: dict[int, Path] = {}
+        if self.pose_file is None:
+            self.poses = None
+            self.frame_file = dict(enumerate(self.files[s] for s in _natural(stems)))
+        elif self.pose_file.name == "poses.txt":
+            self.poses = read_poses(self.pose_file)
+            if stems and all(s.isdigit() for s in stems):
+                self.frame_file = {int(s): f for s, f in self.files.items()}
+            else:
+                self.frame_file = dict(enumerate(self.files[s] for s in _natural(stems)))
+        else:
+            stamps, self.poses = read_tum(self.pose_file)
+            self.frame_file = self._match_tum(stamps)
+        n = len(self.poses) if self.poses is not None else len(self.frame_file)
+        self.has_scan = np.array([k in self.frame_file for k in range(n)], dtype=bool)
+        self.frames = [int(k) for k in np.flatnonzero(self.has_scan)]
+        self._warned = False
+
+    def _pose_file(self) -> Path | None:
+        kitti, tum = self.dir / "poses.txt", self.dir / "poses_tum.txt"
+        fmt = self.p.pose_format
+        if fmt == "auto":
+            if kitti.is_file() and tum.is_file():
+                raise DataError(f"{self.dir} has both poses.txt and poses_tum.txt: choose with -s pose_format=kitti|tum")
+            return kitti if kitti.is_file() else tum if tum.is_file() else None
+        path = kitti if fmt == "kitti" else tum
+        if not path.is_file():
+            raise DataError(f"pose file not found: {path}\n{LAYOUT}")
+        return path
+
+    def _match_tum(self, stamps: np.ndarray) -> dict[int, Path]:
+        out = {}
+        order = np.argsort(stamps)
+        for stem, path in self.files.items():
+            try:
+                t = float(stem)
+            except ValueError:
+                raise DataError(f"{path}: with TUM poses a scan must be named by its timestamp in seconds") from None
+            k = int(np.searchsorted(stamps[order], t))
+            near = [order[c] for c in (k - 1, k) if 0 <= c < len(stamps)]
+            best = min(near, key=lambda c: abs(stamps[c] - t))
+            if abs(stamps[best] - t) <= self.p.tum_max_dt_s:
+                out[int(best)] = path
+        return out
+
+    def require_scans(self) -> None:
+        if self.poses is None:
+            raise DataError(f"sequence {self.seq} has no poses.txt or poses_tum.txt: its pairs can only come from "
+                            f"pairs.txt (protocol 'listed')\n{LAYOUT}")
+        if not self.frames:
+            raise DataError(f"no scans with poses in {self.dir / 'scans'}\n{LAYOUT}")
+        missing = len(self.poses) - len(self.frames)
+        unposed = len(self.files) - len(self.frames)
+        if (missing or unposed) and not self._warned:
+            self._warned = True
+            warnings.warn(f"sequence {self.seq}: {missing} of {len(self.poses)} posed frames have no scan and "
+                          f"{unposed} scans have no pose; they are skipped", DataWarning, stacklevel=3)
+
+
+class GenericDataset(Dataset):
+    """Any folder of scans (.bin / .ply / .pcd) with KITTI or TUM poses, or with a pair list."""
+
+    name = "generic"
+    description = "A folder of .bin / .ply / .pcd scans with KITTI or TUM poses, or a pair list (pairs.txt)"
+    Params = GenericParams
+    gt_provenance = "official"
+
+    def __init__(self, params=None, data_root: Path | None = None):
+        super().__init__(params, data_root)
+        self.root, self.root_source = resolve_root(self.name, data_root, LAYOUT)
+        if not self.root.is_dir():
+            raise DataError(f"generic data root {self.root} does not exist\n{LAYOUT}")
+        self._seqs: dict[str, GenericSequence] = {}
+
+    @property
+    def scan_reader(self) -> str:
+        return f"generic-bin{self.params.bin_fields}-open3d"
+
+    def _seq(self, seq: str, require_scans: bool = True) -> GenericSequence:
+        if seq not in self._seqs:
+            self._seqs[seq] = GenericSequence(self.root, seq, self.params)
+        if require_scans:
+            self._seqs[seq].require_scans()
+        return self._seqs[seq]
+
+    def sequences(self) -> list[str]:
+        if self.params.sequences:
+            return list(self.params.sequences)
+        found = [p.name for p in sorted(self.root.iterdir()) if (p / "scans").is_dir()]
+        found = (["."] if (self.root / "scans").is_dir() else []) + found
+        if not found:
+            raise DataError(f"no scans/ folder in {self.root} or its sub-folders\n{LAYOUT}")
+        return found
+
+    def frame_ids(self, seq: str) -> list[int]:
+        return self._seq(seq).frames
+
+    def poses(self, seq: str) -> np.ndarray:
+        s = self._seq(seq)
+        return s.poses[s.frames]
+
+    def track(self, seq: str, require_scans: bool = True) -> Track:
+        s = self._seq(seq, require_scans=False)
+        if s.poses is None or require_scans:
+            s.require_scans()
+        return Track(list(range(len(s.poses))), s.poses, s.poses[:, :3, 3], s.has_scan.copy())
+
+    def listed_pairs(self, seq: str) -> list[PairEntry]:
+        s = self._seq(seq, require_scans=False)
+        path = s.dir / "pairs.txt"
+        if not path.is_file():
+            raise DataError(f"protocol 'listed' needs {path}\n{LAYOUT}")
+        entries = pairlist.read(path)
+        for e in entries:
+            for frame in (e.target, e.source):
+                if frame not in s.frame_file:
+                    raise DataError(f"{path}: pair {e.target}-{e.source} names frame {frame}, which has no scan")
+        return [PairEntry(seq, e.target, e.source, e.T, e.provenance) for e in entries]
+
+    def scan_path(self, seq: str, frame: int) -> Path:
+        s = self._seq(seq, require_scans=False)
+        if frame not in s.frame_file:
+            raise DataError(f"sequence {seq} has no scan for frame {frame}")
+        return s.frame_file[frame]
+
+    def load(self, seq: str, frame: int) -> Cloud:
+        return read_point_file(self.scan_path(seq, frame), self.params.bin_fields)
+
+    @classmethod
+    def check(cls, root: Path, root_source: str = "") -> CheckReport:
+        report = CheckReport("generic", Path(root), root_source, LAYOUT)
+        if not Path(root).is_dir():
+            report.problems.append(f"data root {root} does not exist")
+            return report
+        try:
+            seqs = cls(GenericParams(), data_root=root).sequences()
+        except DataError as exc:
+            report.problems.append(str(exc).splitlines()[0])
+            return report
+        for seq in seqs:
+            row = {"sequence": seq, "scans": 0, "poses": 0, "paired": 0, "notes": []}
+            report.rows.append(row)
+            try:
+                s = GenericSequence(Path(root), seq, GenericParams())
+            except DataError as exc:
+                report.problems.append(f"{seq}: {str(exc).splitlines()[0]}")
+                continue
+            row.update(scans=len(s.files), poses=0 if s.poses is None else len(s.poses), paired=len(s.frames))
+            row["notes"].append(s.pose_file.name if s.pose_file else "no poses")
+            if (s.dir / "pairs.txt").is_file():
+                try:
+                    row["notes"].append(f"pairs.txt: {len(pairlist.read(s.dir / 'pairs.txt'))} pairs")
+                except DataError as exc:
+                    report.problems.append(f"{seq}: {exc}")
+            if s.poses is not None and len(s.files) > len(s.frames):
+                report.problems.append(f"{seq}: {len(s.files) - len(s.frames)} scan(s) without a pose")
+            bad = [f.name for f in s.files.values() if f.suffix == ".bin" and (f.stat().st_size % 16 or not f.stat().st_size)]
+            if bad:
+                report.problems.append(f"{seq}: {len(bad)} corrupt .bin scan(s) (size not a multiple of 16 bytes, "
+                                       f"or empty): {', '.join(bad[:5])}")
+        return report
+
+
+def _natural(stems: list[str]) -> list[str]:
+    """Names in numeric order when they are all numbers, else in text order."""
+    try:
+        return sorted(stems, key=float)
+    except ValueError:
+        return sorted(stems)
+
+
+__all__ = ["GenericDataset", "GenericParams", "read_point_file", "read_tum", "write_tum"]

@@ -1,0 +1,315 @@
+"""KITTI: the loader and official relative poses on the real shared scans, a registration run that lands on the
+ICP-refined reference, the ICP ground-truth refinement (composition order, cache, provenance), the preprocessed
+scan cache, data-root resolution, and clear errors for corrupt or missing files."""
+
+from __future__ import annotations
+
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from regbench import se3
+from regbench.core import Cloud
+from regbench.datasets import kitti, refine, scan_cache
+from regbench.datasets.kitti import KittiDataset, KittiParams
+from regbench.datasets.pairlist import PairEntry
+from regbench.datasets.refine import GtParams, RefineCache
+from regbench.datasets.scan_cache import ScanCache, ScanParams, load_prepared
+from regbench.datasets.split import Split
+from regbench.errors import DataError, DataWarning
+
+from .conftest import structured_scene, write_kitti
+
+
+def _reference(shared: Path) -> dict[tuple[int, int], np.ndarray]:
+    out = {}
+    for line in (shared / "reference" / "00_icp_refined_0-5.txt").read_text().splitlines():
+        if line.strip() and not line.startswith("#"):
+            parts = line.split()
+            out[(int(parts[0]), int(parts[1]))] = se3.from_3x4_row([float(v) for v in parts[2:14]])
+    return out
+
+
+def _shared_dataset(shared: Path) -> KittiDataset:
+    return KittiDataset(KittiParams(sequences=("00",)), data_root=shared)
+
+
+# ---------------------------------------------------------------- real scans (../shared/data/kitti)
+
+def test_real_scans_load_with_one_warning_for_the_missing_frames(shared_kitti):
+    ds = _shared_dataset(shared_kitti)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert ds.frame_ids("00") == [0, 1, 2, 3, 4, 5]
+        ds.frame_ids("00"), ds.poses("00")
+    assert [str(w.message) for w in caught if issubclass(w.category, DataWarning)] == \
+        ["sequence 00: 4535 of 4541 posed frames have no scan; they are skipped"]
+    cloud = ds.load("00", 0)
+    assert cloud.points.dtype == np.float32 and 100_000 < len(cloud) < 140_000
+    raw = np.fromfile(shared_kitti / "sequences" / "00" / "velodyne" / "000000.bin", dtype=np.float32).reshape(-1, 4)
+    np.testing.assert_array_equal(cloud.points, raw[:, :3])
+    np.testing.assert_array_equal(cloud.attrs["intensity"], raw[:, 3])
+    assert 0 <= cloud.attrs["intensity"].min() and cloud.attrs["intensity"].max() <= 1
+
+
+def test_real_official_relative_poses(shared_kitti):
+    """T_ij = inv(Tr) inv(P_i) P_j Tr from the raw files, and the known flaw: (0 -> 1) ~0.18 m too long."""
+    values = np.loadtxt(shared_kitti / "poses" / "00.txt")[:6]
+    P = [np.vstack([v.reshape(3, 4), [0, 0, 0, 1]]) for v in values]
+    tr_line = (shared_kitti / "sequences" / "00" / "calib.txt").read_text().split("Tr:")[1].split()
+    Tr = np.vstack([np.array(tr_line, dtype=float).reshape(3, 4), [0, 0, 0, 1]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWarning)
+        specs = Split("kitti", {"sequences": "00", "stop": "6"}, data_root=shared_kitti).pairs()
+    assert [(s.target_frame, s.source_frame) for s in specs] == [(k, k + 1) for k in range(5)]
+    for s in specs:
+        i, j = s.target_frame, s.source_frame
+        expected = np.linalg.inv(Tr) @ np.linalg.inv(P[i]) @ P[j] @ Tr
+        # 1e-6: Tr and P_k are printed to ~10 digits, so inverting by transpose (se3.inv) and by np.linalg.inv
+        # differ in the 7th digit
+        np.testing.assert_allclose(s.T_gt, expected, atol=1e-6)
+        assert s.gt_provenance == "official"
+        assert np.linalg.norm(s.T_gt[:3, 3]) == pytest.approx(0.86, abs=0.005)  # constant 0.86 m per frame
+    ref = _reference(shared_kitti)
+    assert np.linalg.norm(specs[0].T_gt[:3, 3]) - np.linalg.norm(ref[(0, 1)][:3, 3]) == pytest.approx(0.18, abs=0.01)
+
+
+def test_real_registration_lands_on_the_refined_reference(shared_kitti, tmp_path):
+    from regbench.registry import methods
+    from regbench.runner import RunOptions, run
+    from regbench.store import matrices, read_run
+
+    methods.get("icp-p2l")  # the methods module is in place
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWarning)
+        result = run(RunOptions(method="icp-p2l", split="kitti", split_overrides={"sequences": "00", "stop": "6"},
+                                data_root=str(shared_kitti), out=tmp_path / "run", threads=2))
+    meta, df = read_run(result.run_dir)
+    assert meta["gt_provenance"] == "official" and (df["status"] == "ok").all() and len(df) == 5
+    ref = _reference(shared_kitti)
+    for pid, T_est, T_gt in zip(df["pair_id"], matrices(df, "est"), matrices(df, "gt")):
+        i, j = (int(v) for v in pid.split("/")[1].split("-"))
+        assert np.linalg.norm(T_est[:3, 3] - ref[(i, j)][:3, 3]) < 0.04, pid      # near the refined reference
+        assert np.linalg.norm(T_est[:3, 3] - T_gt[:3, 3]) > 0.1, pid               # far from the official pose
+
+
+def test_real_icp_refinement_moves_the_official_pose_to_the_reference(shared_kitti, tmp_path):
+    ds = _shared_dataset(shared_kitti)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWarning)
+        official = se3.inv(ds.poses("00")[0]) @ ds.poses("00")[1]
+    cache = RefineCache(tmp_path / "gt", ScanCache(tmp_path / "scans"))
+    [refined] = refine.refine_entries(ds, [PairEntry("00", 0, 1, official)], GtParams(refine="icp"), cache=cache)
+    target = _reference(shared_kitti)[(0, 1)]
+    assert np.linalg.norm(official[:3, 3] - target[:3, 3]) > 0.15
+    assert np.linalg.norm(refined.T[:3, 3] - target[:3, 3]) < 0.07
+    assert refined.provenance.startswith("icp-refined (cached; open3d point-to-point, max_dist 0.2 m, 200 iter")
+
+
+# ---------------------------------------------------------------- ICP refinement
+
+def _moved_pair(rng, T_true):
+    world = structured_scene(rng, 6000)
+    return world, se3.apply(se3.inv(T_true), world)  # target = world; source seen from T_true
+
+
+def test_icp_refinement_composes_the_correction_on_the_correct_side(tmp_path):
+    """The official pose is off by a small rotation + shift. D @ T_init recovers the truth; FCGF's T_init @ D
+    is visibly wrong once T_init carries a real translation (here 8 m)."""
+    rng = np.random.default_rng(0)
+    T_true = se3.make_T(se3.rot_z(np.radians(4.0)), [8.0, 1.0, 0.1])
+    target, source = _moved_pair(rng, T_true)
+    delta = se3.make_T(se3.rot_z(np.radians(1.0)), [0.08, -0.05, 0.0])
+    T_init = delta @ T_true
+    p = GtParams(refine="icp", icp_voxel_m=0.0)
+    T_ref, info = refine.icp_refine(source, target, T_init, p)
+    assert np.linalg.norm(T_ref[:3, 3] - T_true[:3, 3]) < 0.01 and info["fitness"] > 0.9
+    correction = T_ref @ se3.inv(T_init)
+    wrong = T_init @ correction
+    assert np.linalg.norm(wrong[:3, 3] - T_true[:3, 3]) > 0.1
+
+
+class _ArrayDataset:
+    """A minimal dataset over in-memory scans written to files (for the cache keys)."""
+
+    name = "arrays"
+    scan_reader = "arrays-npy"
+
+    def __init__(self, folder: Path, scans: dict[int, np.ndarray]):
+        self.folder, self.loads = folder, 0
+        for k, pts in scans.items():
+            np.save(folder / f"{k}.npy", pts)
+
+    def scan_path(self, seq, frame):
+        return self.folder / f"{frame}.npy"
+
+    def load(self, seq, frame):
+        self.loads += 1
+        return Cloud(np.load(self.scan_path(seq, frame)))
+
+
+def test_refinement_is_cached_with_its_provenance(tmp_path, monkeypatch):
+    rng = np.random.default_rng(1)
+    T_true = se3.make_T(se3.rot_z(0.02), [2.0, 0.3, 0.0])
+    target, source = _moved_pair(rng, T_true)
+    ds = _ArrayDataset(tmp_path, {0: target, 1: source})
+    entry = PairEntry("s", 0, 1, se3.make_T(se3.rot_z(0.03), [2.1, 0.25, 0.0]), "official")
+    cache = RefineCache(tmp_path / "gt", ScanCache(tmp_path / "scans"))
+    p = GtParams(refine="icp")
+    [first] = refine.refine_entries(ds, [entry], p, cache=cache)
+    assert ds.loads == 2 and np.linalg.norm(first.T[:3, 3] - T_true[:3, 3]) < 0.05
+    assert first.provenance == ("icp-refined (cached; open3d point-to-point, max_dist 0.2 m, 200 iterations, "
+                                "voxel 0.3 m; init official)")
+    monkeypatch.setattr(refine, "icp_refine", lambda *a: pytest.fail("refined twice"))
+    [again] = refine.refine_entries(ds, [entry], p, cache=cache)
+    assert ds.loads == 2 and np.array_equal(again.T, first.T) and again.provenance == first.provenance
+    [kept] = refine.refine_entries(ds, [first], p, cache=cache)  # already refined: left alone
+    assert kept is first
+    monkeypatch.undo()
+    [other] = refine.refine_entries(ds, [entry], GtParams(refine="icp", icp_iterations=3), cache=cache)
+    assert "3 iterations" in other.provenance and not np.array_equal(other.T, first.T)
+    assert ds.loads == 2  # new ICP, but the voxelised scans come from the scan cache
+
+
+def test_split_refines_with_the_limit_applied_first(tiny_kitti, tmp_path):
+    root, split_path, _ = tiny_kitti
+    split = Split(str(split_path), {"gt_refine": "icp"}, data_root=root)
+    specs = split.pairs(limit=2)
+    assert len(specs) == 2 and all(s.gt_provenance.startswith("icp-refined (cached;") for s in specs)
+    assert split.gt_provenance == specs[0].gt_provenance
+    assert split.load_pair(specs[0], np.random.default_rng(0)).gt_provenance == specs[0].gt_provenance
+
+
+# ---------------------------------------------------------------- preprocessed-scan cache
+
+def test_scan_cache_reads_no_raw_scan_the_second_time(tiny_kitti, tmp_path, monkeypatch):
+    root, _, _ = tiny_kitti
+    ds = KittiDataset(KittiParams(sequences=("00",)), data_root=root)
+    params = ScanParams(voxel_m=0.5)
+    cache = ScanCache(tmp_path / "cache")
+    cold = load_prepared(ds, "00", 1, params, cache)
+    assert len(cold) < 4000 - 1 and "intensity" in cold.attrs
+    reads = []
+    real_read = kitti.read_bin
+    monkeypatch.setattr(kitti, "read_bin", lambda *a, **k: reads.append(a) or real_read(*a, **k))
+    real_open = open
+
+    def watched_open(path, *args, **kwargs):
+        if str(path).endswith(".bin"):
+            reads.append(path)
+        return real_open(path, *args, **kwargs)
+
+    monkeypatch.setattr("builtins.open", watched_open)
+    warm = load_prepared(ds, "00", 1, params, cache)
+    assert reads == []
+    np.testing.assert_array_equal(warm.points, cold.points)
+    np.testing.assert_array_equal(warm.attrs["intensity"], cold.attrs["intensity"])
+    monkeypatch.undo()
+    # other parameters, or other content, are other entries
+    assert len(load_prepared(ds, "00", 1, ScanParams(voxel_m=1.0), cache)) < len(cold)
+    scan = root / "sequences" / "00" / "velodyne" / "000001.bin"
+    kitti.write_bin(scan, np.zeros((10, 3)), np.zeros(10))
+    assert len(load_prepared(ds, "00", 1, params, cache)) == 1
+
+
+def test_scan_cache_is_keyed_by_content_not_by_path(tiny_kitti, tmp_path):
+    root, _, _ = tiny_kitti
+    cache = ScanCache(tmp_path / "cache")
+    params = ScanParams(voxel_m=0.5)
+    a = root / "sequences" / "00" / "velodyne" / "000001.bin"
+    b = tmp_path / "copy.bin"
+    b.write_bytes(a.read_bytes())
+    assert cache.key(a, "kitti-bin4", params) == cache.key(b, "kitti-bin4", params)
+    assert cache.key(a, "kitti-bin4", params) != cache.key(a, "boreas-bin6", params)
+    assert cache.key(a, "kitti-bin4", params) == cache.key(a, "kitti-bin4", ScanParams(voxel_m=0.5, cache=False))
+
+
+def test_an_interrupted_cache_write_is_never_read(tiny_kitti, tmp_path, monkeypatch):
+    root, _, _ = tiny_kitti
+    ds = KittiDataset(KittiParams(sequences=("00",)), data_root=root)
+    cache = ScanCache(tmp_path / "cache")
+    params = ScanParams(voxel_m=0.5)
+    real_replace = os.replace
+
+    def crash(src, dst):  # the process dies after writing the temporary, before renaming it
+        if str(dst).endswith(".npz"):
+            raise KeyboardInterrupt
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(scan_cache.os, "replace", crash)
+    with pytest.raises(KeyboardInterrupt):
+        load_prepared(ds, "00", 2, params, cache)
+    monkeypatch.undo()
+    entry = cache._entry(cache.key(ds.scan_path("00", 2), ds.scan_reader, params))
+    assert not entry.exists()
+    # a half-written entry (a torn write outside our control) is detected and rebuilt
+    entry.parent.mkdir(parents=True, exist_ok=True)
+    good = scan_cache.preprocess(ds.load("00", 2), params)
+    entry.write_bytes(b"PK\x03\x04 torn")
+    again = load_prepared(ds, "00", 2, params, cache)
+    np.testing.assert_array_equal(again.points, good.points)
+    assert ScanCache._load(entry) is not None
+
+
+def test_split_scans_section_prepares_and_caches(tiny_kitti):
+    root, split_path, _ = tiny_kitti
+    split = Split(str(split_path), {"voxel_m": "0.5", "crop_range_m": "20"}, data_root=root)
+    pair = split.load_pair(split.pairs()[0], np.random.default_rng(0))
+    assert len(pair.source) < 3000 and np.linalg.norm(pair.source.points, axis=1).max() <= 20 + 0.5
+    assert split.resolved()["scans"] == {"voxel_m": 0.5, "crop_range_m": 20.0, "cache": True}
+
+
+# ---------------------------------------------------------------- roots and bad input
+
+def test_data_root_precedence(tiny_kitti, tmp_path, monkeypatch):
+    root, _, _ = tiny_kitti
+    other = tmp_path / "other"
+    write_kitti(other, frames=3)
+    config = tmp_path / "config.toml"
+    config.write_text(f'[data_roots]\nkitti = "{other}"\n')
+    monkeypatch.setenv("REGBENCH_CONFIG", str(config))
+    monkeypatch.delenv("REGBENCH_KITTI_ROOT", raising=False)
+    ds = KittiDataset(KittiParams(sequences=("00",)))
+    assert ds.root == other and "config.toml" in ds.root_source and len(ds.frame_ids("00")) == 3
+    monkeypatch.setenv("REGBENCH_KITTI_ROOT", str(root))
+    assert KittiDataset(KittiParams(sequences=("00",))).root == root
+    assert KittiDataset(KittiParams(sequences=("00",)), data_root=other).root == other
+    monkeypatch.delenv("REGBENCH_KITTI_ROOT")
+    config.unlink()
+    with pytest.raises(DataError) as info:
+        KittiDataset(KittiParams())
+    message = str(info.value)
+    assert "--data-root" in message and "REGBENCH_KITTI_ROOT" in message and "[data_roots] kitti" in message
+    assert "sequences/XX/velodyne/NNNNNN.bin" in message
+
+
+@pytest.mark.parametrize("damage, needle", [
+    (lambda r: (r / "poses" / "00.txt").unlink(), "pose file not found"),
+    (lambda r: (r / "poses" / "00.txt").write_text("1 2 3\n"), "3 numbers per line, expected 12"),
+    (lambda r: (r / "poses" / "00.txt").write_text("1 0 0 0 0 1 0 0 0 0 1 zero\n"), "corrupt pose file"),
+    (lambda r: (r / "poses" / "00.txt").write_text(""), "is empty"),
+    (lambda r: (r / "sequences" / "00" / "calib.txt").unlink(), "calibration file not found"),
+    (lambda r: (r / "sequences" / "00" / "calib.txt").write_text("P0: 1 2 3\n"), "no valid 'Tr:' line"),
+    (lambda r: (r / "sequences" / "00" / "calib.txt").write_bytes(b"\xff\xfe\x00"), "not text"),
+    (lambda r: [p.unlink() for p in (r / "sequences" / "00" / "velodyne").glob("*.bin")], "no scans with poses"),
+])
+def test_corrupt_and_missing_files_are_one_line_errors(tiny_kitti, damage, needle):
+    root, split_path, _ = tiny_kitti
+    damage(root)
+    with pytest.raises(DataError, match=needle) as info:
+        Split(str(split_path), data_root=root).pairs()
+    assert "Traceback" not in str(info.value) and len(str(info.value).splitlines()[0]) < 300
+
+
+def test_missing_velodyne_folder_shows_the_layout(tiny_kitti):
+    root, split_path, _ = tiny_kitti
+    for p in (root / "sequences" / "00" / "velodyne").glob("*.bin"):
+        p.unlink()
+    (root / "sequences" / "00" / "velodyne").rmdir()
+    with pytest.raises(DataError, match="missing folder .*velodyne") as info:
+        Split(str(split_path), data_root=root).pairs()
+    assert "ROOT/poses/XX.txt" in str(info.value)
+    assert len(Split(str(split_path), data_root=root, poses_only=True).pairs()) == 5  # poses alone still work
