@@ -19,9 +19,10 @@ class SE3Params:
     """Per-axis uniform ranges: translation in metres (x, y, z in [-max, max]); rotation in degrees
     (roll, pitch, yaw in [0, max], as the paper states them).
 
-    mode: ``same-scan`` makes the source a moved copy of the target scan (each side keeps an independent random
-    ``keep`` fraction of the points, so no point corresponds exactly); ``compose`` moves the real source and
-    composes the motion into its ground truth.
+    mode: ``same-scan`` makes the source a moved copy of the target scan: every point of the scan goes to the
+    source (with probability ``keep``), to the target (``keep``) or to neither, so the two sides share no point and
+    no point corresponds exactly; ``compose`` moves the real source and composes the motion into its ground truth.
+    keep: the fraction of the scan each side gets in ``same-scan``, in (0, 0.5] (0.5 splits it in two halves).
     """
 
     x_m: float = 1.0
@@ -31,7 +32,7 @@ class SE3Params:
     pitch_deg: float = 2.0
     yaw_deg: float = 15.0
     mode: str = "same-scan"
-    keep: float = 0.8
+    keep: float = 0.5
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -39,8 +40,9 @@ class SE3Params:
         for key in ("x_m", "y_m", "z_m", "roll_deg", "pitch_deg", "yaw_deg"):
             if getattr(self, key) < 0:
                 raise ConfigError(f"se3: {key} is a range half-width and must be >= 0, got {getattr(self, key)}")
-        if not 0 < self.keep <= 1:
-            raise ConfigError(f"se3: keep is a fraction in (0, 1], got {self.keep}")
+        if not 0 < self.keep <= 0.5:
+            raise ConfigError(f"se3: keep is the fraction of the scan each side gets, in (0, 0.5] so that source "
+                              f"and target share no point, got {self.keep}")
 
 
 class SyntheticSE3(Perturbation):
@@ -58,10 +60,10 @@ class SyntheticSE3(Perturbation):
 
     def apply(self, pair: Pair, rng: np.random.Generator) -> Pair:
         M = self.draw(rng)
+        draws: dict[str, int] = {}
         if self.params.mode == "same-scan":
-            base = pair.target
-            source = _keep(base, self.params.keep, rng)
-            target = _keep(base, self.params.keep, rng)
+            source, target = _split(pair.target, self.params.keep, rng)
+            draws = {"source_points": len(source), "target_points": len(target)}
             # target = M @ source, so the source is the scan moved by inv(M).
             out = replace(pair, source=source.with_points(se3.apply(se3.inv(M), source.points)), target=target,
                           T_gt=M, gt_provenance="synthetic", meta=_copy_meta(pair.meta))
@@ -70,12 +72,11 @@ class SyntheticSE3(Perturbation):
             source = pair.source.with_points(se3.apply(se3.inv(M), pair.source.points))
             out = replace(pair, source=source, T_gt=pair.T_gt @ M, gt_provenance=f"{pair.gt_provenance}+synthetic",
                           meta=_copy_meta(pair.meta))
-        self.record(out, T=se3.to_3x4_row(M))
+        self.record(out, T=se3.to_3x4_row(M), **draws)
         return out
 
 
-def _keep(cloud: Cloud, fraction: float, rng: np.random.Generator) -> Cloud:
-    if fraction >= 1:
-        return cloud
-    mask = rng.random(len(cloud)) < fraction
-    return cloud.select(mask)
+def _split(cloud: Cloud, fraction: float, rng: np.random.Generator) -> tuple[Cloud, Cloud]:
+    """Two disjoint random subsets of ``cloud``, each holding about ``fraction`` of it, in the original order."""
+    u = rng.random(len(cloud))
+    return cloud.select(u < fraction), cloud.select(u >= 1.0 - fraction)

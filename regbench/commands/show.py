@@ -1,0 +1,166 @@
+"""``regbench show``: one pair of a split before and after its perturbations, as a bird's-eye view and PLY files.
+
+The perturbed pair is exactly the one ``regbench run`` benchmarks with the same split, ``-s``, ``--perturb`` and
+``--seed``: the perturbations draw from the pair's own stream, ``pair_seed(seed, pair_id)``, whose first spawned
+child feeds the perturbations in the worker as here (regbench.worker.PairEvaluator.evaluate).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+from typing import Any
+
+import click
+import numpy as np
+
+from .. import config as cfg
+from .. import se3
+from ..core import Cloud, Pair
+from ..errors import RegbenchError
+
+SOURCE_COLOUR, TARGET_COLOUR = "#e4572e", "#2e86ab"
+
+
+@click.command()
+@click.option("--split", required=True, help="Split name or path to a split .toml (see `regbench list splits`).")
+@click.option("--pair", "index", type=int, required=True, help="Pair index K (0-based, the `idx` of a run's rows).")
+@click.option("--perturb", multiple=True, metavar="NAME:K=V,...",
+              help="Add a perturbation after the split's own (repeatable, applied in order).")
+@click.option("-s", "split_opts", multiple=True, metavar="KEY=VALUE", help="Override a split parameter.")
+@click.option("--seed", type=int, default=0, show_default=True, help="The run seed whose pair to show.")
+@click.option("--data-root", type=click.Path(file_okay=False), default=None, help="Root folder of a real dataset.")
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Image file (.png).")
+@click.option("--save-clouds", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Also write the clean and perturbed source and target as PLY files (and meta.json) here.")
+@click.option("--extent", "extent_m", type=float, default=None,
+              help="Half-width of the view in metres, around the target sensor [default: fit the clean pair].")
+@click.option("--plugin", "plugins", multiple=True, type=click.Path(dir_okay=False),
+              help="A Python file defining extra perturbations; repeatable.")
+def show(split, index, perturb, split_opts, seed, data_root, out, save_clouds, extent_m, plugins) -> None:
+    """Render pair K of SPLIT before and after its perturbations (bird's-eye view, ground truth applied)."""
+    from ..datasets.split import Split
+    from ..registry import load_plugin_file
+
+    for plugin in plugins:
+        load_plugin_file(plugin)
+    if extent_m is not None and not extent_m > 0:
+        raise RegbenchError(f"--extent is a half-width in metres and must be > 0, got {extent_m}")
+    resolved = Split(split, cfg.parse_assignments(split_opts, "-s"), Path(data_root) if data_root else None,
+                     list(perturb))
+    clean, perturbed = load_views(resolved, index, seed)
+    chain = " -> ".join(_spec(p) for p in resolved.perturbations) or "no perturbations"
+    title = f"{resolved.name} / {clean.pair_id} (pair {index}, seed {seed})\n{chain}"
+    render(clean, perturbed, title, out, extent_m)
+    click.echo(f"image written to {out}", err=True)
+    for record in perturbed.meta.get("perturbations", []):
+        click.echo(json.dumps(record, default=str))
+    if save_clouds is not None:
+        written = save_pair_clouds(clean, perturbed, save_clouds, {"split": resolved.name, "pair": index,
+                                                                   "seed": seed, "chain": chain})
+        click.echo(f"{len(written)} files written to {save_clouds}/", err=True)
+
+
+def load_views(split: Any, index: int, seed: int) -> tuple[Pair, Pair]:
+    """(clean, perturbed) pair ``index`` of ``split``, perturbed with the runner's stream for ``seed``."""
+    from ..datasets.split import pair_seed
+
+    if index < 0:
+        raise RegbenchError(f"--pair is a 0-based pair index, got {index}")
+    specs = split.pairs(limit=index + 1)  # the limit spares refining the ground truth of later pairs
+    if index >= len(specs):
+        raise RegbenchError(f"--pair {index} is out of range: split {split.name!r} has {len(specs)} pairs"
+                            + (f" (0..{len(specs) - 1})" if specs else ""))
+    spec = specs[index]
+    bare = copy.copy(split)  # the same split without its chain: the scans as the dataset gives them
+    bare.perturbations = []
+    clean = bare.load_pair(spec, np.random.default_rng(0))
+    data_stream, _ = pair_seed(seed, spec.pair_id).spawn(2)
+    return clean, split.load_pair(spec, np.random.default_rng(data_stream))
+
+
+def render(clean: Pair, perturbed: Pair, title: str, out: Path, extent_m: float | None = None) -> None:
+    """Two bird's-eye panels, clean and perturbed, each with the target and the source moved by its ground truth."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    extent = extent_m or _fit_extent(clean)
+    fig = Figure(figsize=(14, 7.4), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 2, sharex=True, sharey=True)
+    for ax, pair, label in zip(axes, (clean, perturbed), ("clean", "perturbed")):
+        source = se3.apply(pair.T_gt, pair.source.points)
+        size = 0.6 if len(source) + len(pair.target) < 50_000 else 0.15
+        ax.scatter(pair.target.points[:, 0], pair.target.points[:, 1], s=size, c=TARGET_COLOUR, alpha=0.6,
+                   linewidths=0, rasterized=True, label=f"target ({len(pair.target)} points)")
+        ax.scatter(source[:, 0], source[:, 1], s=size, c=SOURCE_COLOUR, alpha=0.6, linewidths=0,
+                   rasterized=True, label=f"source x ground truth ({len(source)} points)")
+        ax.plot(0, 0, marker="+", color="black", markersize=12, linestyle="none", label="target sensor")
+        ax.plot(*pair.T_gt[:2, 3], marker="x", color="black", markersize=9, linestyle="none", label="source sensor")
+        ax.set_title(f"{label} ({pair.gt_provenance} ground truth)")
+        ax.set_xlabel("x (m)")
+        ax.set_aspect("equal")
+        ax.grid(True, alpha=0.25)
+        legend = ax.legend(loc="upper right", fontsize="small", markerscale=1.0)
+        for handle in legend.legend_handles[:2]:
+            handle.set_sizes([30.0])
+            handle.set_alpha(1.0)
+    axes[0].set_ylabel("y (m)")
+    axes[0].set_xlim(-extent, extent)
+    axes[0].set_ylim(-extent, extent)
+    fig.suptitle(title)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110, bbox_inches="tight", pad_inches=0.2,
+                metadata={"Software": None} if out.suffix.lower() == ".png" else None)
+
+
+def save_pair_clouds(clean: Pair, perturbed: Pair, folder: Path, about: dict[str, Any]) -> list[Path]:
+    """Write {source,target}_{clean,perturbed}.ply (each in its own sensor frame, points in their original order
+    where the perturbations kept them, attributes as PLY properties) and meta.json; returns the paths written."""
+    import open3d as o3d
+
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for state, pair in (("clean", clean), ("perturbed", perturbed)):
+        for side in ("source", "target"):
+            cloud: Cloud = getattr(pair, side)
+            path = folder / f"{side}_{state}.ply"
+            if len(cloud) == 0:
+                click.echo(f"warning: {side} ({state}) is empty; {path.name} not written", err=True)
+                continue
+            pcd = o3d.t.geometry.PointCloud(o3d.core.Tensor(cloud.points))
+            for name, values in cloud.attrs.items():
+                pcd.point[name] = o3d.core.Tensor(_ply_column(np.asarray(values)))
+            if not o3d.t.io.write_point_cloud(str(path), pcd):
+                raise RegbenchError(f"could not write {path}")
+            written.append(path)
+    counts = {f"{side}_{state}": len(getattr(pair, side))
+              for state, pair in (("clean", clean), ("perturbed", perturbed)) for side in ("source", "target")}
+    meta = {**about, "pair_id": clean.pair_id, "T_gt_clean": clean.T_gt.tolist(),
+            "T_gt_perturbed": perturbed.T_gt.tolist(), "gt_provenance": perturbed.gt_provenance, "points": counts,
+            "perturbations": perturbed.meta.get("perturbations", [])}
+    (folder / "meta.json").write_text(json.dumps(meta, indent=2, default=str))
+    return [*written, folder / "meta.json"]
+
+
+def _ply_column(values: np.ndarray) -> np.ndarray:
+    """An (N, 1) column in a type PLY stores: int32 for integers that fit, float32 for floats, else float64."""
+    if values.dtype.kind in "biu" and (len(values) == 0 or (values.min() >= -2**31 and values.max() < 2**31)):
+        return values.astype(np.int32).reshape(-1, 1)
+    return values.astype(np.float32 if values.dtype.kind == "f" else np.float64).reshape(-1, 1)
+
+
+def _fit_extent(pair: Pair) -> float:
+    """A square view around the target sensor holding 98 % of the clean points (far stragglers left out)."""
+    points = np.concatenate([pair.target.points[:, :2], se3.apply(pair.T_gt, pair.source.points)[:, :2]])
+    if len(points) == 0:
+        return 10.0
+    return float(max(np.percentile(np.abs(points), 98), 1.0)) * 1.05
+
+
+def _spec(perturbation: Any) -> str:
+    """``name:key=value,...`` with the parameters that differ from the defaults."""
+    defaults = cfg.describe(type(perturbation.params))
+    changed = {k: v for k, v in cfg.as_dict(perturbation.params).items() if defaults.get(k) != v}
+    return perturbation.name + (":" + ",".join(f"{k}={v}" for k, v in changed.items()) if changed else "")
