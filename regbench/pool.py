@@ -7,7 +7,9 @@ pipe; the parent waits on the pipes and the process sentinels together, with the
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
+import os
 import signal
 import time
 import warnings
@@ -20,7 +22,7 @@ import numpy as np
 
 from . import se3
 from .errors import DataWarning, RegbenchError
-from .worker import PairEvaluator, WorkerInit, score_failure
+from .worker import THREAD_VARS, PairEvaluator, WorkerInit, score_failure
 
 STARTUP_TIMEOUT_S = 300.0
 
@@ -34,17 +36,19 @@ def _child(conn, init: WorkerInit) -> None:
     except Exception as exc:  # noqa: BLE001 - reported to the parent as a fatal, one-line error
         conn.send(("fatal", _one_line(exc)))
         return
-    conn.send(("ready", None))
-    while True:
-        spec = conn.recv()
-        if spec is None:
-            return
-        try:
-            row = evaluator.evaluate(spec, on_started=lambda started: conn.send(("started", started)))
-        except Exception as exc:  # noqa: BLE001 - a data error: the run stops with this message
-            conn.send(("fatal", _one_line(exc)))
-            return
-        conn.send(("done", row))
+    try:
+        conn.send(("ready", None))
+        while (spec := conn.recv()) is not None:
+            try:
+                row = evaluator.evaluate(spec, on_started=lambda started: conn.send(("started", started)))
+            except (EOFError, BrokenPipeError):
+                raise
+            except Exception as exc:  # noqa: BLE001 - a data error: the run stops with this message
+                conn.send(("fatal", _one_line(exc)))
+                return
+            conn.send(("done", row))
+    except (EOFError, BrokenPipeError):  # the parent is gone (killed): nothing left to report to
+        return
 
 
 def _one_line(exc: BaseException) -> str:
@@ -55,7 +59,8 @@ class _Worker:
     def __init__(self, ctx, init: WorkerInit):
         self.conn, child_conn = ctx.Pipe()
         self.process = ctx.Process(target=_child, args=(child_conn, init), daemon=True)
-        self.process.start()
+        with _thread_limits(init.threads):
+            self.process.start()
         child_conn.close()
         self.ready = False
         self.dead = False
@@ -81,6 +86,22 @@ class _Worker:
             self.process.kill()
         self.process.join(5)
         self.conn.close()
+
+
+@contextlib.contextmanager
+def _thread_limits(threads: int):
+    """Native thread pools read their size from the environment at import, so a spawned worker must be born with
+    the limits (setting them inside it, after numpy is imported, would be too late)."""
+    saved = {var: os.environ.get(var) for var in THREAD_VARS}
+    os.environ.update({var: str(threads) for var in THREAD_VARS})
+    try:
+        yield
+    finally:
+        for var, value in saved.items():
+            if value is None:
+                os.environ.pop(var, None)
+            else:
+                os.environ[var] = value
 
 
 def _exit_reason(code: int | None) -> str:
@@ -120,9 +141,16 @@ class LocalPool:
             worker.kill()
         self.pool, self.retired = [], []
 
+    def start(self) -> LocalPool:
+        """Start the workers now, so that they import their libraries while the caller prepares the data."""
+        if not self.pool:
+            self.pool = [_Worker(self.ctx, self.init) for _ in range(self.workers)]
+        return self
+
     def imap(self, specs: Iterable) -> Iterator[dict[str, Any]]:
         todo = deque(specs)
-        self.pool = [_Worker(self.ctx, self.init) for _ in range(min(self.workers, len(todo)))]
+        if not self.pool:
+            self.pool = [_Worker(self.ctx, self.init) for _ in range(min(self.workers, len(todo)))]
         while self.pool:
             for worker in list(self.pool):
                 if worker.ready and worker.spec is None:
@@ -182,7 +210,7 @@ class LocalPool:
         spec, started = worker.spec, worker.started
         worker.spec = None
         if started is None:  # died while reading the pair: scored at the protocol's ground truth from the identity
-            started = {"pair_id": spec.pair_id, "idx": spec.index, "gt_provenance": None, "meta": {},
+            started = {"pair_id": spec.pair_id, "idx": spec.index, "gt_provenance": spec.gt_provenance or None, "meta": {},
                        **{f"gt_{k}": v for k, v in enumerate(se3.to_3x4_row(spec.T_gt))},
                        **{f"est_{k}": v for k, v in enumerate(se3.to_3x4_row(np.eye(4)))}}
         return score_failure(started, reason)

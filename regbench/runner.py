@@ -7,18 +7,20 @@
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import json
 import os
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from . import config as cfg
 from .environment import describe_environment
 from .errors import RegbenchError
-from .store import Store, read_run
+from .store import COLUMNS, Store
 from .worker import WorkerInit, build_method
 
 DEFAULT_RUNS_DIR = Path("runs")
@@ -59,6 +61,7 @@ class Progress:
     def preparing(self, done: int, total: int) -> None: ...
     def start(self, total: int, already_done: int) -> None: ...
     def advance(self, row: dict[str, Any]) -> None: ...
+    def refining(self, done: int, total: int) -> None: ...
 
 
 def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
@@ -79,9 +82,11 @@ def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
     fingerprint = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:12]
     run_dir = Path(opts.out) if opts.out else DEFAULT_RUNS_DIR / f"{opts.method}_{split.name}_seed{opts.seed}_{fingerprint[:6]}"
     store = _open_store(run_dir, fingerprint, opts.resume)
+    pool = _pool(opts).start()  # workers import their libraries while the data is prepared
     try:
         split.dataset.prepare(progress.preparing)
-        specs = split.pairs()
+        # the limit goes in first so that ICP ground-truth refinement (when the split asks) covers only those pairs
+        specs = split.pairs(progress.refining, limit=opts.limit)
         if not specs:
             raise RegbenchError(f"split {split.name!r} has no pairs with these parameters")
         specs = specs[: opts.limit] if opts.limit else specs
@@ -90,15 +95,17 @@ def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
         meta = {
             "run_id": run_dir.name, "fingerprint": fingerprint, **identity, "split": split.name,
             "split_config": split.resolved(), "split_description": split.description,
-            "gt_provenance": split.dataset.gt_provenance, "method_description": type(method).description,
+            "gt_provenance": split.gt_provenance, "method_description": type(method).description,
             "limit": opts.limit, "workers": opts.workers, "threads": opts.threads, "timeout_s": opts.timeout_s,
             "command": opts.command, **describe_environment(opts.threads),
         }
         store.write_meta(meta)
         progress.start(len(specs), len(specs) - len(todo))
-        if todo:
-            _evaluate(store, todo, opts, progress)
+        for row in pool.imap(todo):
+            store.add(row)
+            progress.advance(row)
     finally:
+        pool.close()
         store.close()
     summary = write_outputs(run_dir)
     return RunResult(run_dir, summary, len(todo), len(specs) - len(todo))
@@ -120,29 +127,42 @@ def _open_store(run_dir: Path, fingerprint: str, resume: bool) -> Store:
     return store
 
 
-def _evaluate(store: Store, todo: list, opts: RunOptions, progress: Progress) -> None:
+def _pool(opts: RunOptions):
     from .pool import LocalPool
 
     init = WorkerInit(opts.method, opts.method_overrides, opts.split, opts.split_overrides, opts.seed, opts.threads,
                       opts.perturb, [str(Path(p).resolve()) for p in opts.plugins], opts.data_root)
-    with LocalPool(init, workers=opts.workers, timeout_s=opts.timeout_s) as pool:
-        for row in pool.imap(todo):
-            store.add(row)
-            progress.advance(row)
+    return LocalPool(init, workers=opts.workers, timeout_s=opts.timeout_s)
 
 
 def write_outputs(run_dir: Path) -> dict[str, Any]:
     """(Re)write pairs.csv and summary.json from the store; returns the summary."""
     from .metrics import THRESHOLD_PRESETS, PAIR_COLUMNS, summarize
 
-    meta, df = read_run(run_dir)
+    with Store(run_dir) as store:
+        meta, rows = store.read_meta(), store.rows()
     first = ["pair_id"] + [f"est_{k}" for k in range(12)] + [f"gt_{k}" for k in range(12)] + \
         ["rte_m", "rre_deg", "time_s", "status"]
-    df[first + [c for c in df.columns if c not in first]].to_csv(Path(run_dir) / "pairs.csv", index=False)
-    errors = {c: df[c].to_numpy(dtype=float) for c in PAIR_COLUMNS}
-    ok = (df["status"] == "ok").to_numpy()
-    metrics = {name: summarize(errors, ok, df["time_s"].to_numpy(dtype=float), df["mem_mb"].to_numpy(dtype=float),
-                               thresholds) for name, thresholds in THRESHOLD_PRESETS.items()}
+    order = first + [c for c in COLUMNS if c not in first]
+    position = [COLUMNS.index(c) for c in order]
+    tmp_csv = Path(run_dir) / f"pairs.csv.tmp{os.getpid()}"
+    with open(tmp_csv, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(order)
+        writer.writerows([row[k] for k in position] for row in rows)
+    os.replace(tmp_csv, Path(run_dir) / "pairs.csv")
+    column = {name: [row[k] for row in rows] for k, name in enumerate(COLUMNS)}
+    # What the pairs say wins over what the split said: a perturbation (se3) can replace the ground truth.
+    kinds = sorted({p for p in column["gt_provenance"] if p})
+    if kinds:
+        meta["gt_provenance"] = kinds[0] if len(kinds) == 1 else "mixed: " + "; ".join(kinds)
+        with Store(run_dir) as store:
+            store.write_meta({"gt_provenance": meta["gt_provenance"]})
+    as_float = lambda name: np.array(column[name], dtype=float)  # noqa: E731 - NULL becomes NaN
+    errors = {c: as_float(c) for c in PAIR_COLUMNS}
+    ok = np.array([status == "ok" for status in column["status"]], dtype=bool)
+    metrics = {name: summarize(errors, ok, as_float("time_s"), as_float("mem_mb"), thresholds)
+               for name, thresholds in THRESHOLD_PRESETS.items()}
     summary = {"meta": meta, "metrics": metrics}
     tmp = Path(run_dir) / f"summary.json.tmp{os.getpid()}"
     tmp.write_text(json.dumps(summary, indent=2, default=str, allow_nan=True))

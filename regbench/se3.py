@@ -25,8 +25,14 @@ def inv(T: np.ndarray) -> np.ndarray:
 
 
 def apply(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Apply T to an (N, 3) array; the result keeps the input's dtype."""
-    out = points.astype(np.float64, copy=False) @ T[:3, :3].T + T[:3, 3]
+    """Apply T to an (N, 3) array; the result keeps the input's dtype.
+
+    Written as three scaled columns rather than a matrix product: an (N, 3) x (3, 3) product gains nothing from
+    BLAS threads, and on a busy machine those threads made it several times slower.
+    """
+    p = points.astype(np.float64, copy=False)
+    R, t = T[:3, :3], T[:3, 3]
+    out = p[:, 0:1] * R[:, 0] + p[:, 1:2] * R[:, 1] + p[:, 2:3] * R[:, 2] + t
     return out.astype(points.dtype, copy=False)
 
 

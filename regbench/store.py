@@ -85,11 +85,15 @@ class Store:
         with self.db:
             self.db.execute(f"INSERT INTO pairs ({', '.join(COLUMNS)}) VALUES ({', '.join('?' * len(COLUMNS))})", values)
 
+    def rows(self) -> list[tuple]:
+        """All pairs as tuples in :data:`COLUMNS` order, in pair order (no pandas: the run path stays light)."""
+        return self.db.execute(f"SELECT {', '.join(COLUMNS)} FROM pairs ORDER BY idx").fetchall()
+
     def frame(self):
         """All pairs as a pandas DataFrame, in pair order."""
         import pandas as pd
 
-        return pd.read_sql_query(f"SELECT {', '.join(COLUMNS)} FROM pairs ORDER BY idx", self.db)
+        return pd.DataFrame(self.rows(), columns=list(COLUMNS))
 
 
 def _json_default(value: Any) -> Any:

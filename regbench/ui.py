@@ -24,6 +24,7 @@ class RichProgress(RunProgress):
                             TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console,
                             transient=False)
         self.prep_task = None
+        self.refine_task = None
         self.pair_task = None
         self.failed = 0
 
@@ -38,9 +39,15 @@ class RichProgress(RunProgress):
         self.bar.stop()
 
     def preparing(self, done: int, total: int) -> None:
-        if self.prep_task is None:
-            self.prep_task = self.bar.add_task("simulating scans", total=total, rate="", failed="-")
-        self.bar.update(self.prep_task, completed=done, total=total)
+        self._side_task("prep_task", "simulating scans", done, total)
+
+    def refining(self, done: int, total: int) -> None:
+        self._side_task("refine_task", "refining ground truth (ICP)", done, total)
+
+    def _side_task(self, slot: str, description: str, done: int, total: int) -> None:
+        if getattr(self, slot) is None:
+            setattr(self, slot, self.bar.add_task(description, total=total, rate="", failed="-"))
+        self.bar.update(getattr(self, slot), completed=done, total=total)
 
     def start(self, total: int, already_done: int) -> None:
         if already_done:

@@ -134,3 +134,22 @@ def test_kill_9_mid_run_loses_and_duplicates_nothing(tiny_kitti, tmp_path):
     _, df = read_run(out)
     assert sorted(df["pair_id"]) == [f"00/{i:06d}-{i + 1:06d}" for i in range(5)]
     assert (df["status"] == "ok").all()
+
+
+def test_workers_are_born_with_the_thread_limits(tiny_kitti, tmp_path):
+    root, split, _ = tiny_kitti
+    probe = str(Path(__file__).parent / "plugins" / "probe.py")
+    result = run(_opts(root, split, tmp_path, method="test-probe", plugins=[probe], threads=3, limit=1))
+    info = json.loads(read_run(result.run_dir)[1]["info"].iloc[0])
+    assert info == {"openblas": "3", "threads": 3}
+
+
+
+def test_run_provenance_follows_the_pairs(tiny_kitti, tmp_path):
+    """A synthetic SE(3) replaces the dataset's ground truth; the run (and so every report) must say so."""
+    root, _, _ = tiny_kitti
+    split = write_split(tmp_path / "syn.toml", '[[perturb]]\nname = "se3"\n')
+    result = run(_opts(root, split, tmp_path, limit=2))
+    assert result.summary["meta"]["gt_provenance"] == "synthetic"
+    assert read_run(result.run_dir)[0]["gt_provenance"] == "synthetic"  # what reports read
+    assert set(read_run(result.run_dir)[1]["gt_provenance"]) == {"synthetic"}

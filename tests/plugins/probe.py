@@ -1,0 +1,16 @@
+"""A method that reports what its worker process looks like (thread limits, loaded modules)."""
+
+import os
+
+import numpy as np
+
+from regbench.core import Estimate
+from regbench.methods import Method
+
+
+class Probe(Method):
+    name = "test-probe"
+    description = "returns the identity and the worker's thread settings"
+
+    def register(self, source, target):
+        return Estimate(np.eye(4), {"openblas": os.environ.get("OPENBLAS_NUM_THREADS"), "threads": self.threads})
