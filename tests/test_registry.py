@@ -1,0 +1,50 @@
+"""The registry: built-ins load lazily, third-party packages plug in through entry points, plugin files load."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+from regbench.errors import RegbenchError, UnknownNameError
+from regbench.registry import Registry, load_plugin_file, methods
+
+
+def test_entry_points_register_third_party_methods(tmp_path, monkeypatch):
+    # A minimal installed distribution: a module plus dist-info with an entry point in our group.
+    (tmp_path / "thirdparty_reg.py").write_text(
+        "import numpy as np\nfrom regbench.core import Estimate\nfrom regbench.methods import Method\n"
+        "class Shift(Method):\n    name = 'shift'\n    description = 'third party'\n"
+        "    def register(self, source, target):\n        return Estimate(np.eye(4))\n")
+    dist = tmp_path / "thirdparty_reg-1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: thirdparty-reg\nVersion: 1.0\n")
+    (dist / "entry_points.txt").write_text("[regbench.methods]\nshift = thirdparty_reg:Shift\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    registry = Registry("method", "regbench.methods", {"identity": "regbench.methods.base:Identity"},
+                        "regbench.methods.base:Method")
+    assert "shift" in registry.names()
+    assert registry.get("shift").description == "third party"
+
+
+def test_builtins_are_not_imported_until_used():
+    for module in [m for m in sys.modules if m.startswith("regbench.methods.small_gicp")]:
+        del sys.modules[module]
+    assert "vgicp" in methods.names()
+    assert "regbench.methods.small_gicp" not in sys.modules
+    assert methods.get("vgicp").name == "vgicp"
+
+
+def test_unknown_and_broken_plugins_are_clear(tmp_path):
+    with pytest.raises(UnknownNameError, match="Did you mean 'kiss-icp'"):
+        methods.get("kiss_icp")
+    with pytest.raises(RegbenchError, match="plugin file not found"):
+        load_plugin_file(tmp_path / "nope.py")
+    broken = tmp_path / "broken.py"
+    broken.write_text("raise ValueError('boom')\n")
+    with pytest.raises(RegbenchError, match="failed to import: ValueError: boom"):
+        load_plugin_file(broken)
+    empty = tmp_path / "empty.py"
+    empty.write_text("x = 1\n")
+    with pytest.raises(RegbenchError, match="defines no Method"):
+        load_plugin_file(empty)
