@@ -6,6 +6,7 @@ imported by the modules that build and run the network, which the method loads o
     config.py          presets (paper, reference, mini) and the typed configuration
     preprocess.py      voxel pyramid and neighbourhoods on the CPU (scipy KD-tree), cached per scan
     supervision.py     ground-truth patch / window overlaps for the losses
+    batch.py           pyramids as tensors, pairs with their ground truth
     graph.py           kNN graphs and neighbour gathers
     kpconv.py          KPConv-FPN backbone in plain torch
     window.py          window features: DGCNN + DCP-style self / cross attention

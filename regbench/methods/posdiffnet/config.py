@@ -251,8 +251,9 @@ class PosDiffNetConfig:
             raise ConfigError("patch_dim must be >= 3: the positional half starts with the three coordinates")
         if self.fine_dim < 3:
             raise ConfigError("fine_dim must be >= 3: the positional half starts with the three coordinates")
-        for width, name in ((self.transformer_hidden, "transformer_hidden"), (self.window_width * 8, "window_width*8")):
-            heads = self.heads if name == "transformer_hidden" else self.window_heads
+        for name, width, heads in (("transformer_hidden", self.transformer_hidden, self.heads),
+                                   ("8 * window_width", 8 * self.window_width, self.window_heads),
+                                   ("edge_hidden", self.edge_hidden, 4)):  # GAT / attention learners: 4 heads
             if width % heads:
                 raise ConfigError(f"{name} ({width}) must be divisible by the number of heads ({heads})")
         if self.ode_method not in ADAPTIVE_SOLVERS + FIXED_SOLVERS:

@@ -70,6 +70,15 @@ class Pyramid:
         return self.points[-1]
 
 
+def frame_origin(points: np.ndarray, mode: str) -> np.ndarray:
+    """Where the network's coordinates of a cloud (N, 3) start: ``sensor`` (0) or ``centroid`` (its mean).
+
+    The network sees ``points - origin``; an estimate T_net between two such frames maps back as
+    ``T = Trans(o_target) @ T_net @ Trans(-o_source)`` (and a ground truth the other way round for training).
+    """
+    return points.astype(np.float64).mean(axis=0) if mode == "centroid" else np.zeros(3)
+
+
 def voxel_downsample(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
     """Voxel centroids of ``points`` (N, 3), in the order of their sorted voxel keys.
 

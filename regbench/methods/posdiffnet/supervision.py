@@ -75,7 +75,8 @@ def _window_groups(pyramid: Pyramid, fine: int) -> csr_matrix:
                              shape=(len(pyramid.windows), len(points)))
 
 
-def pair_overlaps(src: Pyramid, tgt: Pyramid, T_gt: np.ndarray, fine: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
+def pair_overlaps(src: Pyramid, tgt: Pyramid, T_gt: np.ndarray, fine: int,
+                  radius: float) -> tuple[np.ndarray, np.ndarray]:
     """Ground-truth overlaps of the pair: patches (Ps, Pt) and windows (Ws, Wt), float32.
 
     ``fine`` is the 0-based pyramid level of the patches' points.

@@ -1,0 +1,139 @@
+"""PosDiffNet speed and memory per pair: the mini, reference and paper presets, full model against nodiff.
+
+    .venv/bin/python benchmarks/bench_posdiffnet.py [--kitti ../shared/data/kitti] [--repeats 3]
+        [--presets mini,reference,paper] [--paper-points N] [--paper-repeats 1] [--threads 2]
+
+The pair is KITTI sequence 00 frames 0 -> 1 of the shared slice (about 124k raw points each), or a synthetic
+scene when the slice is absent. Per preset and method it reports:
+
+- prep: the voxel pyramid and neighbourhoods of both scans (CPU, KD-tree), uncached: the data loader's work in
+  the paper's timing, so *not* part of "forward";
+- forward: the network plus matching plus local-to-global registration, the paper's "inference time" (device
+  synchronised before and after); median and best over ``--repeats`` after one warm-up (the ratio uses the
+  best: on a shared machine it is the least disturbed) (the paper preset:
+  ``--paper-repeats``, default one timed run without warm-up);
+- peak: the resident-memory high-water mark during forward on the CPU, or the peak allocated CUDA memory;
+- ODE evals: evaluations of the Beltrami and transformer ODE functions (random weights: an adaptive solver's
+  count with trained weights will differ).
+
+Weights are random (the shipped ones come with the training issue); speed does not depend on them except through
+the adaptive solver's step count. With CUDA present every row is measured on the GPU too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from regbench import config as config_mod  # noqa: E402
+from regbench.registry import methods  # noqa: E402
+from regbench.worker import _PeakMemory  # noqa: E402
+
+
+def load_pair(kitti: Path) -> tuple[np.ndarray, np.ndarray, str]:
+    scans = kitti / "sequences" / "00" / "velodyne"
+    if (scans / "000001.bin").is_file():
+        read = [np.fromfile(scans / f"00000{i}.bin", np.float32).reshape(-1, 4)[:, :3] for i in (0, 1)]
+        return read[0], read[1], "KITTI 00 frames 0->1"
+    sys.path.insert(0, str(REPO / "tests"))
+    from conftest import structured_scene
+
+    src = structured_scene(np.random.default_rng(0), 60000)
+    return src, src + np.float32([0.8, 0.1, 0.0]), "synthetic scene (shared KITTI slice not found)"
+
+
+def measure(name: str, overrides: dict[str, str], src: np.ndarray, tgt: np.ndarray, repeats: int, warmup: bool,
+            threads: int) -> dict:
+    import torch
+
+    from regbench.methods.posdiffnet.batch import make_batch
+    from regbench.methods.posdiffnet.preprocess import build_pyramid
+
+    cls = methods.get(name)
+    method = cls(config_mod.build(cls.Config, overrides), threads=threads)
+    torch.set_num_threads(threads)
+    model, config = method.model, method.config
+    device = next(model.parameters()).device
+    cuda = device.type == "cuda"
+    start = time.perf_counter()
+    ps, pt = build_pyramid(src, method._params), build_pyramid(tgt, method._params)
+    prep = time.perf_counter() - start
+    batch = make_batch(ps, pt, config, device)
+
+    def forward() -> tuple[float, dict]:
+        if cuda:
+            torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            _, info = model(batch)
+        if cuda:
+            torch.cuda.synchronize()
+        return time.perf_counter() - t0, info
+
+    if warmup:
+        forward()
+    times, peak = [], 0.0
+    for _ in range(repeats):
+        if cuda:
+            torch.cuda.reset_peak_memory_stats(device)
+            seconds, info = forward()
+            peak = max(peak, torch.cuda.max_memory_allocated(device) / 2**20)
+        else:
+            with _PeakMemory() as mem:
+                seconds, info = forward()
+            peak = max(peak, mem.mb)
+        times.append(seconds)
+    return {"points": f"{len(ps.points[0])}/{len(pt.points[0])}", "prep": prep, "forward": statistics.median(times),
+            "best": min(times),
+            "peak": peak, "evals": f"{info['beltrami_evaluations']}/{info['transformer_evaluations']}",
+            "device": str(device)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--kitti", type=Path, default=REPO.parent / "shared" / "data" / "kitti")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--presets", default="mini,reference,paper")
+    ap.add_argument("--paper-points", type=int, default=0, help="max_points of the paper preset (0: its own)")
+    ap.add_argument("--paper-repeats", type=int, default=1, help="timed runs of the paper preset (slow on a CPU)")
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+
+    import torch
+
+    src, tgt, what = load_pair(args.kitti)
+    devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+    print(f"pair: {what}; torch {torch.__version__}, {args.threads} CPU threads; devices: {', '.join(devices)}")
+    header = f"{'preset':10s} {'method':18s} {'device':7s} {'points':>12s} {'prep s':>7s} {'forward s':>10s} " \
+             f"{'(best)':>8s} {'peak MB':>8s} {'ODE evals':>10s}"
+    print(header + "\n" + "-" * len(header))
+    ratios = []
+    for preset in args.presets.split(","):
+        overrides = {"preset": preset}
+        if preset == "paper" and args.paper_points:
+            overrides["max_points"] = str(args.paper_points)
+        repeats = args.paper_repeats if preset == "paper" else args.repeats
+        for device in devices:
+            rows = {}
+            for name in ("posdiffnet", "posdiffnet-nodiff"):
+                r = measure(name, {**overrides, "device": device}, src, tgt, repeats, warmup=repeats > 1,
+                            threads=args.threads)
+                rows[name] = r
+                print(f"{preset:10s} {name:18s} {device:7s} {r['points']:>12s} {r['prep']:7.2f} {r['forward']:10.3f} "
+                      f"{r['best']:8.3f} {r['peak']:8.0f} {r['evals']:>10s}", flush=True)
+            ratios.append((preset, device, rows["posdiffnet"]["best"] / rows["posdiffnet-nodiff"]["best"]))
+    print("\nforward-time ratio posdiffnet / posdiffnet-nodiff, best times (paper, RTX A5000: 0.12 s / 0.11 s = 1.09):")
+    for preset, device, ratio in ratios:
+        print(f"  {preset:10s} {device:5s} {ratio:6.2f}")
+
+
+if __name__ == "__main__":
+    main()

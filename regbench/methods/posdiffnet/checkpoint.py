@@ -1,0 +1,56 @@
+"""Checkpoints: the state dict plus the architecture fields it was trained with, read with ``weights_only=True``.
+
+A checkpoint is a plain dict of tensors, strings, numbers and booleans, so the safe unpickler reads it; loading it
+into a configuration that differs in any architecture field (:data:`~.config.ARCH_FIELDS`) is refused with a
+:class:`~regbench.errors.ConfigError` naming the fields, before any weight is touched.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from ...errors import ConfigError
+
+FORMAT = "regbench-posdiffnet/1"
+
+
+def save_checkpoint(path: str | Path, model: nn.Module, config, extra: dict[str, Any] | None = None) -> Path:
+    """Write ``model``'s weights with ``config``'s architecture fields (and JSON-like ``extra`` facts)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    torch.save({"format": FORMAT, "arch": config.arch(), "preset": config.preset, "ablation": config.ablation,
+                "state_dict": state, "extra": dict(extra or {})}, path)
+    return path
+
+
+def load_checkpoint(path: str | Path, model: nn.Module, config) -> dict[str, Any]:
+    """Load weights into ``model`` (built from ``config``); returns the checkpoint's facts (without weights).
+
+    Raises:
+        ConfigError: the file is missing or unreadable, is not a PosDiffNet checkpoint, or was made for another
+            architecture.
+    """
+    path = Path(path).expanduser()
+    if not path.is_file():
+        raise ConfigError(f"checkpoint not found: {path}")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's configuration problem
+        raise ConfigError(f"cannot read checkpoint {path}: {type(exc).__name__}: {exc}") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise ConfigError(f"{path} is not a PosDiffNet checkpoint (expected format {FORMAT!r})")
+    saved, wanted = data["arch"], config.arch()
+    diffs = [f"{k}={saved.get(k)!r} (this run: {v!r})" for k, v in wanted.items() if saved.get(k) != v]
+    if diffs:
+        raise ConfigError(f"checkpoint {path} was made for another configuration (preset {data.get('preset')!r}, "
+                          f"ablation {data.get('ablation')!r}): " + ", ".join(diffs))
+    result = model.load_state_dict(data["state_dict"], strict=False)
+    if result.missing_keys or result.unexpected_keys:
+        raise ConfigError(f"checkpoint {path} does not fit the model: missing {result.missing_keys[:5]}, "
+                          f"unexpected {result.unexpected_keys[:5]}")
+    return {k: v for k, v in data.items() if k != "state_dict"}

@@ -1,0 +1,168 @@
+"""The assembled network: backbone -> windows -> Beltrami diffusion -> transformer -> matching -> LGR.
+
+    encode:   KPConv-FPN features of both clouds; window features (DGCNN + DCP attention) on the window centres;
+              Beltrami diffusion of [features, positions] at the patch and the point level; the feature-position
+              transformer on the patch embeddings of the two clouds together.
+    forward:  inference: windows (Top-K, radius outlier removal) -> patches (dual-normalised Top-K, inside kept
+              windows) -> points (Sinkhorn, mutual top-k) -> local-to-global registration -> T.
+    losses:   training: circle loss on patches (and windows), NLL on the Sinkhorn of ground-truth patch pairs,
+              balanced by learnable weights; a train step is ``model.losses(batch)["loss"].backward()``.
+
+Ablation switches (config): ``beltrami``, ``transformer_ode``, ``graph_learner``, ``rewiring``, ``use_windows``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from . import matching
+from .batch import CloudTensors, PairBatch
+from .beltrami import BeltramiDiffusion, seed_positions
+from .graph import pad_row
+from .kpconv import KPConvFPN
+from .losses import BalancedLoss, circle_loss, point_ground_truth, sinkhorn_nll
+from .registration import local_to_global
+from .transformer import FeaturePositionTransformer
+from .window import WindowEncoder
+
+
+@dataclass
+class Encoded:
+    """Embeddings of a pair: patches (P, d), points (N_fine, d'), windows (W, D) or None."""
+
+    patch_src: torch.Tensor
+    patch_tgt: torch.Tensor
+    point_src: torch.Tensor
+    point_tgt: torch.Tensor
+    window_src: torch.Tensor | None
+    window_tgt: torch.Tensor | None
+
+
+@dataclass
+class PointMatches:
+    """Point matching inside B patch pairs: patch points (B, m, 3) / (B, n, 3), masks, Sinkhorn log assignment."""
+
+    src_points: torch.Tensor
+    tgt_points: torch.Tensor
+    src_mask: torch.Tensor
+    tgt_mask: torch.Tensor
+    log_assign: torch.Tensor
+
+
+class PosDiffNetModel(nn.Module):
+    """PosDiffNet for one configuration (see :class:`~.config.PosDiffNetConfig`)."""
+
+    def __init__(self, config):
+        super().__init__()
+        self.config = config
+        self.fine = config.fine_stage - 1
+        self.backbone = KPConvFPN(config)
+        self.patch_proj = nn.Linear(self.backbone.coarse_dim, config.patch_dim)
+        self.windows = WindowEncoder(config.patch_dim, config.window_width, config.window_k, config.window_heads,
+                                     config.window_voxel) if config.use_windows else None
+        self.patch_diffusion = BeltramiDiffusion(config.patch_dim, config) if config.beltrami else None
+        self.point_diffusion = BeltramiDiffusion(config.fine_dim, config) if config.beltrami else None
+        self.transformer = FeaturePositionTransformer(config.patch_dim, config)
+        self.sinkhorn = matching.Sinkhorn(config.sinkhorn_iters)
+        terms = ("patch", "point") + (("window",) if config.use_windows and config.window_loss else ())
+        self.balance = BalancedLoss(terms)
+
+    def _diffuse(self, diffusion: BeltramiDiffusion | None, features: torch.Tensor,
+                 points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if diffusion is None:  # no diffusion: the coordinate embedding goes on as it is
+            return features, seed_positions(points, features.shape[1], self.config.position_scale)
+        return diffusion(features, points)
+
+    def encode(self, batch: PairBatch) -> Encoded:
+        """All embeddings of the pair."""
+        src, tgt = batch.src, batch.tgt
+        (coarse_s, fine_s), (coarse_t, fine_t) = self.backbone(src), self.backbone(tgt)
+        hs, ht = self.patch_proj(coarse_s), self.patch_proj(coarse_t)
+        ws, wt = self.windows(src, tgt, hs, ht) if self.windows is not None else (None, None)
+        fs, es = self._diffuse(self.patch_diffusion, hs, src.patches)
+        ft, et = self._diffuse(self.patch_diffusion, ht, tgt.patches)
+        fs, _, ft, _ = self.transformer(fs, es, ft, et)
+        ps, _ = self._diffuse(self.point_diffusion, fine_s, src.points[self.fine])
+        pt, _ = self._diffuse(self.point_diffusion, fine_t, tgt.points[self.fine])
+        return Encoded(fs, ft, ps, pt, ws, wt)
+
+    def match_points(self, enc: Encoded, batch: PairBatch, rows: torch.Tensor, cols: torch.Tensor) -> PointMatches:
+        """Sinkhorn point matching inside the patch pairs (rows[b], cols[b])."""
+        sf, sm = matching.patch_point_features(enc.point_src, batch.src.patch_points, rows)
+        tf, tm = matching.patch_point_features(enc.point_tgt, batch.tgt.patch_points, cols)
+        log_assign = self.sinkhorn(matching.point_scores(sf, tf, self.config.sinkhorn_temperature), sm, tm)
+        sp = pad_row(batch.src.points[self.fine])[batch.src.patch_points[rows]]
+        tp = pad_row(batch.tgt.points[self.fine])[batch.tgt.patch_points[cols]]
+        return PointMatches(sp, tp, sm, tm, log_assign)
+
+    def ode_evaluations(self) -> dict[str, int]:
+        """How often each ODE function has been evaluated so far (both clouds, both levels)."""
+        beltrami = sum(d.func.evaluations for d in (self.patch_diffusion, self.point_diffusion) if d is not None)
+        return {"beltrami": beltrami, "transformer": sum(f.evaluations for f in self.transformer.funcs)}
+
+    def _has_points(self, cloud: CloudTensors) -> torch.Tensor:
+        """(P,) bool: the patch holds at least one fine point."""
+        return (cloud.patch_points < cloud.points[self.fine].shape[0]).any(1)
+
+    def _patch_mask(self, enc: Encoded, batch: PairBatch, info: dict[str, Any]) -> torch.Tensor:
+        """(Ps, Pt) patch pairs allowed: both patches hold points, and (with windows) their windows matched."""
+        c = self.config
+        mask = self._has_points(batch.src)[:, None] & self._has_points(batch.tgt)[None, :]
+        if enc.window_src is None:
+            return mask
+        scores = matching.dual_normalized_scores(enc.window_src, enc.window_tgt)
+        rows, cols, _ = matching.topk_pairs(scores, c.window_topk)
+        keep = matching.radius_outlier_filter(batch.src.windows[rows], batch.tgt.windows[cols],
+                                              c.window_outlier_radius, c.window_outlier_min_neighbors)
+        info["window_pairs"] = int(keep.sum())
+        allowed = mask & matching.window_patch_mask(batch.src, batch.tgt, rows[keep], cols[keep])
+        return allowed if allowed.any() else mask
+
+    def forward(self, batch: PairBatch) -> tuple[torch.Tensor, dict[str, Any]]:
+        """Register the pair: the (4, 4) float64 transform mapping the source into the target, and facts."""
+        c = self.config
+        before = self.ode_evaluations()
+        enc = self.encode(batch)
+        info: dict[str, Any] = {f"{k}_evaluations": v - before[k] for k, v in self.ode_evaluations().items()}
+        mask = self._patch_mask(enc, batch, info)
+        scores = matching.dual_normalized_scores(enc.patch_src, enc.patch_tgt)
+        rows, cols, _ = matching.topk_pairs(scores, c.patch_topk, mask)
+        pm = self.match_points(enc, batch, rows, cols)
+        corr, probs = matching.mutual_topk(pm.log_assign, pm.src_mask, pm.tgt_mask, c.point_topk, c.point_threshold)
+        b, m, n = corr.shape
+        src = pm.src_points[:, :, None].expand(b, m, n, 3).reshape(b, m * n, 3)
+        tgt = pm.tgt_points[:, None].expand(b, m, n, 3).reshape(b, m * n, 3)
+        result = local_to_global(src, tgt, (probs * corr).reshape(b, m * n), c.lgr_acceptance_radius,
+                                 c.lgr_refine_steps, c.lgr_min_correspondences)
+        info.update(patch_pairs=int(b), correspondences=result.correspondences, inliers=result.inliers,
+                    lgr_candidates=result.candidates)
+        if result.fallback:
+            info["fallback"] = result.fallback
+        return result.T, info
+
+    def losses(self, batch: PairBatch) -> dict[str, torch.Tensor]:
+        """The training losses of one pair with ground truth; ``["loss"]`` is the balanced total."""
+        c, gt = self.config, batch.gt
+        if gt is None:
+            raise ValueError("losses() needs a batch with ground truth (make_batch(..., T_gt=...))")
+        enc = self.encode(batch)
+        circle = dict(pos_margin=c.circle_pos_margin, neg_margin=c.circle_neg_margin,
+                      log_scale=c.circle_log_scale, pos_overlap=c.circle_pos_overlap)
+        terms = {"patch": circle_loss(enc.patch_src, enc.patch_tgt, gt.patch_overlap, **circle)}
+        if "window" in self.balance.weights:
+            terms["window"] = circle_loss(enc.window_src, enc.window_tgt, gt.window_overlap, **circle)
+        rows, cols, _ = matching.topk_pairs(gt.patch_overlap, c.train_patch_pairs, gt.patch_overlap > 0)
+        if rows.numel() == 0:  # no overlap at all: nothing to match, but keep the term in the graph
+            terms["point"] = 0.0 * enc.point_src.sum() + 0.0 * self.sinkhorn.alpha
+        else:
+            pm = self.match_points(enc, batch, rows, cols)
+            positives = point_ground_truth(pm.src_points, pm.tgt_points, pm.src_mask, pm.tgt_mask, gt.T_gt,
+                                           c.point_pos_radius)
+            terms["point"] = sinkhorn_nll(pm.log_assign, positives, pm.src_mask, pm.tgt_mask)
+        terms["loss"] = self.balance(terms)
+        return terms
+
