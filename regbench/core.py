@@ -46,9 +46,14 @@ class Cloud:
         """Raise a clear DataError for an empty cloud or non-finite coordinates."""
         if len(self.points) == 0:
             raise DataError(f"{what} is empty (0 points)")
-        bad = ~np.isfinite(self.points).all(axis=1)
-        if bad.any():
-            raise DataError(f"{what} has {int(bad.sum())} points with NaN or infinite coordinates")
+        # One summation answers "all finite?" in a single pass (NaN and inf propagate); only a bad cloud, or one
+        # whose sum overflows, pays for the per-point count.
+        with np.errstate(over="ignore", invalid="ignore"):
+            total = np.add.reduce(self.points, axis=None, dtype=np.float64)
+        if not np.isfinite(total):
+            bad = ~np.isfinite(self.points).all(axis=1)
+            if bad.any():
+                raise DataError(f"{what} has {int(bad.sum())} points with NaN or infinite coordinates")
         return self
 
 

@@ -167,6 +167,10 @@ class LocalPool:
             for worker in list(self.pool):
                 row = self._service(worker, ready)
                 if row is not None:
+                    if todo and not worker.dead and worker.spec is None:
+                        # Hand out the next pair before the caller stores this one, so the worker never waits
+                        # on the parent's bookkeeping (SQLite commit, progress bar).
+                        worker.send(todo.popleft(), self.timeout_s)
                     yield row
                 if worker.dead:
                     self.pool.remove(worker)
