@@ -85,24 +85,30 @@ def print_summary(result: RunResult) -> None:
 
 
 def print_listing(what: str) -> None:
+    """``regbench list``: one row per name, with what it needs or the defaults it can be given."""
     from . import config as cfg
     from .registry import methods, perturbations
 
     out = Console()
+    if not out.is_terminal:  # piped into a file or a pager: no terminal width to fit, so do not squeeze
+        out = Console(width=140)
     if what == "splits":
         from .datasets.split import builtin_splits, read_split_file
 
-        table = Table("split", "dataset", "protocol", "perturbations", "description")
+        table = Table("split", "recipe (dataset / protocol / perturbations)", "description")
+        table.columns[0].no_wrap = True
         for name in builtin_splits():
             _, raw = read_split_file(name)
-            perturb = ", ".join(p.get("name", "?") for p in raw.get("perturb", [])) or "-"
-            table.add_row(name, raw.get("dataset", {}).get("name", "?"), raw.get("protocol", {}).get("name", "?"),
-                          perturb, raw.get("description", ""))
+            perturb = " + ".join(p.get("name", "?") for p in raw.get("perturb", []))
+            recipe = f"{raw.get('dataset', {}).get('name', '?')} / {raw.get('protocol', {}).get('name', '?')}"
+            table.add_row(name, recipe + (f" / {perturb}" if perturb else ""), raw.get("description", ""))
         out.print(table)
         return
     registry = methods if what == "methods" else perturbations
     attr = "Config" if what == "methods" else "Params"
-    table = Table(what[:-1], "description", "defaults (override with " + ("-o" if what == "methods" else "NAME:k=v") + ")")
+    how = "-o key=value" if what == "methods" else "NAME:key=value"
+    table = Table(what[:-1], "description", f"defaults (override with {how})")
+    table.columns[0].no_wrap = True
     for name in registry.names():
         try:
             cls = registry.get(name)
