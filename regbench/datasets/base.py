@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
 from ..core import Cloud
+from ..errors import DataError
+from .roots import CheckReport, resolve_root
 
 
 @dataclass(frozen=True)
@@ -47,4 +49,43 @@ class Dataset:
         raise NotImplementedError
 
     def load(self, seq: str, frame: int) -> Cloud:
+        raise NotImplementedError
+
+
+class DiskDataset(Dataset):
+    """A dataset read from a root folder on disk, found by :func:`.roots.resolve_root` and checked on creation.
+
+    Subclasses set ``layout`` (the module's LAYOUT text, shown with every error about the folder) and ``label``
+    (how messages name the dataset, e.g. "KITTI"); a format that needs more than an existing folder overrides
+    :meth:`check_root`. ``root_source`` says where the root came from (``--data-root``, a variable, the config).
+    ``check`` (``regbench data check``) reports on a root without opening it as a dataset: subclasses fill the
+    report in :meth:`check_folder`.
+    """
+
+    layout: ClassVar[str] = ""
+    label: ClassVar[str] = ""
+
+    def __init__(self, params: Any = None, data_root: Path | None = None):
+        super().__init__(params, data_root)
+        self.root, self.root_source = resolve_root(self.name, data_root, self.layout)
+        self.check_root()
+
+    def check_root(self) -> None:
+        """Raise a DataError when ``self.root`` cannot hold this dataset; by default it only has to exist."""
+        if not self.root.is_dir():
+            raise DataError(f"{self.label} data root {self.root} does not exist\n{self.layout}")
+
+    @classmethod
+    def check(cls, root: Path, root_source: str = "") -> CheckReport:
+        """Per-sequence counts of what is at ``root`` and the problems found there, for ``regbench data check``."""
+        report = CheckReport(cls.name, Path(root), root_source, cls.layout)
+        if not report.root.is_dir():
+            report.problems.append(f"data root {report.root} does not exist")  # nothing below it to count
+            return report
+        cls.check_folder(report)
+        return report
+
+    @classmethod
+    def check_folder(cls, report: CheckReport) -> None:
+        """Add the rows and problems of the folder ``report.root`` (which exists) to ``report``."""
         raise NotImplementedError

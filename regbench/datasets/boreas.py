@@ -13,7 +13,6 @@ Scans are used as recorded (not motion-compensated; the ``time`` attribute is ke
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,11 +20,11 @@ import numpy as np
 
 from .. import se3
 from ..core import Cloud
-from ..errors import DataError, DataWarning
-from .base import Dataset
+from ..errors import DataError
 from .kitti import read_bin
-from .protocols import Track
-from .roots import CheckReport, resolve_root
+from .roots import CheckReport
+from .sequence import Sequence, SequenceDataset
+from .textfile import read_lines
 
 HEADER = "GPSTime,easting,northing,altitude,vel_east,vel_north,vel_up,roll,pitch,heading,angvel_z,angvel_y,angvel_x"
 FIELDS = 6
@@ -56,12 +55,7 @@ def pose_from_row(values) -> np.ndarray:
 
 def read_lidar_poses(path: Path) -> tuple[list[str], np.ndarray]:
     """(GPSTime strings, (F, 4, 4) T_enu_lidar) from ``applanix/lidar_poses.csv``."""
-    try:
-        lines = Path(path).read_text().splitlines()
-    except FileNotFoundError:
-        raise DataError(f"pose file not found: {path}\n{LAYOUT}") from None
-    except UnicodeDecodeError:
-        raise DataError(f"corrupt pose file {path} (not text)") from None
+    lines = read_lines(path, "pose", LAYOUT)
     if not lines or lines[0].strip().replace(" ", "") != HEADER:
         raise DataError(f"{path}: unexpected header {lines[0][:120] if lines else '(empty file)'!r}, "
                         f"expected {HEADER!r}")
@@ -106,7 +100,7 @@ def read_matrix(path: Path) -> np.ndarray:
     return T
 
 
-class BoreasSequence:
+class BoreasSequence(Sequence):
     """One recorded drive: one frame per row of ``lidar_poses.csv`` (frame k = row k), scans by GPSTime."""
 
     def __init__(self, root: Path, seq: str):
@@ -115,27 +109,26 @@ class BoreasSequence:
         if not self.dir.is_dir():
             raise DataError(f"missing folder {self.dir}\n{LAYOUT}")
         self.stamps, enu = read_lidar_poses(self.dir / "applanix" / "lidar_poses.csv")
-        self.poses = enu.copy()
-        self.poses[:, :3, 3] -= enu[0, :3, 3]  # exact in float64; keeps the numbers readable
+        self.lidar_poses = enu.copy()
+        self.lidar_poses[:, :3, 3] -= enu[0, :3, 3]  # exact in float64; keeps the numbers readable
         lidar = self.dir / "lidar"
         present = {p.stem for p in lidar.glob("*.bin")} if lidar.is_dir() else set()
         self.has_scan = np.array([s in present for s in self.stamps], dtype=bool)
         self.frames = [int(k) for k in np.flatnonzero(self.has_scan)]
-        self._warned = False
 
-    def require_scans(self) -> None:
+    def _check_scans(self) -> None:
         if not self.frames:
             raise DataError(f"no LiDAR scans with a pose row in {self.dir / 'lidar'}\n{LAYOUT}")
-        missing = len(self.stamps) - len(self.frames)
-        if missing and not self._warned:
-            self._warned = True
-            warnings.warn(f"sequence {self.seq}: {missing} of {len(self.stamps)} posed frames have no scan; "
-                          f"they are skipped", DataWarning, stacklevel=3)
 
     def scan_path(self, frame: int) -> Path:
         if not 0 <= frame < len(self.stamps):
             raise DataError(f"sequence {self.seq} has no frame {frame} ({len(self.stamps)} pose rows)")
         return self.dir / "lidar" / f"{self.stamps[frame]}.bin"
+
+    def load(self, frame: int) -> Cloud:
+        data = read_bin(self.scan_path(frame), fields=FIELDS)
+        return Cloud(data[:, :3], {"intensity": data[:, 3].copy(), "ring": data[:, 4].copy(),
+                                   "time": data[:, 5].copy()})
 
 
 @dataclass(frozen=True)
@@ -145,7 +138,7 @@ class BoreasParams:
     sequences: tuple[str, ...] = ("boreas-2021-06-17-17-52",)
 
 
-class BoreasDataset(Dataset):
+class BoreasDataset(SequenceDataset[BoreasSequence]):
     """Boreas (Velodyne Alpha-Prime, 128 beams, 10 Hz) with Applanix post-processed LiDAR poses."""
 
     name = "boreas"
@@ -153,80 +146,47 @@ class BoreasDataset(Dataset):
     Params = BoreasParams
     gt_provenance = "official"
     scan_reader = "boreas-bin6"
+    layout = LAYOUT
+    label = "Boreas"
 
-    def __init__(self, params=None, data_root: Path | None = None):
-        super().__init__(params, data_root)
-        self.root, self.root_source = resolve_root(self.name, data_root, LAYOUT)
-        if not self.root.is_dir():
-            raise DataError(f"Boreas data root {self.root} does not exist\n{LAYOUT}")
-        self._seqs: dict[str, BoreasSequence] = {}
-
-    def _seq(self, seq: str, require_scans: bool = True) -> BoreasSequence:
-        if seq not in self._seqs:
-            self._seqs[seq] = BoreasSequence(self.root, seq)
-        if require_scans:
-            self._seqs[seq].require_scans()
-        return self._seqs[seq]
-
-    def sequences(self) -> list[str]:
-        return list(self.params.sequences)
-
-    def frame_ids(self, seq: str) -> list[int]:
-        return self._seq(seq).frames
-
-    def poses(self, seq: str) -> np.ndarray:
-        s = self._seq(seq)
-        return s.poses[s.frames]
-
-    def track(self, seq: str, require_scans: bool = True) -> Track:
-        s = self._seq(seq, require_scans)
-        return Track(list(range(len(s.stamps))), s.poses, s.poses[:, :3, 3], s.has_scan.copy())
-
-    def scan_path(self, seq: str, frame: int) -> Path:
-        return self._seq(seq, require_scans=False).scan_path(frame)
-
-    def load(self, seq: str, frame: int) -> Cloud:
-        data = read_bin(self.scan_path(seq, frame), fields=FIELDS)
-        return Cloud(data[:, :3], {"intensity": data[:, 3].copy(), "ring": data[:, 4].copy(),
-                                   "time": data[:, 5].copy()})
+    def open_sequence(self, seq: str) -> BoreasSequence:
+        return BoreasSequence(self.root, seq)
 
     @classmethod
-    def check(cls, root: Path, root_source: str = "") -> CheckReport:
-        return check(root, root_source)
+    def check_folder(cls, report: CheckReport) -> None:
+        """Counts scans and pose rows per drive; reports unmatched scans, calibration files and truncated scans."""
+        root = report.root
+        seqs = sorted(p.name for p in root.iterdir()
+                      if p.is_dir() and ((p / "applanix").is_dir() or (p / "lidar").is_dir()))
+        if not seqs:
+            report.problems.append(f"no sequence folders (with applanix/ or lidar/) under {root}")
+        for seq in seqs:
+            d = root / seq
+            scans = sorted((d / "lidar").glob("*.bin")) if (d / "lidar").is_dir() else []
+            row = {"sequence": seq, "scans": len(scans), "poses": 0, "paired": 0, "notes": []}
+            report.rows.append(row)
+            try:
+                stamps, _ = read_lidar_poses(d / "applanix" / "lidar_poses.csv")
+                row["poses"] = len(stamps)
+                names = {p.stem for p in scans}
+                row["paired"] = len(names & set(stamps))
+                if len(names - set(stamps)):
+                    report.problems.append(f"{seq}: {len(names - set(stamps))} scan(s) without a pose row")
+                if row["paired"] < len(stamps):
+                    row["notes"].append(f"{len(stamps) - row['paired']} posed frames without a scan (skipped)")
+            except DataError as exc:
+                report.problems.append(f"{seq}: {str(exc).splitlines()[0]}")
+            for name in CALIB_FILES:
+                try:
+                    read_matrix(d / "calib" / name)
+                except DataError as exc:
+                    report.problems.append(f"{seq}: {str(exc).splitlines()[0]}")
+            bad = [p.name for p in scans if p.stat().st_size % (4 * FIELDS) or p.stat().st_size == 0]
+            if bad:
+                report.problems.append(f"{seq}: {len(bad)} corrupt scan(s) (size not a multiple of {4 * FIELDS} "
+                                       f"bytes, or empty): {', '.join(bad[:5])}{' ...' if len(bad) > 5 else ''}")
 
 
 def check(root: Path, root_source: str = "") -> CheckReport:
-    report = CheckReport("boreas", Path(root), root_source, LAYOUT)
-    root = Path(root)
-    if not root.is_dir():
-        report.problems.append(f"data root {root} does not exist")
-        return report
-    seqs = sorted(p.name for p in root.iterdir() if p.is_dir() and ((p / "applanix").is_dir() or (p / "lidar").is_dir()))
-    if not seqs:
-        report.problems.append(f"no sequence folders (with applanix/ or lidar/) under {root}")
-    for seq in seqs:
-        d = root / seq
-        scans = sorted((d / "lidar").glob("*.bin")) if (d / "lidar").is_dir() else []
-        row = {"sequence": seq, "scans": len(scans), "poses": 0, "paired": 0, "notes": []}
-        report.rows.append(row)
-        try:
-            stamps, _ = read_lidar_poses(d / "applanix" / "lidar_poses.csv")
-            row["poses"] = len(stamps)
-            names = {p.stem for p in scans}
-            row["paired"] = len(names & set(stamps))
-            if len(names - set(stamps)):
-                report.problems.append(f"{seq}: {len(names - set(stamps))} scan(s) without a pose row")
-            if row["paired"] < len(stamps):
-                row["notes"].append(f"{len(stamps) - row['paired']} posed frames without a scan (skipped)")
-        except DataError as exc:
-            report.problems.append(f"{seq}: {str(exc).splitlines()[0]}")
-        for name in CALIB_FILES:
-            try:
-                read_matrix(d / "calib" / name)
-            except DataError as exc:
-                report.problems.append(f"{seq}: {str(exc).splitlines()[0]}")
-        bad = [p.name for p in scans if p.stat().st_size % (4 * FIELDS) or p.stat().st_size == 0]
-        if bad:
-            report.problems.append(f"{seq}: {len(bad)} corrupt scan(s) (size not a multiple of {4 * FIELDS} bytes, "
-                                   f"or empty): {', '.join(bad[:5])}{' ...' if len(bad) > 5 else ''}")
-    return report
+    """:meth:`BoreasDataset.check`, for callers that hold a folder rather than the class."""
+    return BoreasDataset.check(root, root_source)

@@ -17,7 +17,6 @@ are sensor poses: no calibration is applied.
 from __future__ import annotations
 
 import re
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -25,13 +24,13 @@ from typing import Literal
 import numpy as np
 
 from ..core import Cloud
-from ..errors import ConfigError, DataError, DataWarning
+from ..errors import ConfigError, DataError
 from . import pairlist
-from .base import Dataset
 from .kitti import read_bin, read_poses
 from .pairlist import PairEntry
 from .protocols import Track
-from .roots import CheckReport, resolve_root
+from .roots import CheckReport
+from .sequence import Sequence, SequenceDataset
 
 SCAN_SUFFIXES = (".bin", ".ply", ".pcd")
 LAYOUT = """expected generic layout (one sequence per sub-folder, or ROOT itself as sequence '.'):
@@ -116,7 +115,12 @@ class GenericParams:
             raise ConfigError(f"generic: bin_fields must be >= 3 (x, y, z), got {self.bin_fields}")
 
 
-class GenericSequence:
+class GenericSequence(Sequence):
+    """One folder of scans: ``frame_file`` maps a frame to its scan; ``lidar_poses`` is None without a pose file
+    (such a sequence can only give the pairs of its pairs.txt)."""
+
+    lidar_poses: np.ndarray | None
+
     def __init__(self, root: Path, seq: str, p: GenericParams):
         self.seq, self.dir, self.p = seq, (root if seq == "." else root / seq), p
         scan_dir = self.dir / "scans"
@@ -130,21 +134,20 @@ class GenericSequence:
         self.pose_file = self._pose_file()
         self.frame_file: dict[int, Path] = {}
         if self.pose_file is None:
-            self.poses = None
+            self.lidar_poses = None
             self.frame_file = dict(enumerate(self.files[s] for s in _natural(stems)))
         elif self.pose_file.name == "poses.txt":
-            self.poses = read_poses(self.pose_file)
+            self.lidar_poses = read_poses(self.pose_file)
             if stems and all(s.isdigit() for s in stems):
                 self.frame_file = {int(s): f for s, f in self.files.items()}
             else:
                 self.frame_file = dict(enumerate(self.files[s] for s in _natural(stems)))
         else:
-            stamps, self.poses = read_tum(self.pose_file)
+            stamps, self.lidar_poses = read_tum(self.pose_file)
             self.frame_file = self._match_tum(stamps)
-        n = len(self.poses) if self.poses is not None else len(self.frame_file)
+        n = len(self.lidar_poses) if self.lidar_poses is not None else len(self.frame_file)
         self.has_scan = np.array([k in self.frame_file for k in range(n)], dtype=bool)
         self.frames = [int(k) for k in np.flatnonzero(self.has_scan)]
-        self._warned = False
 
     def _pose_file(self) -> Path | None:
         kitti, tum = self.dir / "poses.txt", self.dir / "poses_tum.txt"
@@ -173,45 +176,50 @@ class GenericSequence:
                 out[int(best)] = path
         return out
 
-    def require_scans(self) -> None:
-        if self.poses is None:
+    def _check_scans(self) -> None:
+        if self.lidar_poses is None:
             raise DataError(f"sequence {self.seq} has no poses.txt or poses_tum.txt: its pairs can only come from "
                             f"pairs.txt (protocol 'listed')\n{LAYOUT}")
         if not self.frames:
             raise DataError(f"no scans with poses in {self.dir / 'scans'}\n{LAYOUT}")
-        missing = len(self.poses) - len(self.frames)
+
+    def _skipped(self) -> str:
+        # scans without a pose are skipped here too (TUM stamps that match no scan, extra numbered files)
+        missing = len(self.lidar_poses) - len(self.frames)
         unposed = len(self.files) - len(self.frames)
-        if (missing or unposed) and not self._warned:
-            self._warned = True
-            warnings.warn(f"sequence {self.seq}: {missing} of {len(self.poses)} posed frames have no scan and "
-                          f"{unposed} scans have no pose; they are skipped", DataWarning, stacklevel=3)
+        return (f"{missing} of {len(self.lidar_poses)} posed frames have no scan and {unposed} scans have no pose"
+                if missing or unposed else "")
+
+    def track(self) -> Track:
+        if self.lidar_poses is None:
+            self.require_scans()  # raises: a sequence without poses has no track, even poses-only
+        return super().track()
+
+    def scan_path(self, frame: int) -> Path:
+        if frame not in self.frame_file:
+            raise DataError(f"sequence {self.seq} has no scan for frame {frame}")
+        return self.frame_file[frame]
+
+    def load(self, frame: int) -> Cloud:
+        return read_point_file(self.scan_path(frame), self.p.bin_fields)
 
 
-class GenericDataset(Dataset):
+class GenericDataset(SequenceDataset[GenericSequence]):
     """Any folder of scans (.bin / .ply / .pcd) with KITTI or TUM poses, or with a pair list."""
 
     name = "generic"
     description = "A folder of .bin / .ply / .pcd scans with KITTI or TUM poses, or a pair list (pairs.txt)"
     Params = GenericParams
     gt_provenance = "official"
-
-    def __init__(self, params=None, data_root: Path | None = None):
-        super().__init__(params, data_root)
-        self.root, self.root_source = resolve_root(self.name, data_root, LAYOUT)
-        if not self.root.is_dir():
-            raise DataError(f"generic data root {self.root} does not exist\n{LAYOUT}")
-        self._seqs: dict[str, GenericSequence] = {}
+    layout = LAYOUT
+    label = "generic"
 
     @property
     def scan_reader(self) -> str:
         return f"generic-bin{self.params.bin_fields}-open3d"
 
-    def _seq(self, seq: str, require_scans: bool = True) -> GenericSequence:
-        if seq not in self._seqs:
-            self._seqs[seq] = GenericSequence(self.root, seq, self.params)
-        if require_scans:
-            self._seqs[seq].require_scans()
-        return self._seqs[seq]
+    def open_sequence(self, seq: str) -> GenericSequence:
+        return GenericSequence(self.root, seq, self.params)
 
     def sequences(self) -> list[str]:
         if self.params.sequences:
@@ -221,19 +229,6 @@ class GenericDataset(Dataset):
         if not found:
             raise DataError(f"no scans/ folder in {self.root} or its sub-folders\n{LAYOUT}")
         return found
-
-    def frame_ids(self, seq: str) -> list[int]:
-        return self._seq(seq).frames
-
-    def poses(self, seq: str) -> np.ndarray:
-        s = self._seq(seq)
-        return s.poses[s.frames]
-
-    def track(self, seq: str, require_scans: bool = True) -> Track:
-        s = self._seq(seq, require_scans=False)
-        if s.poses is None or require_scans:
-            s.require_scans()
-        return Track(list(range(len(s.poses))), s.poses, s.poses[:, :3, 3], s.has_scan.copy())
 
     def listed_pairs(self, seq: str) -> list[PairEntry]:
         s = self._seq(seq, require_scans=False)
@@ -247,26 +242,15 @@ class GenericDataset(Dataset):
                     raise DataError(f"{path}: pair {e.target}-{e.source} names frame {frame}, which has no scan")
         return [PairEntry(seq, e.target, e.source, e.T, e.provenance) for e in entries]
 
-    def scan_path(self, seq: str, frame: int) -> Path:
-        s = self._seq(seq, require_scans=False)
-        if frame not in s.frame_file:
-            raise DataError(f"sequence {seq} has no scan for frame {frame}")
-        return s.frame_file[frame]
-
-    def load(self, seq: str, frame: int) -> Cloud:
-        return read_point_file(self.scan_path(seq, frame), self.params.bin_fields)
-
     @classmethod
-    def check(cls, root: Path, root_source: str = "") -> CheckReport:
-        report = CheckReport("generic", Path(root), root_source, LAYOUT)
-        if not Path(root).is_dir():
-            report.problems.append(f"data root {root} does not exist")
-            return report
+    def check_folder(cls, report: CheckReport) -> None:
+        """Counts scans and poses per sequence folder; reports pose files, pair lists, unposed and corrupt scans."""
+        root = report.root
         try:
             seqs = cls(GenericParams(), data_root=root).sequences()
         except DataError as exc:
             report.problems.append(str(exc).splitlines()[0])
-            return report
+            return
         for seq in seqs:
             row = {"sequence": seq, "scans": 0, "poses": 0, "paired": 0, "notes": []}
             report.rows.append(row)
@@ -275,20 +259,20 @@ class GenericDataset(Dataset):
             except DataError as exc:
                 report.problems.append(f"{seq}: {str(exc).splitlines()[0]}")
                 continue
-            row.update(scans=len(s.files), poses=0 if s.poses is None else len(s.poses), paired=len(s.frames))
+            n_poses = 0 if s.lidar_poses is None else len(s.lidar_poses)
+            row.update(scans=len(s.files), poses=n_poses, paired=len(s.frames))
             row["notes"].append(s.pose_file.name if s.pose_file else "no poses")
             if (s.dir / "pairs.txt").is_file():
                 try:
                     row["notes"].append(f"pairs.txt: {len(pairlist.read(s.dir / 'pairs.txt'))} pairs")
                 except DataError as exc:
                     report.problems.append(f"{seq}: {exc}")
-            if s.poses is not None and len(s.files) > len(s.frames):
+            if s.lidar_poses is not None and len(s.files) > len(s.frames):
                 report.problems.append(f"{seq}: {len(s.files) - len(s.frames)} scan(s) without a pose")
             bad = [f.name for f in s.files.values() if f.suffix == ".bin" and (f.stat().st_size % 16 or not f.stat().st_size)]
             if bad:
                 report.problems.append(f"{seq}: {len(bad)} corrupt .bin scan(s) (size not a multiple of 16 bytes, "
                                        f"or empty): {', '.join(bad[:5])}")
-        return report
 
 
 def _natural(stems: list[str]) -> list[str]:

@@ -20,11 +20,11 @@ from pathlib import Path
 import numpy as np
 
 from ..core import Cloud
-from ..errors import DataError, DataWarning
+from ..errors import DataError
 from .. import se3
-from .base import Dataset
-from .protocols import Track
-from .roots import CheckReport, resolve_root
+from .roots import CheckReport
+from .sequence import Sequence, SequenceDataset
+from .textfile import read_lines
 
 LAYOUT = """expected KITTI odometry layout:
   ROOT/sequences/XX/velodyne/NNNNNN.bin  (float32 x, y, z, reflectance)
@@ -82,13 +82,7 @@ def write_poses(path: Path, poses: np.ndarray) -> None:
 
 def read_calib_tr(path: Path) -> np.ndarray:
     """The velodyne -> cam0 transform from a calib.txt ``Tr:`` line."""
-    try:
-        lines = Path(path).read_text().splitlines()
-    except FileNotFoundError:
-        raise DataError(f"calibration file not found: {path}\n{LAYOUT}") from None
-    except UnicodeDecodeError:
-        raise DataError(f"corrupt calibration file {path} (not text)") from None
-    for line in lines:
+    for line in read_lines(path, "calibration", LAYOUT):
         key, _, rest = line.partition(":")
         if key.strip() == "Tr":
             try:
@@ -102,7 +96,7 @@ def write_calib_tr(path: Path, Tr: np.ndarray) -> None:
     Path(path).write_text("Tr: " + " ".join(f"{v:.12e}" for v in se3.to_3x4_row(Tr)) + "\n")
 
 
-class KittiSequence:
+class KittiSequence(Sequence):
     """One sequence of a KITTI-layout root: its scans, calibration and poses.
 
     ``frames`` are the frames with both a pose and a scan (a frame without a scan is skipped, with one warning);
@@ -121,31 +115,23 @@ class KittiSequence:
         self.has_scan = np.zeros(len(self.cam_poses), dtype=bool)
         self.has_scan[[f for f in self._scan_numbers() if f < len(self.cam_poses)]] = True
         self.frames = [int(f) for f in np.flatnonzero(self.has_scan)]
-        self._checked = False
         if require_scans:
             self.require_scans()
 
-    def require_scans(self) -> None:
-        """Raise when the sequence has no usable scan; warn once about posed frames without one."""
-        if self._checked:
-            return
+    def _check_scans(self) -> None:
         if not self.scan_dir.is_dir():
             raise DataError(f"missing folder {self.scan_dir}\n{LAYOUT}")
         if not self.frames:
             raise DataError(f"no scans with poses in {self.scan_dir}\n{LAYOUT}")
-        self._checked = True
-        missing = len(self.cam_poses) - len(self.frames)
-        if missing:
-            warnings.warn(f"sequence {self.seq}: {missing} of {len(self.cam_poses)} posed frames have no scan; "
-                          f"they are skipped", DataWarning, stacklevel=3)
 
     def _scan_numbers(self) -> list[int]:
         if not self.scan_dir.is_dir():
             return []
         return sorted(int(p.stem) for p in self.scan_dir.glob("*.bin") if p.stem.isdigit())
 
-    def poses(self) -> np.ndarray:
-        return self.lidar_poses[self.frames]
+    def positions(self) -> np.ndarray:
+        """cam0 positions: what the reference 10 m walk measures (see :class:`.protocols.Track`)."""
+        return self.cam_poses[:, :3, 3]
 
     def scan_path(self, frame: int) -> Path:
         return self.scan_dir / f"{frame:06d}.bin"
@@ -162,7 +148,7 @@ class KittiParams:
     sequences: tuple[str, ...] = ("10",)
 
 
-class KittiDataset(Dataset):
+class KittiDataset(SequenceDataset[KittiSequence]):
     """KITTI odometry (velodyne scans, official poses); root from ``--data-root``, ``$REGBENCH_KITTI_ROOT`` or
     ``[data_roots] kitti`` in the user config."""
 
@@ -171,63 +157,37 @@ class KittiDataset(Dataset):
     Params = KittiParams
     gt_provenance = "official"
     scan_reader = "kitti-bin4"
+    layout = LAYOUT
+    label = "KITTI"
 
-    def __init__(self, params=None, data_root: Path | None = None):
-        super().__init__(params, data_root)
-        self.root, self.root_source = resolve_root(self.name, data_root, LAYOUT)
+    def check_root(self) -> None:
+        # the sequences/ folder, not just the root: a wrong --data-root (one level too high) is the usual mistake
         if not (self.root / "sequences").is_dir():
-            raise DataError(f"KITTI data root {self.root} has no 'sequences' folder\n{LAYOUT}")
-        self._seqs: dict[str, KittiSequence] = {}
+            raise DataError(f"{self.label} data root {self.root} has no 'sequences' folder\n{LAYOUT}")
 
-    def _seq(self, seq: str, require_scans: bool = True) -> KittiSequence:
-        if seq not in self._seqs:
-            self._seqs[seq] = KittiSequence(self.root, seq, require_scans=False)
-        if require_scans:
-            self._seqs[seq].require_scans()
-        return self._seqs[seq]
-
-    def sequences(self) -> list[str]:
-        return list(self.params.sequences)
-
-    def frame_ids(self, seq: str) -> list[int]:
-        return self._seq(seq).frames
-
-    def poses(self, seq: str) -> np.ndarray:
-        return self._seq(seq).poses()
-
-    def track(self, seq: str, require_scans: bool = True) -> Track:
-        """Every posed frame, with cam0 positions for the distance walk (what the reference walk measures)."""
-        s = self._seq(seq, require_scans)
-        return Track(list(range(len(s.cam_poses))), s.lidar_poses, s.cam_poses[:, :3, 3], s.has_scan.copy())
-
-    def scan_path(self, seq: str, frame: int) -> Path:
-        return self._seq(seq, require_scans=False).scan_path(frame)
-
-    def load(self, seq: str, frame: int) -> Cloud:
-        return self._seq(seq, require_scans=False).load(frame)
+    def open_sequence(self, seq: str) -> KittiSequence:
+        # scans are checked by the accessors that need them, so a poses-only sequence still gives a track
+        return KittiSequence(self.root, seq, require_scans=False)
 
     @classmethod
-    def check(cls, root: Path, root_source: str = "") -> CheckReport:
-        return check(root, root_source)
+    def check_folder(cls, report: CheckReport) -> None:
+        """Counts scans and poses per sequence; reports calibration, mismatches and truncated scans (by size)."""
+        root = report.root
+        for sub in ("sequences", "poses"):
+            if not (root / sub).is_dir():
+                report.problems.append(f"missing folder {root / sub}")
+        names = {p.name for p in (root / "sequences").glob("*") if p.is_dir()} | \
+            {p.stem for p in (root / "poses").glob("*.txt")}
+        if not names and not report.problems:
+            report.problems.append(f"no sequences under {root / 'sequences'} and no pose files under "
+                                   f"{root / 'poses'}")
+        for seq in sorted(names):
+            report.rows.append(_check_sequence(root, seq, report.problems))
 
 
 def check(root: Path, root_source: str = "") -> CheckReport:
-    """Counts scans and poses per sequence; reports calibration, mismatches and truncated scans (by size)."""
-    report = CheckReport("kitti", Path(root), root_source, LAYOUT)
-    root = Path(root)
-    if not root.is_dir():
-        report.problems.append(f"data root {root} does not exist")
-        return report
-    for sub in ("sequences", "poses"):
-        if not (root / sub).is_dir():
-            report.problems.append(f"missing folder {root / sub}")
-    names = {p.name for p in (root / "sequences").glob("*") if p.is_dir()} | \
-        {p.stem for p in (root / "poses").glob("*.txt")}
-    if not names and not report.problems:
-        report.problems.append(f"no sequences under {root / 'sequences'} and no pose files under {root / 'poses'}")
-    for seq in sorted(names):
-        report.rows.append(_check_sequence(root, seq, report.problems))
-    return report
+    """:meth:`KittiDataset.check`, for callers that hold a folder rather than the class."""
+    return KittiDataset.check(root, root_source)
 
 
 def _check_sequence(root: Path, seq: str, problems: list[str]) -> dict:

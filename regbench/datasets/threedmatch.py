@@ -17,17 +17,18 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
 from .. import se3
 from ..core import Cloud
 from ..errors import DataError, DataWarning
-from .base import Dataset
+from .base import DiskDataset
 from .generic import read_point_file
 from .pairlist import PairEntry
-from .roots import CheckReport, resolve_root
+from .roots import CheckReport
+from .textfile import read_lines
 
 BENCHMARKS = ("3DMatch", "3DLoMatch")
 TEST_SCENES = (
@@ -43,12 +44,7 @@ LAYOUT = """expected 3DMatch layout:
 
 def _blocks(path: Path, rows: int) -> list[tuple[int, int, int, np.ndarray]]:
     """(i, j, n, matrix) blocks of a Redwood-format file: a header line then ``rows`` lines of numbers."""
-    try:
-        lines = [line for line in Path(path).read_text().splitlines() if line.strip()]
-    except FileNotFoundError:
-        raise DataError(f"ground-truth file not found: {path}\n{LAYOUT}") from None
-    except UnicodeDecodeError:
-        raise DataError(f"corrupt ground-truth file {path} (not text)") from None
+    lines = [line for line in read_lines(path, "ground-truth", LAYOUT) if line.strip()]
     if len(lines) % (rows + 1):
         raise DataError(f"corrupt ground-truth file {path}: {len(lines)} lines is not a multiple of {rows + 1} "
                         f"(a header and {rows} matrix rows per pair)")
@@ -99,7 +95,7 @@ class ThreeDMatchParams:
     skip_consecutive: bool = True
 
 
-class ThreeDMatchDataset(Dataset):
+class ThreeDMatchDataset(DiskDataset):
     """Indoor RGB-D fragments (3DMatch test scenes) with the benchmark's pairs and covariances."""
 
     name = "3dmatch"
@@ -107,12 +103,11 @@ class ThreeDMatchDataset(Dataset):
     Params = ThreeDMatchParams
     gt_provenance = "official (gt.log)"
     scan_reader = "open3d"
+    layout = LAYOUT
+    label = "3DMatch"
 
-    def __init__(self, params=None, data_root: Path | None = None):
+    def __init__(self, params: Any = None, data_root: Path | None = None):
         super().__init__(params, data_root)
-        self.root, self.root_source = resolve_root(self.name, data_root, LAYOUT)
-        if not self.root.is_dir():
-            raise DataError(f"3DMatch data root {self.root} does not exist\n{LAYOUT}")
         self._gt: dict[str, tuple[list, dict]] = {}
 
     def gt_dir(self, scene: str) -> Path:
@@ -188,13 +183,10 @@ class ThreeDMatchDataset(Dataset):
         return read_point_file(self.scan_path(seq, frame))
 
     @classmethod
-    def check(cls, root: Path, root_source: str = "") -> CheckReport:
-        report = CheckReport("3dmatch", Path(root), root_source, LAYOUT)
-        if not Path(root).is_dir():
-            report.problems.append(f"data root {root} does not exist")
-            return report
+    def check_folder(cls, report: CheckReport) -> None:
+        """Per benchmark and scene: fragments, gt.log pairs and whether gt.info matches them."""
         for bench in BENCHMARKS:
-            ds = cls(ThreeDMatchParams(benchmark=bench), data_root=root)
+            ds = cls(ThreeDMatchParams(benchmark=bench), data_root=report.root)
             try:
                 scenes = ds.sequences()
             except DataError:
@@ -220,4 +212,3 @@ class ThreeDMatchDataset(Dataset):
                     row["notes"].append("poses column = gt.log pairs")
                 except DataError as exc:
                     report.problems.append(f"{bench}/{scene}: {str(exc).splitlines()[0]}")
-        return report
