@@ -16,5 +16,6 @@ demo: setup
 test: setup
 	$(VENV)/bin/python -m pytest -q
 
+# Speed and scale measurements (minutes; not part of the test suite). Figures: benchmarks/README.md.
 bench: setup
-	$(VENV)/bin/python benchmarks/run_all.py
+	@for script in benchmarks/bench_*.py; do echo "== $$script"; $(VENV)/bin/python $$script || exit 1; done
