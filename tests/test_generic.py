@@ -96,6 +96,25 @@ def test_pair_list_instead_of_poses(tmp_path):
         Split(_split(tmp_path), data_root=root).pairs()
 
 
+def test_pair_list_frames_are_the_scan_numbers_with_or_without_poses(tmp_path):
+    """Numbered scans that do not start at 0: a pairs.txt frame is the scan's own number, as it is with a
+    poses.txt beside it (not its position in the sorted listing, which would pick other scans silently)."""
+    root = tmp_path / "data"
+    names = ["000001.bin", "000002.bin", "000003.bin"]
+    W = write_generic(root / "seqA", names, poses="none")  # file k of the list was seen from W[k]
+    pairlist.write(root / "seqA" / "pairs.txt", [PairEntry("x", 1, 2, se3.inv(W[0]) @ W[1], "hand"),
+                                                 PairEntry("x", 1, 3, se3.inv(W[0]) @ W[2], "hand")])
+    split = Split(_split(tmp_path, "listed"), data_root=root)
+    assert [s.pair_id for s in split.pairs()] == ["seqA/000001-000002", "seqA/000001-000003"]
+    assert split.dataset.scan_path("seqA", 3).name == "000003.bin"
+    _check_alignment(split)
+    # the same folder with poses gives the same frames
+    kitti.write_poses(root / "seqA" / "poses.txt", np.concatenate([np.eye(4)[None], W]))
+    with_poses = Split(_split(tmp_path, "listed"), data_root=root)
+    assert with_poses.dataset.scan_path("seqA", 3).name == "000003.bin"
+    _check_alignment(with_poses)
+
+
 @pytest.mark.parametrize("setup, needle", [
     (lambda r: (r / "s" / "poses_tum.txt").write_text("1 0 0 0 0 0 0 1\n"), "both poses.txt and poses_tum.txt"),
     (lambda r: (r / "s" / "poses.txt").write_text("1 2\n"), "corrupt pose file|2 numbers per line"),

@@ -13,7 +13,7 @@ import pytest
 
 from regbench import se3
 from regbench.core import Cloud
-from regbench.datasets import kitti, refine, scan_cache
+from regbench.datasets import kitti, pairlist, refine, scan_cache
 from regbench.datasets.kitti import KittiDataset, KittiParams
 from regbench.datasets.pairlist import PairEntry
 from regbench.datasets.refine import GtParams, RefineCache
@@ -227,6 +227,35 @@ def test_scan_cache_is_keyed_by_content_not_by_path(tiny_kitti, tmp_path):
     assert cache.key(a, "kitti-bin4", params) == cache.key(a, "kitti-bin4", ScanParams(voxel_m=0.5, cache=False))
 
 
+class _RingDataset(_ArrayDataset):
+    """Scans with the attributes a Boreas scan carries (intensity, ring, time)."""
+
+    def load(self, seq, frame):
+        cloud = super().load(seq, frame)
+        n = len(cloud)
+        return Cloud(cloud.points, {"intensity": np.linspace(0, 1, n, dtype=np.float32),
+                                    "ring": (np.arange(n) % 128).astype(np.float32),
+                                    "time": np.linspace(0, 0.1, n, dtype=np.float32)})
+
+
+def test_a_cache_hit_gives_back_every_attribute_the_miss_gave(tmp_path):
+    """A crop-only preparation keeps ring and time; the cached entry must keep them too, or the second run's
+    beam dropout (which reads ``ring``) differs from the first's."""
+    rng = np.random.default_rng(4)
+    ds = _RingDataset(tmp_path, {0: structured_scene(rng, 3000)})
+    cache = ScanCache(tmp_path / "cache")
+    params = ScanParams(crop_range_m=20.0)
+    cold = load_prepared(ds, "s", 0, params, cache)
+    warm = load_prepared(ds, "s", 0, params, cache)
+    assert ds.loads == 1  # the second came from the cache
+    assert set(cold.attrs) == {"intensity", "ring", "time"}
+    assert set(warm.attrs) == set(cold.attrs)
+    for name in cold.attrs:
+        np.testing.assert_array_equal(warm.attrs[name], cold.attrs[name])
+        assert warm.attrs[name].dtype == cold.attrs[name].dtype
+    np.testing.assert_array_equal(warm.points, cold.points)
+
+
 def test_an_interrupted_cache_write_is_never_read(tiny_kitti, tmp_path, monkeypatch):
     root, _, _ = tiny_kitti
     ds = KittiDataset(KittiParams(sequences=("00",)), data_root=root)
@@ -252,6 +281,23 @@ def test_an_interrupted_cache_write_is_never_read(tiny_kitti, tmp_path, monkeypa
     again = load_prepared(ds, "00", 2, params, cache)
     np.testing.assert_array_equal(again.points, good.points)
     assert ScanCache._load(entry) is not None
+
+
+def test_a_missing_scan_is_the_same_clear_error_through_the_cache(tiny_kitti, tmp_path):
+    """A pair list frozen on a complete download (``--poses-only``) run on a partial one: the missing scan must be
+    a one-line DataError whether it is met raw, through the scan cache or by the ICP refinement's cache key."""
+    root, split_path, _ = tiny_kitti
+    frozen = tmp_path / "frozen.pairs"
+    pairlist.write(frozen, Split(str(split_path), data_root=root).entries())
+    (root / "sequences" / "00" / "velodyne" / "000002.bin").unlink()
+    listed = {"protocol": "pair-list", "path": str(frozen)}
+    for extra in ({}, {"voxel_m": "0.5"}):
+        split = Split(str(split_path), {**listed, **extra}, data_root=root)
+        with pytest.raises(DataError, match="scan file not found: .*000002.bin"):
+            for spec in split.pairs():
+                split.load_pair(spec, np.random.default_rng(0))
+    with pytest.raises(DataError, match="scan file not found: .*000002.bin"):
+        Split(str(split_path), {**listed, "gt_refine": "icp"}, data_root=root).pairs()
 
 
 def test_split_scans_section_prepares_and_caches(tiny_kitti):

@@ -8,10 +8,11 @@
                                               its frame numbers are this folder's, its sequence column is ignored
 
 Sequences are the sub-folders that hold a ``scans/`` folder, or ROOT itself (sequence ".") when it holds one.
-Frame numbers: with KITTI poses, line k is frame k and a scan named by an integer is that frame (``000012.ply``
-is frame 12; with other names the k-th scan in sorted order is frame k). With TUM poses, row k is frame k and a
-scan belongs to it when its name, read as seconds, is within ``tum_max_dt_s`` of the row's timestamp. The poses
-are sensor poses: no calibration is applied.
+Frame numbers: without poses or with KITTI poses (line k is frame k), a scan named by an integer is that frame
+(``000012.ply`` is frame 12; with other names the k-th scan in sorted order is frame k), so a pairs.txt names
+the same scans with or without poses.txt. With TUM poses, row k is frame k and a scan belongs to it when its
+name, read as seconds, is within ``tum_max_dt_s`` of the row's timestamp. The poses are sensor poses: no
+calibration is applied.
 """
 
 from __future__ import annotations
@@ -133,11 +134,9 @@ class GenericSequence(Sequence):
         self.files = dict(zip(stems, files))
         self.pose_file = self._pose_file()
         self.frame_file: dict[int, Path] = {}
-        if self.pose_file is None:
-            self.lidar_poses = None
-            self.frame_file = dict(enumerate(self.files[s] for s in _natural(stems)))
-        elif self.pose_file.name == "poses.txt":
-            self.lidar_poses = read_poses(self.pose_file)
+        if self.pose_file is None or self.pose_file.name == "poses.txt":
+            # the same numbering with or without poses.txt, so a pairs.txt means the same scans either way
+            self.lidar_poses = read_poses(self.pose_file) if self.pose_file is not None else None
             if stems and all(s.isdigit() for s in stems):
                 self.frame_file = {int(s): f for s, f in self.files.items()}
             else:
@@ -145,7 +144,7 @@ class GenericSequence(Sequence):
         else:
             stamps, self.lidar_poses = read_tum(self.pose_file)
             self.frame_file = self._match_tum(stamps)
-        n = len(self.lidar_poses) if self.lidar_poses is not None else len(self.frame_file)
+        n = len(self.lidar_poses) if self.lidar_poses is not None else max(self.frame_file, default=-1) + 1
         self.has_scan = np.array([k in self.frame_file for k in range(n)], dtype=bool)
         self.frames = [int(k) for k in np.flatnonzero(self.has_scan)]
 

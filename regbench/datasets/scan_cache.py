@@ -1,7 +1,7 @@
 """Preprocessed scans (range crop + voxel grid), cached on disk by file content and parameters.
 
-    <cache>/scans/v1/ab/<entry key>.npz     points (N, 3) float32 [+ intensity (N,)], written atomically
-    <cache>/scans/v1/stat/<stat key>        the content hash of one raw file, by (path, inode, size, mtime)
+    <cache>/scans/v2/ab/<entry key>.npz     points (N, 3) float32 [+ attr_<name> (N,) per attribute], atomically
+    <cache>/scans/v2/stat/<stat key>        the content hash of one raw file, by (path, inode, size, mtime)
 
 An entry's key is sha256 of (raw file content hash, reader, parameters): a renamed or copied dataset hits the
 same entries, an edited scan misses. The content hash of a file is computed once (while the file is read
@@ -24,10 +24,12 @@ from pathlib import Path
 import numpy as np
 
 from ..core import Cloud
-from ..errors import ConfigError
+from ..errors import ConfigError, DataError
 from .roots import cache_root
 
-CACHE_VERSION = 1
+# v2: every attribute is stored (v1 kept only intensity, so a crop-only entry lost ring / time on a cache hit)
+CACHE_VERSION = 2
+ATTR = "attr_"
 
 
 @dataclass(frozen=True)
@@ -81,7 +83,10 @@ class ScanCache:
     def content_hash(self, path: Path) -> str:
         """sha256 of a file's bytes, remembered by (path, inode, size, mtime) so that it is read only once."""
         path = Path(path).resolve()
-        st = path.stat()
+        try:
+            st = path.stat()
+        except FileNotFoundError:  # the same one-line error the readers give, not a traceback
+            raise DataError(f"scan file not found: {path}") from None
         stat_id = f"{path}|{st.st_dev}|{st.st_ino}|{st.st_size}|{st.st_mtime_ns}"
         memo = self.root / "stat" / hashlib.sha256(stat_id.encode()).hexdigest()
         try:
@@ -122,7 +127,7 @@ class ScanCache:
     def _load(entry: Path) -> Cloud | None:
         try:
             with np.load(entry) as data:
-                attrs = {"intensity": data["intensity"]} if "intensity" in data.files else {}
+                attrs = {name[len(ATTR):]: data[name] for name in data.files if name.startswith(ATTR)}
                 return Cloud(data["points"], attrs)
         except FileNotFoundError:
             return None
@@ -131,9 +136,8 @@ class ScanCache:
 
     @staticmethod
     def _store(entry: Path, cloud: Cloud) -> None:
-        arrays = {"points": cloud.points}
-        if "intensity" in cloud.attrs:
-            arrays["intensity"] = np.asarray(cloud.attrs["intensity"], dtype=np.float32)
+        # every attribute, as it is: a hit must give back exactly what the miss returned
+        arrays = {"points": cloud.points, **{ATTR + name: np.asarray(v) for name, v in cloud.attrs.items()}}
 
         def write(tmp: Path) -> None:
             with open(tmp, "wb") as f:
