@@ -352,3 +352,20 @@ def test_results_and_records_do_not_depend_on_worker_count(tiny_kitti, tmp_path)
     assert names == ["rain", "outliers", "dropout", "subsample", "se3", "gaussian"]
     # the synthetic motion differs between pairs: the draws are per pair, not per run
     assert frames[1]["rte_m"].nunique() == len(frames[1])
+
+
+def test_se3_compose_carries_the_initial_guess_along():
+    """compose moves the source; a split's initial guess must still place it where it placed the old source."""
+    from regbench import se3 as se3_math
+    from regbench.core import Cloud, Pair
+    from regbench.perturbations.base import build
+
+    rng = np.random.default_rng(4)
+    points = rng.normal(scale=10, size=(500, 3)).astype(np.float32)
+    T_init = se3_math.make_T(se3_math.rot_z(0.2), [1.0, -2.0, 0.3])
+    pair = Pair("p", Cloud(points), Cloud(points), np.eye(4), T_init=T_init)
+    out = build("se3", {"mode": "compose"}).apply(pair, rng)
+    np.testing.assert_allclose(se3_math.apply(out.T_init, out.source.points.astype(float)),
+                               se3_math.apply(T_init, points.astype(float)), atol=1e-3)
+    same = build("se3", {"mode": "same-scan"}).apply(pair, rng)
+    np.testing.assert_allclose(same.T_init, np.eye(4))

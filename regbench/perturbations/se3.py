@@ -66,11 +66,13 @@ class SyntheticSE3(Perturbation):
             draws = {"source_points": len(source), "target_points": len(target)}
             # target = M @ source, so the source is the scan moved by inv(M).
             out = replace(pair, source=source.with_points(se3.apply(se3.inv(M), source.points)), target=target,
-                          T_gt=M, gt_provenance="synthetic", meta=_copy_meta(pair.meta))
+                          T_gt=M, T_init=np.eye(4), gt_provenance="synthetic", meta=_copy_meta(pair.meta))
         else:
             # source' = inv(M) source, so target ~ T_gt source = T_gt M source'.
             source = pair.source.with_points(se3.apply(se3.inv(M), pair.source.points))
-            out = replace(pair, source=source, T_gt=pair.T_gt @ M, gt_provenance=f"{pair.gt_provenance}+synthetic",
+            # An initial guess for the old source is one for the moved source once composed the same way.
+            out = replace(pair, source=source, T_gt=pair.T_gt @ M, T_init=pair.T_init @ M,
+                          gt_provenance=f"{pair.gt_provenance}+synthetic",
                           meta=_copy_meta(pair.meta))
         self.record(out, T=se3.to_3x4_row(M), **draws)
         return out
