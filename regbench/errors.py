@@ -29,6 +29,9 @@ class UnknownNameError(RegbenchError):
         known = sorted(known)
         close = difflib.get_close_matches(name, known, n=3, cutoff=0.5)
         hint = f" Did you mean {', '.join(repr(c) for c in close)}?" if close else ""
-        listing = f" Known: {', '.join(known)}." if len(known) <= 30 else ""
+        if not known:
+            listing = " There are none."
+        else:
+            listing = f" Known: {', '.join(known)}." if len(known) <= 30 else ""
         super().__init__(f"unknown {kind} {name!r}.{hint}{listing}")
         self.kind, self.name, self.close = kind, name, close

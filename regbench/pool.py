@@ -71,7 +71,10 @@ class _Worker:
     def send(self, spec, timeout_s: float) -> None:
         self.spec, self.started = spec, None
         self.deadline = time.monotonic() + timeout_s
-        self.conn.send(spec)
+        try:
+            self.conn.send(spec)
+        except OSError:  # the worker died while idle: its sentinel reports the death, and this pair fails with it
+            pass
 
     def stop(self) -> None:
         """Ask an idle worker to finish (it exits after reading None)."""
@@ -153,13 +156,16 @@ class LocalPool:
             self.pool = [_Worker(self.ctx, self.init) for _ in range(min(self.workers, len(todo)))]
         while self.pool:
             for worker in list(self.pool):
-                if worker.ready and worker.spec is None:
-                    if todo:
-                        worker.send(todo.popleft(), self.timeout_s)
-                    else:
+                if worker.spec is None and not todo:
+                    # Nothing left for it: a worker still starting is not waited for (nor its start-up failure).
+                    if worker.ready:
                         worker.stop()
-                        self.pool.remove(worker)
-                        self.retired.append(worker)
+                    else:
+                        worker.kill()
+                    self.pool.remove(worker)
+                    self.retired.append(worker)
+                elif worker.ready and worker.spec is None:
+                    worker.send(todo.popleft(), self.timeout_s)
             if not self.pool:
                 break
             timeout = max(0.0, min(w.deadline for w in self.pool) - time.monotonic())
@@ -187,7 +193,9 @@ class LocalPool:
             if kind == "ready":
                 worker.ready = True
             elif kind == "started":
+                # The pair is read and perturbed: the method's own time starts now (data loading is not its cost).
                 worker.started = payload
+                worker.deadline = time.monotonic() + self.timeout_s
             elif kind == "done":
                 worker.spec = None
                 return payload

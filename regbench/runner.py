@@ -20,7 +20,7 @@ import numpy as np
 from . import config as cfg
 from .environment import describe_environment
 from .errors import RegbenchError
-from .store import COLUMNS, Store
+from .store import COLUMNS, Store, pairs_provenance
 from .worker import WorkerInit, build_method
 
 DEFAULT_RUNS_DIR = Path("runs")
@@ -81,15 +81,22 @@ def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
                 "seed": opts.seed}
     fingerprint = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:12]
     run_dir = Path(opts.out) if opts.out else DEFAULT_RUNS_DIR / f"{opts.method}_{split.name}_seed{opts.seed}_{fingerprint[:6]}"
+    pool = _pool(opts)  # validates --workers / --timeout before the run folder is made
     store = _open_store(run_dir, fingerprint, opts.resume)
-    pool = _pool(opts).start()  # workers import their libraries while the data is prepared
     try:
+        pool.start()  # workers import their libraries while the data is prepared
         split.dataset.prepare(progress.preparing)
         # the limit goes in first so that ICP ground-truth refinement (when the split asks) covers only those pairs
         specs = split.pairs(progress.refining, limit=opts.limit)
         if not specs:
             raise RegbenchError(f"split {split.name!r} has no pairs with these parameters")
         specs = specs[: opts.limit] if opts.limit else specs
+        seen: set[str] = set()
+        for spec in specs:  # the store keeps one row per pair id: a repeat would abort the run half-way
+            if spec.pair_id in seen:
+                raise RegbenchError(f"split {split.name!r} lists pair {spec.pair_id} more than once "
+                                    f"(a repeated line in its pair list?)")
+            seen.add(spec.pair_id)
         done = store.done_ids()
         todo = [s for s in specs if s.pair_id not in done]
         meta = {
@@ -153,9 +160,9 @@ def write_outputs(run_dir: Path) -> dict[str, Any]:
     os.replace(tmp_csv, Path(run_dir) / "pairs.csv")
     column = {name: [row[k] for row in rows] for k, name in enumerate(COLUMNS)}
     # What the pairs say wins over what the split said: a perturbation (se3) can replace the ground truth.
-    kinds = sorted({p for p in column["gt_provenance"] if p})
-    if kinds:
-        meta["gt_provenance"] = kinds[0] if len(kinds) == 1 else "mixed: " + "; ".join(kinds)
+    provenance = pairs_provenance(column["gt_provenance"], meta.get("gt_provenance", "unknown"))
+    if provenance != meta.get("gt_provenance"):
+        meta["gt_provenance"] = provenance
         with Store(run_dir) as store:
             store.write_meta({"gt_provenance": meta["gt_provenance"]})
     as_float = lambda name: np.array(column[name], dtype=float)  # noqa: E731 - NULL becomes NaN

@@ -43,13 +43,13 @@ class Store:
 
     def __init__(self, run_dir: Path | str):
         self.path = Path(run_dir) / DB_NAME
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
             self.db = sqlite3.connect(self.path, timeout=30)
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable against process death
             self.db.executescript(_SCHEMA)
-        except sqlite3.DatabaseError as exc:
+        except (OSError, sqlite3.DatabaseError) as exc:
             raise RegbenchError(f"cannot open results store {self.path}: {exc}") from None
 
     def close(self) -> None:
@@ -113,10 +113,23 @@ def matrices(df, prefix: str) -> np.ndarray:
     return out
 
 
+def pairs_provenance(values: Any, default: str) -> str:
+    """The ground-truth provenance the stored pairs say (a perturbation such as se3 can replace the split's), or
+    ``default`` when they say nothing."""
+    kinds = sorted({v for v in values if isinstance(v, str) and v})
+    if not kinds:
+        return default
+    return kinds[0] if len(kinds) == 1 else "mixed: " + "; ".join(kinds)
+
+
 def read_run(run_dir: Path | str) -> tuple[dict[str, Any], Any]:
     """(run metadata, pairs DataFrame) of a run folder; a folder without a store is a clear error."""
     run_dir = Path(run_dir)
     if not (run_dir / DB_NAME).is_file():
         raise RegbenchError(f"{run_dir} is not a regbench run folder (no {DB_NAME}); make one with `regbench run`")
     with Store(run_dir) as store:
-        return store.read_meta(), store.frame()
+        meta = store.read_meta()
+        if not all(key in meta for key in ("run_id", "method", "split")):
+            raise RegbenchError(f"{run_dir} holds no run yet: its `regbench run` stopped before it listed the pairs; "
+                                f"run it again")
+        return meta, store.frame()

@@ -132,6 +132,35 @@ def test_report_on_a_folder_that_is_not_a_run(tmp_path):
     _assert_clean_error(code, out, "is not a regbench run folder")
 
 
+def test_report_on_a_run_that_stopped_before_it_began(tmp_path):
+    from regbench.store import Store
+
+    Store(tmp_path / "early").close()  # what a run stopped before it listed its pairs leaves behind
+    code, out = _run("report", str(tmp_path / "early"), "--no-plots")
+    _assert_clean_error(code, out, "holds no run yet")
+
+
+def test_outputs_that_cannot_be_written_are_one_line_errors(tiny_kitti, tmp_path):
+    root, split, _ = tiny_kitti
+    blocker = tmp_path / "file"
+    blocker.write_text("")  # a folder cannot be made under a file, whoever runs the tests
+    common = ["--split", str(split), "--data-root", str(root)]
+    code, out = _run("run", "--method", "identity", *common, "--out", str(blocker / "run"))
+    _assert_clean_error(code, out, "cannot open results store")
+    code, out = _run("show", *common, "--pair", "0", "--out", str(blocker / "x.png"))
+    _assert_clean_error(code, out, "cannot write", "x.png")
+    code, out = _run("show", *common, "--pair", "0", "--out", str(tmp_path / "x.png"), "--save-clouds",
+                     str(blocker / "clouds"))
+    _assert_clean_error(code, out, "cannot write into")
+    code, out = _run("data", "pairs", *common, "--out", str(blocker / "x.pairs"))
+    _assert_clean_error(code, out, "cannot write", "x.pairs")
+
+
+def test_an_option_of_a_method_without_options():
+    code, out = _run("run", "--method", "identity", "--split", "sim", "-o", "voxel_size=1")
+    _assert_clean_error(code, out, "unknown identity option 'voxel_size'", "There are none.")
+
+
 SMALL_SIM = ["-s", "frames=8", "-s", "beams=16", "-s", "azimuth_step_deg=0.6"]
 
 

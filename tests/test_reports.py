@@ -293,3 +293,29 @@ def test_importing_reports_stays_light():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 
+
+
+def test_one_split_name_run_with_different_parameters_is_refused(runs):
+    config = {"name": "sim", "description": "sim test pairs", "dataset": {"name": "sim", "frames": 100}, "perturb": []}
+    plain = [Run({**run.meta, "split_config": config}, run.pairs) for run in runs]
+    noisy = {**config, "perturb": [{"name": "gaussian", "sigma": 0.5, "on": "both"}]}
+    other = Run({**plain[1].meta, "split_config": noisy}, plain[1].pairs)  # gicp on "sim", with noise
+    with pytest.raises(RegbenchError, match="icp-sim-0001.*gicp-sim-0001.*different parameters"):
+        build_report([plain[0], other])
+    with pytest.raises(RegbenchError, match="different parameters"):
+        write_plots([plain[0], other], "/nonexistent-never-written")
+    reworded = Run({**plain[1].meta, "split_config": {**config, "description": "edited"}}, plain[1].pairs)
+    assert build_report([plain[0], reworded], "csv") == build_report(runs[:2], "csv")  # a description changes nothing
+
+
+def test_provenance_comes_from_the_pairs_of_a_run_stopped_before_its_summary(runs):
+    # An interrupted sim-synthetic run: its metadata still has the split's provenance, its pairs say synthetic.
+    stopped = Run(runs[0].meta, runs[0].pairs.assign(gt_provenance="synthetic"))
+    assert summary_frame([stopped]).loc[0, "gt_provenance"] == "synthetic"
+    assert "`sim`: synthetic" in build_report([stopped], "md")
+
+
+def test_plots_into_a_folder_that_cannot_be_made_are_a_clear_error(tmp_path, runs):
+    (tmp_path / "file").write_text("")
+    with pytest.raises(RegbenchError, match="cannot write plots"):
+        write_plots(runs, tmp_path / "file" / "plots")

@@ -8,6 +8,7 @@ import signal
 import sqlite3
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -16,8 +17,12 @@ import pandas as pd
 import pytest
 
 from regbench import se3
+from regbench.datasets.split import Split
 from regbench.errors import RegbenchError
+from regbench.pool import LocalPool
 from regbench.runner import RunOptions, run
+from regbench.metrics import pair_errors
+from regbench.worker import THREAD_VARS, PairEvaluator, WorkerInit
 from regbench.store import matrices, read_run
 
 from .conftest import write_split
@@ -97,6 +102,18 @@ def test_results_do_not_depend_on_worker_count(tiny_kitti, tmp_path):
     assert not np.allclose(read_run(other)[1].set_index("pair_id")[cols].to_numpy(), frames[1][cols].to_numpy())
 
 
+def test_methods_drawing_from_global_random_state_do_not_depend_on_worker_count(tiny_kitti, tmp_path):
+    root, split, _ = tiny_kitti
+    probe = str(Path(__file__).parent / "plugins" / "probe.py")
+    est = {}
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}"
+        run(_opts(root, split, tmp_path, method="test-random", plugins=[probe], workers=workers, out=out, limit=4))
+        est[workers] = matrices(read_run(out)[1].set_index("pair_id").sort_index(), "est")
+    np.testing.assert_array_equal(est[1], est[2])
+    assert len({tuple(T[:3, 3]) for T in est[1]}) == 4  # and each pair has a stream of its own
+
+
 def test_rerun_without_resume_is_refused_and_resume_skips_done_pairs(tiny_kitti, tmp_path):
     root, split, _ = tiny_kitti
     run(_opts(root, split, tmp_path, limit=2))
@@ -144,7 +161,6 @@ def test_workers_are_born_with_the_thread_limits(tiny_kitti, tmp_path):
     assert info == {"openblas": "3", "threads": 3}
 
 
-
 def test_run_provenance_follows_the_pairs(tiny_kitti, tmp_path):
     """A synthetic SE(3) replaces the dataset's ground truth; the run (and so every report) must say so."""
     root, _, _ = tiny_kitti
@@ -153,3 +169,129 @@ def test_run_provenance_follows_the_pairs(tiny_kitti, tmp_path):
     assert result.summary["meta"]["gt_provenance"] == "synthetic"
     assert read_run(result.run_dir)[0]["gt_provenance"] == "synthetic"  # what reports read
     assert set(read_run(result.run_dir)[1]["gt_provenance"]) == {"synthetic"}
+
+
+def test_bad_pool_options_leave_no_run_folder(tiny_kitti, tmp_path):
+    root, split, _ = tiny_kitti
+    with pytest.raises(RegbenchError, match="--timeout must be > 0"):
+        run(_opts(root, split, tmp_path, timeout_s=-1))
+    assert not (tmp_path / "run").exists()  # else a later `regbench report runs/*` meets an empty store
+
+
+def test_a_worker_that_dies_while_idle_fails_one_pair_and_the_run_goes_on(tiny_kitti):
+    root, split, _ = tiny_kitti
+    specs = Split(str(split), {}, root).pairs()
+    init = WorkerInit("identity", {}, str(split), {}, 0, data_root=str(root))
+    with LocalPool(init, workers=1, timeout_s=60) as pool:
+        worker = pool.start().pool[0]
+        assert worker.conn.poll(60), "the worker never said it was ready"
+        worker.process.kill()  # e.g. the OOM killer, between pairs: the parent's next send meets a closed pipe
+        worker.process.join()
+        rows = list(pool.imap(specs))
+    assert sorted(r["pair_id"] for r in rows) == sorted(s.pair_id for s in specs)
+    failed = [r for r in rows if r["status"] == "failed"]
+    assert len(failed) == 1 and "SIGKILL" in failed[0]["error"]
+
+
+def test_no_pair_left_means_no_wait_for_starting_workers(tiny_kitti, tmp_path):
+    root, split, _ = tiny_kitti
+    init = WorkerInit("test-nostart", {}, str(split), {}, 0, plugins=[FAULTY], data_root=str(root))
+    with LocalPool(init, workers=2) as pool:
+        assert list(pool.start().imap([])) == []  # a resumed, finished run: nothing for the workers to do
+    with pytest.raises(RegbenchError, match="RuntimeError: no device"):  # with pairs to do, their failure stops it
+        run(_opts(root, split, tmp_path, method="test-nostart", plugins=[FAULTY]))
+
+
+def test_the_timeout_is_the_methods_time_not_the_pairs_reading(tiny_kitti, tmp_path):
+    root, split, _ = tiny_kitti
+    slow = dict(method="test-segfault", plugins=[FAULTY], limit=1, method_overrides={"sleep_s": "1.5", "on_points": "0"})
+    result = run(_opts(root, split, tmp_path, perturb=["test-slow-load:sleep_s=1.5"], timeout_s=2.5, **slow))
+    df = read_run(result.run_dir)[1]
+    assert (df["status"] == "ok").all(), df["error"].tolist()
+    result = run(_opts(root, split, tmp_path, perturb=["test-slow-load:sleep_s=600"], timeout_s=2.0,
+                       out=tmp_path / "hung", **slow))
+    assert read_run(result.run_dir)[1]["error"].iloc[0].startswith("timeout")  # a hung read is still bounded
+
+
+def test_a_pair_listed_twice_is_refused_before_any_work(tiny_kitti, tmp_path):
+    from regbench.datasets import pairlist
+
+    root, split, _ = tiny_kitti
+    entries = Split(str(split), {}, root).entries()
+    listed = tmp_path / "dup.pairs"
+    pairlist.write(listed, [*entries, entries[-1]])
+    opts = _opts(root, split, tmp_path, split_overrides={"protocol": "pair-list", "path": str(listed)})
+    with pytest.raises(RegbenchError, match="lists pair 00/000004-000005 more than once"):
+        run(opts)
+    with sqlite3.connect(tmp_path / "run" / "results.sqlite") as db:
+        assert db.execute("SELECT count(*) FROM pairs").fetchone()[0] == 0
+
+
+GUESS_PLUGIN = """
+from dataclasses import replace
+
+import numpy as np
+
+from regbench import se3
+from regbench.core import Estimate
+from regbench.methods import Method
+from regbench.perturbations.base import Perturbation
+
+E = se3.make_T(se3.rot_z(0.3), [1.0, -2.0, 0.5])  # how wrong the initial guess is, in the target frame
+M = se3.make_T(se3.rot_x(0.2), [0.0, 0.4, 0.0])  # what the method answers
+
+
+class Guess(Perturbation):
+    name = "test-guess"
+
+    def apply(self, pair, rng):
+        return replace(pair, T_init=E @ pair.T_gt)
+
+
+class Fixed(Method):
+    name = "test-fixed"
+
+    def register(self, source, target):
+        return Estimate(M, {"source_mean": source.astype(np.float64).mean(axis=0).tolist()})
+
+
+class Broken(Method):
+    name = "test-broken"
+
+    def register(self, source, target):
+        raise RuntimeError("no convergence")
+"""
+
+
+def test_an_initial_guess_moves_the_source_and_is_composed_after_it(tiny_kitti, tmp_path, monkeypatch):
+    """A split's T_init: the method sees the source moved by it, T = T_method @ T_init, and a failure is scored
+    at T_init (not at the identity)."""
+    root, split, _ = tiny_kitti
+    plugin = tmp_path / "guess.py"
+    plugin.write_text(textwrap.dedent(GUESS_PLUGIN))
+    for var in THREAD_VARS:  # PairEvaluator caps the thread pools of the process it runs in
+        monkeypatch.setenv(var, os.environ.get(var, "1"))
+    torch_threads = sys.modules["torch"].get_num_threads() if "torch" in sys.modules else None
+    spec = Split(str(split), {}, root).pairs()[1]
+    rows = {}
+    try:
+        for method in ("test-fixed", "test-broken"):
+            init = WorkerInit(method, {}, str(split), {}, 0, perturb=["test-guess"], plugins=[str(plugin)],
+                              data_root=str(root))
+            rows[method] = PairEvaluator(init).evaluate(spec)
+    finally:
+        if torch_threads is not None:
+            sys.modules["torch"].set_num_threads(torch_threads)
+    guess = sys.modules["regbench_plugin_guess"]
+    T_init = guess.E @ spec.T_gt
+    source = Split(str(split), {}, root).load_pair(spec, np.random.default_rng(0)).source.points
+    fixed, broken = rows["test-fixed"], rows["test-broken"]
+    np.testing.assert_allclose(fixed["info"]["source_mean"], se3.apply(T_init, source.astype(np.float64)).mean(axis=0),
+                               atol=1e-4)
+    est = se3.from_3x4_row([fixed[f"est_{k}"] for k in range(12)])
+    np.testing.assert_allclose(est, guess.M @ T_init, atol=1e-12)
+    assert not np.allclose(est, T_init @ guess.M, atol=1e-3)
+    assert fixed["rte_m"] == pytest.approx(float(pair_errors(guess.M @ T_init, spec.T_gt)["rte_m"]))
+    assert broken["status"] == "failed" and "no convergence" in broken["error"]
+    np.testing.assert_allclose(se3.from_3x4_row([broken[f"est_{k}"] for k in range(12)]), T_init, atol=1e-12)
+    assert broken["rre_deg"] == pytest.approx(np.degrees(0.3))  # E's rotation: the guess's error, not the motion's

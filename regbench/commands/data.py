@@ -78,6 +78,7 @@ def pairs(split_name, split_opts, data_root, no_refine, poses_only, out) -> None
     from ..config import parse_assignments
     from ..datasets import pairlist
     from ..datasets.split import Split
+    from ..errors import RegbenchError
 
     overrides = parse_assignments(split_opts, "-s")
     if no_refine:
@@ -99,5 +100,8 @@ def pairs(split_name, split_opts, data_root, no_refine, poses_only, out) -> None
     header = [f"split: {split.name} (version {split.version}){' poses only' if poses_only else ''}",
               f"config: {json.dumps(config, sort_keys=True)}",
               f"written: {datetime.now(timezone.utc).isoformat(timespec='seconds')} by regbench {version('regbench')}"]
-    n = pairlist.write(out, entries, header)
+    try:
+        n = pairlist.write(out, entries, header)
+    except OSError as exc:
+        raise RegbenchError(f"cannot write {out}: {exc}") from None
     click.echo(f"{n} pairs written to {out} (ground truth: {split.gt_provenance})", err=True)

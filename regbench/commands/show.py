@@ -52,13 +52,19 @@ def show(split, index, perturb, split_opts, seed, data_root, out, save_clouds, e
     clean, perturbed = load_views(resolved, index, seed)
     chain = " -> ".join(_spec(p) for p in resolved.perturbations) or "no perturbations"
     title = f"{resolved.name} / {clean.pair_id} (pair {index}, seed {seed})\n{chain}"
-    render(clean, perturbed, title, out, extent_m)
+    try:
+        render(clean, perturbed, title, out, extent_m)
+    except OSError as exc:
+        raise RegbenchError(f"cannot write {out}: {exc}") from None
     click.echo(f"image written to {out}", err=True)
     for record in perturbed.meta.get("perturbations", []):
         click.echo(json.dumps(record, default=str))
     if save_clouds is not None:
-        written = save_pair_clouds(clean, perturbed, save_clouds, {"split": resolved.name, "pair": index,
-                                                                   "seed": seed, "chain": chain})
+        try:
+            written = save_pair_clouds(clean, perturbed, save_clouds, {"split": resolved.name, "pair": index,
+                                                                       "seed": seed, "chain": chain})
+        except OSError as exc:
+            raise RegbenchError(f"cannot write into {save_clouds}: {exc}") from None
         click.echo(f"{len(written)} files written to {save_clouds}/", err=True)
 
 

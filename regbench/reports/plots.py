@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import RegbenchError
 from ..metrics import THRESHOLD_PRESETS, Thresholds
 from .tables import Run, unique_runs
 
@@ -33,6 +34,14 @@ def _file_stem(split: str, tag: str) -> str:
     return f"ecdf_{re.sub(r'[^A-Za-z0-9._-]+', '_', split)}_{tag}"
 
 
+def _writing(write, *args, **kwargs) -> None:
+    """A file-system call whose failure (a read-only or missing folder) is the user's one-line error."""
+    try:
+        write(*args, **kwargs)
+    except OSError as exc:
+        raise RegbenchError(f"cannot write plots: {exc}") from None
+
+
 def write_plots(runs: Iterable[Run], out_dir: Path | str,
                 thresholds: Thresholds | None = THRESHOLD_PRESETS["geotransformer"]) -> list[Path]:
     """Write ``ecdf_<split>_rte.{png,svg}`` and ``ecdf_<split>_rre.{png,svg}`` under ``out_dir``.
@@ -42,16 +51,16 @@ def write_plots(runs: Iterable[Run], out_dir: Path | str,
     threshold (``thresholds=None`` leaves it out). Returns the paths written, PNG before SVG.
 
     Raises:
-        RegbenchError: two different runs of the same (method, split).
+        RegbenchError: two different runs of the same (method, split), or a folder that cannot be written.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     by_split: dict[str, list[Run]] = {}
     for run in unique_runs(runs):
         by_split.setdefault(run.split, []).append(run)
+    _writing(out_dir.mkdir, parents=True, exist_ok=True)
     written = []
     for split, split_runs in by_split.items():
         for tag, column, label, threshold_attr, unit in ERROR_PLOTS:
@@ -76,6 +85,6 @@ def write_plots(runs: Iterable[Run], out_dir: Path | str,
             stem = out_dir / _file_stem(split, tag)
             for suffix, metadata in ((".png", {"Software": None}), (".svg", {"Date": None})):
                 path = stem.with_name(stem.name + suffix)  # not with_suffix: split names may hold dots
-                fig.savefig(path, dpi=150, metadata=metadata)
+                _writing(fig.savefig, path, dpi=150, metadata=metadata)
                 written.append(path)
     return written

@@ -17,7 +17,7 @@ import pandas as pd
 
 from ..errors import RegbenchError
 from ..metrics import PAIR_COLUMNS, THRESHOLD_PRESETS, Thresholds, summarize
-from ..store import read_run
+from ..store import pairs_provenance, read_run
 
 
 @dataclass(frozen=True)
@@ -38,6 +38,15 @@ class Run:
     @property
     def split(self) -> str:
         return str(self.meta["split"])
+
+    @property
+    def gt_provenance(self) -> str:
+        """What the stored pairs say (as ``summary.json`` does), so that a run stopped before its summary was
+        written is not reported with the split's provenance where a perturbation replaced the ground truth."""
+        default = str(self.meta.get("gt_provenance", "unknown"))
+        if "gt_provenance" not in self.pairs:
+            return default
+        return pairs_provenance(self.pairs["gt_provenance"], default)
 
 
 def load_runs(run_dirs: Iterable[Path | str]) -> list[Run]:
@@ -120,11 +129,19 @@ class Table:
 
 
 def unique_runs(runs: Iterable[Run]) -> list[Run]:
-    """The runs with repeats of the same run id dropped; two different runs of one (method, split) are an error."""
+    """The runs with repeats of the same run id dropped; two different runs of one (method, split), or two runs
+    whose split of the same name had different parameters, are an error."""
     seen: dict[tuple[str, str], Run] = {}
+    split_configs: dict[str, Run] = {}
     out = []
     for run in runs:
         key = (run.method, run.split)
+        config = _split_parameters(run)
+        first = split_configs.setdefault(run.split, run) if config is not None else run
+        if _split_parameters(first) != config:
+            raise RegbenchError(f"runs {first.run_id!r} and {run.run_id!r} both say split {run.split!r} but ran it with "
+                                f"different parameters (-s, --perturb or a different split file); their numbers "
+                                f"cannot share a column: report them separately")
         if key in seen:
             if seen[key].run_id == run.run_id:
                 continue
@@ -133,6 +150,12 @@ def unique_runs(runs: Iterable[Run]) -> list[Run]:
         seen[key] = run
         out.append(run)
     return out
+
+
+def _split_parameters(run: Run) -> dict[str, Any] | None:
+    """The resolved split a run recorded, less its description (which changes no number); None if not recorded."""
+    config = run.meta.get("split_config")
+    return None if config is None else {k: v for k, v in config.items() if k != "description"}
 
 
 def _column(pairs: pd.DataFrame, name: str) -> np.ndarray:
@@ -148,7 +171,7 @@ def run_summary(run: Run, thresholds: Thresholds = THRESHOLD_PRESETS["geotransfo
     paper, iso, recall = s["paper"], s["isotropic"], s["recall"]
     return {
         "method": run.method, "split": run.split, "run_id": run.run_id,
-        "gt_provenance": run.meta.get("gt_provenance", "unknown"),
+        "gt_provenance": run.gt_provenance,
         "paper_rte_mae_cm": 100 * paper["rte_mae_m"], "paper_rte_rmse_cm": 100 * paper["rte_rmse_m"],
         "paper_rre_mae_deg": paper["rre_mae_deg"], "paper_rre_rmse_deg": paper["rre_rmse_deg"],
         "iso_rte_mae_cm": 100 * iso["rte_mae_m"], "iso_rte_rmse_cm": 100 * iso["rte_rmse_m"],
@@ -214,7 +237,7 @@ def provenance_by_split(runs: Iterable[Run]) -> dict[str, str]:
     """Ground-truth provenance of each split, saying so when its runs disagree."""
     by_split: dict[str, dict[str, list[str]]] = {}
     for run in unique_runs(runs):
-        provenance = str(run.meta.get("gt_provenance", "unknown"))
+        provenance = run.gt_provenance
         by_split.setdefault(run.split, {}).setdefault(provenance, []).append(run.run_id)
     out = {}
     for split, kinds in by_split.items():

@@ -8,6 +8,7 @@ import numpy as np
 
 from regbench.core import Estimate
 from regbench.methods import Method
+from regbench.perturbations.base import Perturbation
 
 
 @dataclass(frozen=True)
@@ -67,3 +68,29 @@ class NonRigid(_Faulty):
 
     def fault(self):
         return Estimate(np.diag([2.0, 2.0, 2.0, 1.0]))
+
+
+class NoStart(Method):
+    name = "test-nostart"
+    description = "cannot start in a worker (its warm-up raises)"
+
+    def warm_up(self):
+        raise RuntimeError("no device")
+
+    def register(self, source, target):
+        return Estimate(np.eye(4), {})
+
+
+@dataclass(frozen=True)
+class SlowLoadParams:
+    sleep_s: float = 1.0
+
+
+class SlowLoad(Perturbation):
+    name = "test-slow-load"
+    description = "makes reading a pair slow (data loading, not the method's time)"
+    Params = SlowLoadParams
+
+    def apply(self, pair, rng):
+        time.sleep(self.params.sleep_s)
+        return pair
