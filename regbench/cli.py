@@ -5,7 +5,6 @@ Every :class:`~regbench.errors.RegbenchError` becomes a one-line ``error: ...`` 
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 
@@ -22,6 +21,7 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 _LAZY_COMMANDS = {
     "data": "regbench.commands.data:data",
     "show": "regbench.commands.show:show",
+    "train": "regbench.commands.train:train",
 }
 
 
@@ -57,6 +57,9 @@ class _Group(click.Group):
         except RegbenchError as exc:
             click.echo(f"error: {exc}", err=True)
             sys.exit(2)
+        except KeyboardInterrupt:
+            click.echo("interrupted", err=True)
+            sys.exit(130)
 
     def resolve_command(self, ctx, args):
         import difflib
@@ -92,7 +95,9 @@ def _plugin_option(f):
 @click.option("--split", required=True, help="Split name or path to a split .toml (see `regbench list splits`).")
 @click.option("--limit", type=int, default=None, help="Evaluate only the first N pairs.")
 @click.option("--workers", type=int, default=1, show_default=True, help="Worker processes.")
-@click.option("--threads", type=int, default=None, help="CPU threads per worker [default: cores / workers].")
+@click.option("--threads", type=int, default=1, show_default=True,
+              help="CPU threads per worker. Kept apart from --workers on purpose: some methods' results depend "
+                   "on their thread count (RANSAC hypotheses, reduction order).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed for perturbations and methods.")
 @click.option("--timeout", "timeout_s", type=float, default=600.0, show_default=True,
               help="Seconds a method may spend on one pair before it is marked failed.")
@@ -117,7 +122,6 @@ def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opt
 
     if workers < 1:
         raise RegbenchError(f"--workers must be >= 1, got {workers}")
-    threads = threads or max(1, (os.cpu_count() or 1) // workers)
     if threads < 1:
         raise RegbenchError(f"--threads must be >= 1, got {threads}")
     split_overrides = parse_assignments(split_opts, "-s")
@@ -170,8 +174,11 @@ def report(run_dirs, fmt, out, thresholds, no_plots) -> None:
         click.echo(text)
         plot_dir = Path("report-plots")
     else:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text)
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(text)
+        except OSError as exc:
+            raise RegbenchError(f"cannot write the report to {out}: {exc.strerror or exc}") from None
         click.echo(f"report written to {out}", err=True)
         plot_dir = out.parent / f"{out.stem}-plots"
     if not no_plots:

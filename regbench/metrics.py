@@ -9,7 +9,8 @@
 3. Registration recall: a pair succeeds when RRE < rot_deg and RTE < trans_m; TE / RE over successful pairs.
 
 All test pairs count. A failed pair (the method raised, crashed, timed out or returned a non-rigid T) is
-scored at its initial guess, which is what a pipeline falling back on odometry would use.
+scored at its initial guess, which is what a pipeline falling back on odometry would use, and never counts as a
+success in the recall.
 """
 
 from __future__ import annotations

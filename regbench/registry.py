@@ -65,6 +65,9 @@ class Registry:
         name = name or getattr(cls, "name", "")
         if not name:
             raise RegbenchError(f"{cls.__name__} has no name; set the class attribute `name`")
+        self._load_entry_points()
+        if name in self._builtins:  # silently replacing `icp` would also reuse its run folders and fingerprints
+            raise RegbenchError(f"{cls.__name__} takes the name {name!r} of a built-in {self.kind}; give it another")
         existing = self._classes.get(name)
         if existing is not None and existing is not cls and existing.__qualname__ != cls.__qualname__:
             raise RegbenchError(f"{self.kind} {name!r} is already registered by {existing.__module__}.{existing.__qualname__}")

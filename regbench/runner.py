@@ -11,6 +11,7 @@ import csv
 import hashlib
 import json
 import os
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -80,42 +81,67 @@ def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
     identity = {"method": opts.method, "method_config": cfg.as_dict(method.config), "split": split.resolved(),
                 "seed": opts.seed}
     fingerprint = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:12]
-    run_dir = Path(opts.out) if opts.out else DEFAULT_RUNS_DIR / f"{opts.method}_{split.name}_seed{opts.seed}_{fingerprint[:6]}"
+    run_dir = Path(opts.out) if opts.out else \
+        DEFAULT_RUNS_DIR / f"{opts.method}_{split.name}_seed{opts.seed}_{fingerprint[:6]}"
     pool = _pool(opts)  # validates --workers / --timeout before the run folder is made
+    new_folder = not run_dir.exists()
     store = _open_store(run_dir, fingerprint, opts.resume)
     try:
         pool.start()  # workers import their libraries while the data is prepared
         split.dataset.prepare(progress.preparing)
         # the limit goes in first so that ICP ground-truth refinement (when the split asks) covers only those pairs
-        specs = split.pairs(progress.refining, limit=opts.limit)
-        if not specs:
-            raise RegbenchError(f"split {split.name!r} has no pairs with these parameters")
-        specs = specs[: opts.limit] if opts.limit else specs
-        seen: set[str] = set()
-        for spec in specs:  # the store keeps one row per pair id: a repeat would abort the run half-way
-            if spec.pair_id in seen:
-                raise RegbenchError(f"split {split.name!r} lists pair {spec.pair_id} more than once "
-                                    f"(a repeated line in its pair list?)")
-            seen.add(spec.pair_id)
+        specs = _unique(split.pairs(progress.refining, limit=opts.limit), split.name)
         done = store.done_ids()
         todo = [s for s in specs if s.pair_id not in done]
-        meta = {
-            "run_id": run_dir.name, "fingerprint": fingerprint, **identity, "split": split.name,
-            "split_config": split.resolved(), "split_description": split.description,
-            "gt_provenance": split.gt_provenance, "method_description": type(method).description,
-            "limit": opts.limit, "workers": opts.workers, "threads": opts.threads, "timeout_s": opts.timeout_s,
-            "command": opts.command, **describe_environment(opts.threads),
-        }
-        store.write_meta(meta)
+        store.write_meta(_meta(store, opts, run_dir, fingerprint, identity, split, method))
         progress.start(len(specs), len(specs) - len(todo))
         for row in pool.imap(todo):
             store.add(row)
             progress.advance(row)
-    finally:
+    except BaseException:
         pool.close()
         store.close()
+        if new_folder and not _has_pairs(run_dir):  # a run that stored nothing leaves nothing behind
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise
+    pool.close()
+    store.close()
     summary = write_outputs(run_dir)
     return RunResult(run_dir, summary, len(todo), len(specs) - len(todo))
+
+
+def _unique(specs: list, split_name: str) -> list:
+    if not specs:
+        raise RegbenchError(f"split {split_name!r} has no pairs with these parameters")
+    seen: set[str] = set()
+    for spec in specs:  # the store keeps one row per pair id: a repeat would abort the run half-way
+        if spec.pair_id in seen:
+            raise RegbenchError(f"split {split_name!r} lists pair {spec.pair_id} more than once "
+                                f"(a repeated line in its pair list?)")
+        seen.add(spec.pair_id)
+    return specs
+
+
+def _meta(store: Store, opts: RunOptions, run_dir: Path, fingerprint: str, identity: dict, split, method) -> dict:
+    """The run's metadata. Each invocation (the first and every --resume) is kept in ``sessions``, so a resumed
+    run still says which versions, threads and revision produced which pairs."""
+    from .worker import method_device
+
+    session = {"command": opts.command, "limit": opts.limit, "workers": opts.workers, "threads": opts.threads,
+               "timeout_s": opts.timeout_s, "data_root": opts.data_root, "pairs_done_before": len(store.done_ids()),
+               **describe_environment(opts.threads, method_device(method))}
+    sessions = store.read_meta().get("sessions", []) + [session]
+    return {"run_id": run_dir.name, "fingerprint": fingerprint, **identity, "split": split.name,
+            "split_config": split.resolved(), "split_description": split.description,
+            "gt_provenance": split.gt_provenance, "method_description": type(method).description,
+            **session, "sessions": sessions}
+
+
+def _has_pairs(run_dir: Path) -> bool:
+    if not (run_dir / "results.sqlite").is_file():
+        return False
+    with Store(run_dir) as store:
+        return bool(store.done_ids())
 
 
 def _open_store(run_dir: Path, fingerprint: str, resume: bool) -> Store:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import random
+import sys
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -53,15 +54,33 @@ def build_method(name: str, overrides: dict[str, str], threads: int = 1):
 
 
 class _PeakMemory:
-    """Peak resident memory of this process during a block, in MB, via Linux's resettable high-water mark."""
+    """Peak memory of a block, in MB: on the CPU the growth of this process's resident set (Linux's resettable
+    high-water mark, which sees native allocations); on CUDA the peak allocated by torch, as PROTOCOLS.md asks."""
+
+    def __init__(self, device: str = "cpu"):
+        self.cuda = device.startswith("cuda")
 
     def __enter__(self) -> _PeakMemory:
-        self.supported = _reset_peak()
-        self.before = _status_kb("VmRSS")
+        if self.cuda:
+            import torch
+
+            torch.cuda.synchronize()
+            torch.cuda.reset_peak_memory_stats()
+            self.supported = True
+            self.before = 0.0
+        else:
+            self.supported = _reset_peak()
+            self.before = _status_kb("VmRSS")
         return self
 
     def __exit__(self, *exc) -> None:
-        self.mb = max(0.0, (_status_kb("VmHWM") - self.before) / 1024.0) if self.supported else float("nan")
+        if self.cuda:
+            import torch
+
+            torch.cuda.synchronize()  # the time read after this block includes the GPU's work
+            self.mb = torch.cuda.max_memory_allocated() / 2**20
+        else:
+            self.mb = max(0.0, (_status_kb("VmHWM") - self.before) / 1024.0) if self.supported else float("nan")
 
 
 def _reset_peak() -> bool:
@@ -101,10 +120,12 @@ class PairEvaluator:
                            init.perturb)
         self._torch_threads(init.threads)
 
+    @property
+    def device(self) -> str:
+        return method_device(self.method)
+
     @staticmethod
     def _torch_threads(threads: int) -> None:
-        import sys
-
         if "torch" in sys.modules:
             sys.modules["torch"].set_num_threads(threads)
 
@@ -124,18 +145,20 @@ class PairEvaluator:
         method_seed = int(method_seq.generate_state(1)[0])
         random.seed(method_seed)
         np.random.seed(method_seed)
+        if "torch" in sys.modules:
+            sys.modules["torch"].manual_seed(method_seed)
         source = se3.apply(pair.T_init, pair.source.points) if not np.allclose(pair.T_init, np.eye(4)) \
             else pair.source.points
         T, status, error, info = pair.T_init, "ok", None, {}
         elapsed = mem = float("nan")
         try:
-            with _PeakMemory() as peak:
+            with _PeakMemory(self.device) as peak:
                 start = time.perf_counter()
                 estimate = self.method.register(source, pair.target.points)
-                elapsed = time.perf_counter() - start
+            elapsed = time.perf_counter() - start  # after the block: CUDA work is synchronised by then
             mem = peak.mb
             T = se3.check_rigid(estimate.T) @ pair.T_init
-            info = estimate.info
+            info = _json_safe(estimate.info)
         except Exception as exc:  # noqa: BLE001 - a method's failure is data for the report
             status, error = "failed", f"{type(exc).__name__}: {exc}"[:2000]
             T = pair.T_init
@@ -144,6 +167,20 @@ class PairEvaluator:
         row.update(status=status, error=error, time_s=elapsed, mem_mb=mem, info=info, finished_at=time.time(),
                    **_flat(T, "est"), **{k: float(v) for k, v in errors.items()})
         return row
+
+
+def method_device(method) -> str:
+    """Where a method computes: its config's ``device`` where it has one (learned methods), else the CPU."""
+    return str(getattr(method.config, "device", "cpu") or "cpu")
+
+
+def _json_safe(info: dict[str, Any]) -> dict[str, Any]:
+    """A method's facts as plain JSON values: anything else would fail to cross the pipe and kill the worker."""
+    import json
+
+    if not isinstance(info, dict):
+        raise TypeError(f"Estimate.info must be a dict, got {type(info).__name__}")
+    return json.loads(json.dumps(info, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v)))
 
 
 def score_failure(started: dict[str, Any], error: str) -> dict[str, Any]:

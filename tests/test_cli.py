@@ -207,3 +207,13 @@ def test_sim_splits_follow_their_recipes():
     a = noisy.load_pair(near[0], np.random.default_rng(0)).source.points
     b = clean.load_pair(near[0], np.random.default_rng(0)).source.points
     assert np.std(a - b) == pytest.approx(0.25, rel=0.05)
+
+
+def test_report_to_an_unwritable_path_is_one_line(tiny_kitti, tmp_path):
+    root, split, _ = tiny_kitti
+    out = tmp_path / "run"
+    assert _run("run", "--method", "identity", "--split", str(split), "--data-root", str(root), "--out", str(out))[0] == 0
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    code, text = _run("report", str(out), "--out", str(blocker / "report.md"), "--no-plots")
+    _assert_clean_error(code, text, "cannot write the report")

@@ -48,3 +48,10 @@ def test_unknown_and_broken_plugins_are_clear(tmp_path):
     empty.write_text("x = 1\n")
     with pytest.raises(RegbenchError, match="defines no Method"):
         load_plugin_file(empty)
+
+
+def test_a_plugin_cannot_take_a_builtin_name(tmp_path):
+    plugin = tmp_path / "shadow.py"
+    plugin.write_text("from regbench.methods import Method\nclass MyIcp(Method):\n    name = 'icp'\n")
+    with pytest.raises(RegbenchError, match="takes the name 'icp' of a built-in method"):
+        load_plugin_file(plugin)

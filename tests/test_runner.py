@@ -223,8 +223,25 @@ def test_a_pair_listed_twice_is_refused_before_any_work(tiny_kitti, tmp_path):
     opts = _opts(root, split, tmp_path, split_overrides={"protocol": "pair-list", "path": str(listed)})
     with pytest.raises(RegbenchError, match="lists pair 00/000004-000005 more than once"):
         run(opts)
-    with sqlite3.connect(tmp_path / "run" / "results.sqlite") as db:
-        assert db.execute("SELECT count(*) FROM pairs").fetchone()[0] == 0
+    assert not (tmp_path / "run").exists()  # no pair was run, and a run that stored nothing leaves nothing
+
+
+def test_a_failed_start_keeps_an_existing_run_folder(tiny_kitti, tmp_path):
+    root, split, _ = tiny_kitti
+    run(_opts(root, split, tmp_path, limit=2))
+    with pytest.raises(RegbenchError):
+        run(_opts(root, split, tmp_path, resume=True, split_overrides={"stride": "9"}))
+    assert len(read_run(tmp_path / "run")[1]) == 2
+
+
+def test_a_resume_keeps_the_history_of_its_sessions(tiny_kitti, tmp_path):
+    root, split, _ = tiny_kitti
+    run(_opts(root, split, tmp_path, limit=2, command=["first"]))
+    run(_opts(root, split, tmp_path, resume=True, command=["second"]))
+    meta = read_run(tmp_path / "run")[0]
+    assert [s["command"] for s in meta["sessions"]] == [["first"], ["second"]]
+    assert [s["pairs_done_before"] for s in meta["sessions"]] == [0, 2]
+    assert meta["device"] == "cpu" and meta["command"] == ["second"]
 
 
 GUESS_PLUGIN = """
@@ -295,3 +312,17 @@ def test_an_initial_guess_moves_the_source_and_is_composed_after_it(tiny_kitti, 
     assert broken["status"] == "failed" and "no convergence" in broken["error"]
     np.testing.assert_allclose(se3.from_3x4_row([broken[f"est_{k}"] for k in range(12)]), T_init, atol=1e-12)
     assert broken["rre_deg"] == pytest.approx(np.degrees(0.3))  # E's rotation: the guess's error, not the motion's
+
+
+def test_method_facts_that_are_not_json_are_stored_as_text(tiny_kitti, tmp_path):
+    root, split, _ = tiny_kitti
+    plugin = tmp_path / "odd.py"
+    plugin.write_text("import numpy as np\nfrom regbench.core import Estimate\nfrom regbench.methods import Method\n"
+                      "class Odd(Method):\n    name = 'test-odd'\n"
+                      "    def register(self, s, t):\n"
+                      "        return Estimate(np.eye(4), {'array': np.arange(3), 'obj': object(), 'f': lambda: 0})\n")
+    result = run(_opts(root, split, tmp_path, method="test-odd", plugins=[str(plugin)], limit=1))
+    _, df = read_run(result.run_dir)
+    assert df["status"].iloc[0] == "ok"
+    info = json.loads(df["info"].iloc[0])
+    assert info["array"] == [0, 1, 2] and info["obj"].startswith("<object")

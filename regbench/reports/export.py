@@ -28,7 +28,8 @@ def conventions(thresholds: Thresholds) -> list[str]:
         "three components of t, printed in cm.",
         "Isotropic convention (GeoTransformer): RRE = `arccos((trace(R_est^T R_gt) - 1) / 2)` in degrees, "
         "RTE = `||t_est - t_gt||`, printed in cm.",
-        "All pairs count in both conventions; a failed pair is scored at its initial guess.",
+        "All pairs count in both conventions; a failed pair is scored at its initial guess and never counts as a "
+        "registration success.",
         f"Registration recall: a pair succeeds when {thresholds.label()}; RR is the share of all pairs, "
         "TE / RE are averaged over the successful pairs.",
         "Per split and column, the best value is in bold and the second best (exactly one value better) underlined, "
