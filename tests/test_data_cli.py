@@ -152,3 +152,9 @@ def test_builtin_real_splits_resolve(tmp_path):
     assert Split("kitti-10m", data_root=roots["kitti"]).gt.refine == "icp"
     assert Split("kitti-10m", data_root=roots["kitti"]).protocol.exclude == ("08/000015-000058",)
     assert Path(str(Split("kitti", data_root=roots["kitti"]).dataset.root)) == roots["kitti"]
+
+
+@pytest.mark.parametrize("name", ["3dmatch", "boreas", "generic"])
+def test_check_an_empty_root_is_a_problem(tmp_path, name):
+    code, out = _run("data", "check", name, "--data-root", str(tmp_path))
+    assert code != 0 and "problem:" in out, out

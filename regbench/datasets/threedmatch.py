@@ -212,3 +212,5 @@ class ThreeDMatchDataset(DiskDataset):
                     row["notes"].append("poses column = gt.log pairs")
                 except DataError as exc:
                     report.problems.append(f"{bench}/{scene}: {str(exc).splitlines()[0]}")
+        if not any(row["scans"] or row["poses"] for row in report.rows):
+            report.problems.append(f"no 3DMatch fragments or ground truth under {report.root}")
