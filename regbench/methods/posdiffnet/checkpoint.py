@@ -22,9 +22,7 @@ def save_checkpoint(path: str | Path, model: nn.Module, config, extra: dict[str,
     """Write ``model``'s weights with ``config``'s architecture fields (and JSON-like ``extra`` facts)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
-    torch.save({"format": FORMAT, "arch": config.arch(), "preset": config.preset, "ablation": config.ablation,
-                "state_dict": state, "extra": dict(extra or {})}, path)
+    torch.save(checkpoint_dict(model, config, extra), path)
     return path
 
 
@@ -36,6 +34,13 @@ def load_checkpoint(path: str | Path, model: nn.Module, config) -> dict[str, Any
             architecture.
     """
     path = Path(path).expanduser()
+    data = read_checkpoint(path)
+    return apply_checkpoint(data, model, config, path)
+
+
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """The raw checkpoint dict of ``path`` (read with ``weights_only=True``), checked to be a PosDiffNet one."""
+    path = Path(path).expanduser()
     if not path.is_file():
         raise ConfigError(f"checkpoint not found: {path}")
     try:
@@ -44,8 +49,25 @@ def load_checkpoint(path: str | Path, model: nn.Module, config) -> dict[str, Any
         raise ConfigError(f"cannot read checkpoint {path}: {type(exc).__name__}: {exc}") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise ConfigError(f"{path} is not a PosDiffNet checkpoint (expected format {FORMAT!r})")
+    return data
+
+
+def arch_differences(data: dict[str, Any], config) -> list[str]:
+    """The architecture fields on which checkpoint ``data`` and ``config`` disagree (empty: it fits)."""
     saved, wanted = data["arch"], config.arch()
-    diffs = [f"{k}={saved.get(k)!r} (this run: {v!r})" for k, v in wanted.items() if saved.get(k) != v]
+    return [f"{k}={saved.get(k)!r} (this run: {v!r})" for k, v in wanted.items() if saved.get(k) != v]
+
+
+def checkpoint_dict(model: nn.Module, config, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What :func:`save_checkpoint` writes (a trainer adds its own keys beside these)."""
+    state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+    return {"format": FORMAT, "arch": config.arch(), "preset": config.preset, "ablation": config.ablation,
+            "state_dict": state, "extra": dict(extra or {})}
+
+
+def apply_checkpoint(data: dict[str, Any], model: nn.Module, config, path: str | Path = "checkpoint") -> dict:
+    """Load checkpoint ``data`` (as read by :func:`read_checkpoint`) into ``model``, refusing another architecture."""
+    diffs = arch_differences(data, config)
     if diffs:
         raise ConfigError(f"checkpoint {path} was made for another configuration (preset {data.get('preset')!r}, "
                           f"ablation {data.get('ablation')!r}): " + ", ".join(diffs))
@@ -53,4 +75,4 @@ def load_checkpoint(path: str | Path, model: nn.Module, config) -> dict[str, Any
     if result.missing_keys or result.unexpected_keys:
         raise ConfigError(f"checkpoint {path} does not fit the model: missing {result.missing_keys[:5]}, "
                           f"unexpected {result.unexpected_keys[:5]}")
-    return {k: v for k, v in data.items() if k != "state_dict"}
+    return {k: v for k, v in data.items() if k not in ("state_dict", "trainer")}

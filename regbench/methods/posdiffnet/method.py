@@ -1,13 +1,21 @@
 """The registry's PosDiffNet methods: the full model and its ablations.
 
 Importing this module loads neither torch nor torchdiffeq (``regbench list`` stays fast); the network is built on
-the first :meth:`PosDiffNet.register`, from a checkpoint (``-o checkpoint=PATH``) or, without one, from a seeded
-random initialisation that ``Estimate.info["weights"]`` reports as ``"random (untrained)"``.
+the first :meth:`PosDiffNet.register`, from a checkpoint (``-o checkpoint=PATH``), else from the shipped weights of
+its variant when the configuration is the one they were trained for (``weights/posdiffnet-mini.pt``,
+``weights/posdiffnet-nodiff-mini.pt``: the ``mini`` preset without architecture overrides), else from a seeded
+random initialisation that ``Estimate.info["weights"]`` reports as ``"random (untrained)"`` (with the reason in
+``info["weights_note"]``). ``-o checkpoint=random`` asks for the random initialisation explicitly.
+
+The methods are trainable (``regbench train``, :mod:`regbench.train`): they implement the training protocol
+``build_model()``, ``training_losses(model, pair)``, ``estimate(model, source, target)``,
+``checkpoint_state(model)`` and ``load_state(model, data)``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -20,6 +28,28 @@ from .config import PosDiffNetConfig
 from .preprocess import PyramidCache, PyramidParams, frame_origin
 
 UNTRAINED = "random (untrained)"
+RANDOM_CHECKPOINTS = ("random", "none")  # -o checkpoint=random: the seeded random initialisation, on purpose
+WEIGHTS_DIR = Path(__file__).parent / "weights"
+# The weights shipped in the package, per ablation; each is for the ``mini`` preset without overrides.
+SHIPPED_WEIGHTS = {"full": "posdiffnet-mini.pt", "nodiff": "posdiffnet-nodiff-mini.pt"}
+
+
+def shipped_weights(config: PosDiffNetConfig) -> tuple[Path | None, str]:
+    """(path of the shipped weights that fit ``config``, "") or (None, why there are none)."""
+    name = SHIPPED_WEIGHTS.get(config.ablation)
+    if name is None:
+        return None, f"no shipped weights for the {config.ablation!r} variant"
+    path = WEIGHTS_DIR / name
+    if not path.is_file():
+        return None, f"shipped weights {name} are missing from this installation"
+    if config.preset != "mini":
+        return None, f"the shipped weights are for preset 'mini', this run uses {config.preset!r}"
+    from .checkpoint import arch_differences, read_checkpoint
+
+    diffs = arch_differences(read_checkpoint(path), config)
+    if diffs:
+        return None, f"the shipped weights {name} are for another configuration: " + ", ".join(diffs)
+    return path, ""
 
 
 def resolve_device(name: str):
@@ -48,6 +78,7 @@ class PosDiffNet(Method):
             resolve_device(self.config.device)  # fail at construction, before any pair runs
         self._model = None
         self._weights = UNTRAINED
+        self._note = ""
         self._cache = PyramidCache()
         self._params = PyramidParams.from_config(self.config)
 
@@ -55,17 +86,21 @@ class PosDiffNet(Method):
     def model(self):
         """The network, built (and loaded) on first use, in eval mode on the configured device."""
         if self._model is None:
-            import torch
-
             from .checkpoint import load_checkpoint
-            from .model import PosDiffNetModel
 
-            with torch.random.fork_rng(devices=[]):
-                torch.manual_seed(self.config.seed)
-                model = PosDiffNetModel(self.config)
-            if self.config.checkpoint:
-                load_checkpoint(self.config.checkpoint, model, self.config)
-                self._weights = f"checkpoint {self.config.checkpoint}"
+            model = self.build_model()
+            checkpoint = self.config.checkpoint
+            self._note = ""
+            if checkpoint.lower() in RANDOM_CHECKPOINTS:
+                self._note = f"checkpoint={checkpoint} asks for the random initialisation (seed {self.config.seed})"
+            elif checkpoint:
+                load_checkpoint(checkpoint, model, self.config)
+                self._weights = f"checkpoint {checkpoint}"
+            else:
+                path, self._note = shipped_weights(self.config)
+                if path is not None:
+                    load_checkpoint(path, model, self.config)
+                    self._weights = f"shipped {path.name}"
             self._model = model.to(resolve_device(self.config.device)).eval()
         return self._model
 
@@ -77,13 +112,46 @@ class PosDiffNet(Method):
     def register(self, source: np.ndarray, target: np.ndarray) -> Estimate:
         import torch
 
+        torch.set_num_threads(self.threads)
+        estimate = self.estimate(self.model, source, target)
+        if self._note:
+            estimate.info["weights_note"] = self._note
+        return estimate
+
+    # The training protocol (regbench.train): build, losses of one pair, estimate with a given network, state.
+
+    def build_model(self):
+        """A freshly initialised network (seeded by ``config.seed``), on the CPU, in training mode."""
+        import torch
+
+        from .model import PosDiffNetModel
+
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.config.seed)
+            return PosDiffNetModel(self.config)
+
+    def _prepare(self, source: np.ndarray, target: np.ndarray):
+        o_s, o_t = (frame_origin(p, self.config.position_origin) for p in (source, target))
+        src = self._cache.get(np.asarray(source, dtype=np.float64) - o_s, self._params)
+        tgt = self._cache.get(np.asarray(target, dtype=np.float64) - o_t, self._params)
+        return src, tgt, o_s, o_t
+
+    def training_losses(self, model, source: np.ndarray, target: np.ndarray, T_gt: np.ndarray) -> dict:
+        """The loss terms of one pair (``target ~ T_gt @ source``), in the network's frame as inference sees it."""
         from .batch import make_batch
 
-        torch.set_num_threads(self.threads)
-        model = self.model
-        o_s, o_t = (frame_origin(p, self.config.position_origin) for p in (source, target))
-        src = self._cache.get(source.astype(np.float64) - o_s, self._params)
-        tgt = self._cache.get(target.astype(np.float64) - o_t, self._params)
+        src, tgt, o_s, o_t = self._prepare(source, target)
+        T_local = se3.make_T(t=-o_t) @ np.asarray(T_gt, dtype=np.float64) @ se3.make_T(t=o_s)
+        device = next(model.parameters()).device
+        return model.losses(make_batch(src, tgt, self.config, device, T_gt=T_local))
+
+    def estimate(self, model, source: np.ndarray, target: np.ndarray) -> Estimate:
+        """Register with ``model`` (any network of this configuration, e.g. one being trained)."""
+        import torch
+
+        from .batch import make_batch
+
+        src, tgt, o_s, o_t = self._prepare(source, target)
         device = next(model.parameters()).device
         with torch.inference_mode():
             T_local, facts = model(make_batch(src, tgt, self.config, device))
@@ -95,6 +163,20 @@ class PosDiffNet(Method):
             "subsampled": bool(src.subsampled or tgt.subsampled), **facts,
         }
         return Estimate(T, info)
+
+    def checkpoint_state(self, model) -> dict[str, Any]:
+        """The weights with the architecture they need: a PosDiffNet checkpoint dict (checkpoint.py)."""
+        from .checkpoint import checkpoint_dict
+
+        return checkpoint_dict(model, self.config, {"method": self.name})
+
+    def load_state(self, model, data: dict[str, Any], origin: str = "checkpoint") -> None:
+        """Load a checkpoint dict into ``model``, refusing one made for another configuration."""
+        from .checkpoint import FORMAT, apply_checkpoint
+
+        if not isinstance(data, dict) or data.get("format") != FORMAT:
+            raise ConfigError(f"{origin} is not a PosDiffNet checkpoint (expected format {FORMAT!r})")
+        apply_checkpoint(data, model, self.config, origin)
 
 
 # The ablations: each only changes the defaults of its configuration (config.ABLATIONS[ablation]).

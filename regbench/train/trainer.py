@@ -1,0 +1,313 @@
+"""The training loop of every learned method (the protocol of :mod:`.protocol`).
+
+    out/epoch-NNN.pt   after every epoch: weights + optimiser + scheduler + identity + history (atomic writes)
+    out/best.pt        the epoch with the best validation (recall, then RTE RMSE; training loss without one)
+    out/weights.pt     best.pt without the optimiser state: the file to ship or pass as -o checkpoint=
+    out/history.json, metrics.csv, loss.png, run.json   the report (report.py), rewritten after every epoch
+
+Defaults are the paper's (../shared/PROTOCOLS.md): Adam, lr 1e-4, weight decay 1e-6, StepLR every 4 epochs by
+0.95, 50 epochs, batch 1, seed 1234. ``resume`` continues from the last complete epoch; every random draw is a
+function of (seed, epoch, pair) (data.py) and every step re-seeds torch from it, so the result is the same as
+that of an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import config as cfg
+from ..errors import ConfigError, RegbenchError
+from .data import PairSource
+from .protocol import require_trainable
+
+TRAINER_FORMAT = "regbench-train/1"
+EPOCH_FILE = re.compile(r"^epoch-(\d{3,})\.pt$")
+
+
+@dataclass
+class TrainOptions:
+    """One ``regbench train`` invocation (see the command's --help)."""
+
+    method: str
+    split: str
+    preset: str | None = None
+    epochs: int = 50
+    device: str | None = None
+    out: Path | None = None
+    resume: bool = False
+    seed: int = 1234
+    method_overrides: dict[str, str] = field(default_factory=dict)
+    split_overrides: dict[str, str] = field(default_factory=dict)
+    limit: int | None = None
+    val_split: str | None = None
+    val_limit: int | None = None
+    augment: tuple[str, ...] = ()
+    lr: float = 1e-4
+    weight_decay: float = 1e-6
+    lr_step_epochs: int = 4
+    lr_gamma: float = 0.95
+    threads: int = 1
+    data_root: str | None = None
+    plugins: list[str] = field(default_factory=list)
+    command: list[str] = field(default_factory=list)
+
+
+@dataclass
+class TrainResult:
+    out: Path
+    history: list[dict[str, Any]]
+    best_epoch: int | None
+    best: dict[str, Any] | None
+    wall_s: float
+
+
+class TrainProgress:
+    """Callbacks the CLI turns into progress bars; the defaults do nothing."""
+
+    def start(self, epochs: int, first_epoch: int, pairs: int, val_pairs: int) -> None: ...
+    def epoch_start(self, epoch: int) -> None: ...
+    def step(self, epoch: int, done: int, loss: float) -> None: ...
+    def validation_step(self, epoch: int, done: int) -> None: ...
+    def epoch_end(self, record: dict[str, Any]) -> None: ...
+
+
+def _check_options(opts: TrainOptions) -> None:
+    if opts.epochs < 1:
+        raise RegbenchError(f"--epochs must be >= 1, got {opts.epochs}")
+    if not opts.lr > 0:
+        raise RegbenchError(f"--lr must be > 0, got {opts.lr}")
+    if opts.weight_decay < 0:
+        raise RegbenchError(f"--weight-decay must be >= 0, got {opts.weight_decay}")
+    if opts.lr_step_epochs < 1 or not 0 < opts.lr_gamma <= 1:
+        raise RegbenchError("the learning-rate schedule needs step >= 1 epoch and 0 < gamma <= 1")
+    if opts.seed < 0:
+        raise RegbenchError(f"--seed must be >= 0, got {opts.seed}")
+    if opts.threads < 1:
+        raise RegbenchError(f"--threads must be >= 1, got {opts.threads}")
+
+
+def build_trainable(opts: TrainOptions):
+    """The method instance to train, its options from -o, --preset and --device."""
+    from ..registry import load_plugin_file, methods
+    from ..worker import build_method
+
+    for plugin in opts.plugins:
+        load_plugin_file(plugin)
+    cls = methods.get(opts.method)
+    require_trainable(opts.method, cls)
+    overrides = dict(opts.method_overrides)
+    fields = {f for f in cfg.as_dict(cls.Config())} if hasattr(cls.Config, "__dataclass_fields__") else set()
+    for key, value in (("preset", opts.preset), ("device", opts.device)):
+        if value is not None:
+            if key not in fields:
+                raise ConfigError(f"method {opts.method!r} has no {key!r} option (--{key})")
+            overrides[key] = value
+    return build_method(opts.method, overrides, opts.threads)
+
+
+def default_out(opts: TrainOptions, method) -> Path:
+    preset = getattr(method.config, "preset", None)
+    parts = ["train", opts.method, Path(opts.split).stem] + ([str(preset)] if preset else []) + [f"seed{opts.seed}"]
+    return Path("runs") / "-".join(parts)
+
+
+def epoch_files(out: Path) -> dict[int, Path]:
+    found = {}
+    if out.is_dir():
+        for p in out.iterdir():
+            m = EPOCH_FILE.match(p.name)
+            if m:
+                found[int(m.group(1))] = p
+    return found
+
+
+def atomic_save(obj: Any, path: Path) -> None:
+    """torch.save into a temporary file beside ``path``, then rename: a reader never sees half a checkpoint."""
+    import torch
+
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _better(record: dict[str, Any], best: dict[str, Any] | None) -> bool:
+    """Higher validation recall, then lower RTE RMSE; lower training loss where there is no validation."""
+    if best is None:
+        return True
+    if "val_recall" in record:
+        key = lambda r: (-_num(r["val_recall"]), _num(r["val_rte_rmse_m"]))  # noqa: E731
+    else:
+        key = lambda r: (_num(r["train_loss"]),)  # noqa: E731
+    return key(record) < key(best)
+
+
+def _num(x: Any) -> float:
+    x = float(x)
+    return math.inf if math.isnan(x) else x
+
+
+def validate(method, model, val: PairSource, seed: int, progress: TrainProgress, epoch: int) -> dict[str, Any]:
+    """Register every validation pair with ``model`` (eval mode): recall (5 deg / 2 m), RTE / RRE RMSE."""
+    from ..metrics import pair_errors, summarize
+
+    model.eval()
+    errors, ok, times = [], [], []
+    for k in range(len(val)):
+        pair = val.validation_pair(k, seed)
+        start = time.perf_counter()
+        try:
+            T = method.estimate(model, pair.source, pair.target).T
+            good = bool(np.all(np.isfinite(T)))
+        except Exception:  # noqa: BLE001 - a failed estimate scores as the identity, as in a benchmark run
+            T, good = np.eye(4), False
+        times.append(time.perf_counter() - start)
+        errors.append(pair_errors(T if good else np.eye(4), pair.T_gt))
+        ok.append(good)
+        progress.validation_step(epoch, k + 1)
+    model.train()
+    stacked = {key: np.array([e[key] for e in errors]) for key in errors[0]}
+    s = summarize(stacked, np.array(ok), np.array(times))
+    return {"val_recall": s["recall"]["rr"], "val_rte_rmse_m": s["paper"]["rte_rmse_m"],
+            "val_rre_rmse_deg": s["paper"]["rre_rmse_deg"], "val_rte_median_m": s["isotropic"]["rte_median_m"],
+            "val_rre_median_deg": s["isotropic"]["rre_median_deg"], "val_failed": s["failed"],
+            "val_time_s": float(np.sum(times))}
+
+
+def train(opts: TrainOptions, progress: TrainProgress | None = None) -> TrainResult:
+    """Train ``opts.method`` on ``opts.split``; see the module docstring for the files."""
+    import torch
+
+    from . import report
+
+    progress = progress or TrainProgress()
+    _check_options(opts)
+    method = build_trainable(opts)
+    data = PairSource(opts.split, opts.split_overrides, opts.limit, tuple(opts.augment), opts.data_root)
+    val = (PairSource(opts.val_split, opts.split_overrides, opts.val_limit, (), opts.data_root, "validation")
+           if opts.val_split else None)
+    out = Path(opts.out) if opts.out else default_out(opts, method)
+    identity = {
+        "method": opts.method, "method_config": cfg.as_dict(method.config), "seed": opts.seed,
+        "train_data": data.fingerprint(), "val_data": val.fingerprint() if val else None,
+        "optimizer": {"name": "adam", "lr": opts.lr, "weight_decay": opts.weight_decay},
+        "scheduler": {"name": "step", "step_epochs": opts.lr_step_epochs, "gamma": opts.lr_gamma},
+    }
+    identity["method_config"] = {k: v for k, v in identity["method_config"].items() if k != "device"}
+    existing = epoch_files(out)
+    if existing and not opts.resume:
+        raise RegbenchError(f"{out} already holds a training run (epochs 1..{max(existing)}); "
+                            f"pass --resume to continue it or choose another --out")
+
+    torch.set_num_threads(opts.threads)
+    device = torch.device(getattr(method.config, "device", "cpu"))
+    model = method.build_model().to(device)
+    model.train()
+    optimizer = torch.optim.Adam(model.parameters(), lr=opts.lr, weight_decay=opts.weight_decay)
+    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=opts.lr_step_epochs, gamma=opts.lr_gamma)
+    history: list[dict[str, Any]] = []
+    best: dict[str, Any] | None = None
+    sessions: list[dict[str, Any]] = []
+    first_epoch = 1
+    if opts.resume and existing:
+        last = existing[max(existing)]
+        state = torch.load(last, map_location="cpu", weights_only=True)
+        trainer = state.get("trainer", {}) if isinstance(state, dict) else {}
+        if trainer.get("format") != TRAINER_FORMAT:
+            raise RegbenchError(f"{last} is not a regbench training checkpoint")
+        diffs = [k for k in identity if trainer["identity"].get(k) != identity[k]]
+        if diffs:
+            raise RegbenchError(f"cannot resume {out}: it was trained with other {', '.join(diffs)} "
+                                f"(same method options, split, augmentation, seed and optimiser needed)")
+        method.load_state(model, state, str(last))
+        optimizer.load_state_dict(trainer["optimizer"])
+        scheduler.load_state_dict(trainer["scheduler"])
+        history, best, sessions = list(trainer["history"]), trainer.get("best"), list(trainer.get("sessions", []))
+        first_epoch = int(trainer["epoch"]) + 1
+    elif opts.resume:
+        raise RegbenchError(f"nothing to resume: {out} holds no epoch-NNN.pt checkpoint")
+    out.mkdir(parents=True, exist_ok=True)
+
+    session = {"command": list(opts.command), "started": time.time(), "first_epoch": first_epoch, "wall_s": 0.0}
+    sessions.append(session)
+    start = time.perf_counter()
+    facts = {"options": _options_dict(opts), "identity": identity, "train_data": data.describe(),
+             "val_data": val.describe() if val else None, "device": str(device)}
+    progress.start(opts.epochs, first_epoch, len(data), len(val) if val else 0)
+    for epoch in range(first_epoch, opts.epochs + 1):
+        progress.epoch_start(epoch)
+        epoch_start = time.perf_counter()
+        terms: dict[str, list[float]] = {}
+        step_losses, skipped, errors = [], 0, []
+        for done, index in enumerate(data.epoch_order(opts.seed, epoch), 1):
+            pair, torch_seed = data.training_pair(index, opts.seed, epoch)
+            torch.manual_seed(torch_seed)
+            optimizer.zero_grad(set_to_none=True)
+            try:
+                losses = method.training_losses(model, pair.source, pair.target, pair.T_gt)
+            except RegbenchError as exc:  # e.g. a degenerate pair: reported, the epoch goes on
+                skipped += 1
+                errors.append(f"{pair.pair_id}: {exc}")
+                continue
+            loss = losses["loss"]
+            if not torch.isfinite(loss):
+                skipped += 1
+                errors.append(f"{pair.pair_id}: non-finite loss")
+                continue
+            loss.backward()
+            optimizer.step()
+            value = float(loss.detach())
+            step_losses.append(value)
+            for key, term in losses.items():
+                terms.setdefault(key, []).append(float(term.detach()))
+            progress.step(epoch, done, float(np.mean(step_losses)))
+        if skipped > len(data) // 2:
+            raise RegbenchError(f"epoch {epoch}: {skipped} of {len(data)} training pairs failed, e.g. {errors[0]}")
+        lr = optimizer.param_groups[0]["lr"]
+        scheduler.step()
+        record: dict[str, Any] = {
+            "epoch": epoch, "lr": lr, "train_loss": float(np.mean(step_losses)) if step_losses else float("nan"),
+            **{f"train_{k}": float(np.mean(v)) for k, v in terms.items() if k != "loss"},
+            "skipped": skipped, "train_time_s": time.perf_counter() - epoch_start, "step_losses": step_losses,
+        }
+        if val is not None:
+            record.update(validate(method, model, val, opts.seed, progress, epoch))
+        record["epoch_time_s"] = time.perf_counter() - epoch_start
+        history.append(record)
+        improved = _better(record, best)
+        if improved:
+            best = {k: v for k, v in record.items() if k != "step_losses"}
+        session["wall_s"] = time.perf_counter() - start
+        session["last_epoch"] = epoch
+        trainer_state = {"format": TRAINER_FORMAT, "epoch": epoch, "identity": identity,
+                         "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+                         "history": history, "best": best, "sessions": sessions}
+        weights = method.checkpoint_state(model)
+        atomic_save({**weights, "trainer": trainer_state}, out / f"epoch-{epoch:03d}.pt")
+        if improved:
+            atomic_save({**weights, "trainer": {**trainer_state, "optimizer": {}, "scheduler": {}}}, out / "best.pt")
+            extra = dict(weights.get("extra", {}))
+            extra.update({"trained_by": "regbench train", "epoch": epoch, "seed": opts.seed,
+                          "train_data": data.fingerprint(), "train_split": data.split.name,
+                          "val_split": val.split.name if val else None, "augment": list(opts.augment),
+                          "validation": {k: v for k, v in best.items() if k.startswith("val_")}})
+            atomic_save({**weights, "extra": extra}, out / "weights.pt")
+        report.write(out, history, sessions, facts, best)
+        progress.epoch_end(record)
+    wall = sum(s["wall_s"] for s in sessions)
+    return TrainResult(out, history, best["epoch"] if best else None, best, wall)
+
+
+def _options_dict(opts: TrainOptions) -> dict[str, Any]:
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(opts).items()}
