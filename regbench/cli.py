@@ -108,12 +108,14 @@ def _plugin_option(f):
 @click.option("--perturb", multiple=True, metavar="NAME:K=V,...",
               help="Add a perturbation after the split's own (repeatable, applied in order).")
 @click.option("--data-root", type=click.Path(file_okay=False), default=None, help="Root folder of a real dataset.")
+@click.option("--checkpoint", type=click.Path(dir_okay=False), default=None,
+              help="Weights for a learned method (short for -o checkpoint=PATH) [default: the shipped ones].")
 @click.option("--gt-refine", type=click.Choice(["none", "icp"]), default=None,
               help="Ground truth: the dataset's own, or refined by ICP (cached) [default: the split's].")
 @click.option("--resume", is_flag=True, help="Continue an interrupted run in the same folder.")
 @_plugin_option
 def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opts, split_opts, perturb, data_root,
-        gt_refine, resume, plugins) -> None:
+        checkpoint, gt_refine, resume, plugins) -> None:
     """Run METHOD over the pairs of SPLIT and store the results in a run folder."""
     from .config import parse_assignments
     from .runner import RunOptions
@@ -127,9 +129,12 @@ def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opt
     split_overrides = parse_assignments(split_opts, "-s")
     if gt_refine:
         split_overrides["gt.refine"] = gt_refine
+    method_overrides = parse_assignments(method_opts, "-o")
+    if checkpoint:
+        method_overrides["checkpoint"] = str(Path(checkpoint).expanduser().resolve())
     opts = RunOptions(method=method, split=split, seed=seed, limit=limit, workers=workers, threads=threads,
                       timeout_s=timeout_s, out=out, resume=resume,
-                      method_overrides=parse_assignments(method_opts, "-o"),
+                      method_overrides=method_overrides,
                       split_overrides=split_overrides, perturb=list(perturb),
                       plugins=list(plugins), data_root=data_root, command=["regbench", *sys.argv[1:]])
     with RichProgress(f"{method} on {split}") as progress:

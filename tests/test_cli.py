@@ -217,3 +217,23 @@ def test_report_to_an_unwritable_path_is_one_line(tiny_kitti, tmp_path):
     blocker.write_text("x")
     code, text = _run("report", str(out), "--out", str(blocker / "report.md"), "--no-plots")
     _assert_clean_error(code, text, "cannot write the report")
+
+
+def test_checkpoint_flag_loads_the_given_weights(tiny_kitti, tmp_path):
+    import json
+
+    from regbench.store import read_run
+
+    root, split, _ = tiny_kitti
+    weights = Path(__file__).resolve().parents[1] / "regbench" / "methods" / "posdiffnet" / "weights"
+    shipped = weights / "posdiffnet-nodiff-mini.pt"
+    out = tmp_path / "run"
+    code, text = _run("run", "--method", "posdiffnet-nodiff", "--split", str(split), "--data-root", str(root),
+                      "--checkpoint", str(shipped), "--limit", "1", "--out", str(out))
+    assert code == 0, text
+    meta, df = read_run(out)
+    assert meta["method_config"]["checkpoint"] == str(shipped)
+    assert "posdiffnet-nodiff-mini.pt" in json.loads(df["info"].iloc[0])["weights"]
+    code, text = _run("run", "--method", "identity", "--split", str(split), "--data-root", str(root),
+                      "--checkpoint", str(shipped))
+    _assert_clean_error(code, text, "unknown identity option 'checkpoint'")
