@@ -34,6 +34,32 @@ def covariance_error(T_est: np.ndarray, T_gt: np.ndarray, sigma: np.ndarray) -> 
     return float(xi @ sigma @ xi / sigma[0, 0])
 
 
+def summarize_stored(pair_ids: list[str], errors: np.ndarray, failed: np.ndarray,
+                     threshold_m: float = 0.2) -> dict | None:
+    """The indoor recall of a run from its stored per-pair errors (``indoor_err_m2``, NaN where none), or None
+    when no pair has one (an outdoor run).
+
+    Pair ids are ``scene/TARGET-SOURCE``. A failed pair whose error could not be computed (its worker died)
+    counts as a miss; an ok pair without one (no gt.info entry) is not counted; pairs with source - target <= 1
+    are not counted, as in :func:`registration_recall`.
+    """
+    errors = np.asarray(errors, dtype=np.float64)
+    if not np.isfinite(errors).any():
+        return None
+    counted: dict[str, int] = defaultdict(int)
+    good: dict[str, int] = defaultdict(int)
+    for pair_id, err, fail in zip(pair_ids, errors, failed):
+        scene, _, frames = pair_id.rpartition("/")
+        target, _, source = frames.partition("-")
+        if int(source) - int(target) <= 1 or (not np.isfinite(err) and not fail):
+            continue
+        counted[scene] += 1
+        good[scene] += bool(np.isfinite(err) and err < threshold_m ** 2)
+    scenes = {s: good[s] / counted[s] for s in sorted(counted)}
+    return {"rr": float(np.mean(list(scenes.values()))) if scenes else float("nan"), "scenes": scenes,
+            "pairs": int(sum(counted.values())), "registered": int(sum(good.values())), "threshold_m": threshold_m}
+
+
 @dataclass(frozen=True)
 class IndoorPair:
     """One evaluated pair: scene, fragment numbers (target i, source j), both transforms and gt.info's Sigma."""

@@ -171,6 +171,7 @@ def _pool(opts: RunOptions):
 def write_outputs(run_dir: Path) -> dict[str, Any]:
     """(Re)write pairs.csv and summary.json from the store; returns the summary."""
     from .metrics import THRESHOLD_PRESETS, PAIR_COLUMNS, summarize
+    from .metrics_indoor import summarize_stored
 
     with Store(run_dir) as store:
         meta, rows = store.read_meta(), store.rows()
@@ -196,6 +197,9 @@ def write_outputs(run_dir: Path) -> dict[str, Any]:
     ok = np.array([status == "ok" for status in column["status"]], dtype=bool)
     metrics = {name: summarize(errors, ok, as_float("time_s"), as_float("mem_mb"), thresholds)
                for name, thresholds in THRESHOLD_PRESETS.items()}
+    indoor = summarize_stored(column["pair_id"], as_float("indoor_err_m2"), ~ok)
+    if indoor is not None:
+        metrics["indoor"] = indoor
     summary = {"meta": meta, "metrics": metrics}
     tmp = Path(run_dir) / f"summary.json.tmp{os.getpid()}"
     tmp.write_text(json.dumps(summary, indent=2, default=str, allow_nan=True))

@@ -19,7 +19,8 @@ from .metrics import PAIR_COLUMNS
 
 DB_NAME = "results.sqlite"
 MATRIX_COLUMNS = tuple(f"est_{k}" for k in range(12)) + tuple(f"gt_{k}" for k in range(12))
-_REAL_COLUMNS = MATRIX_COLUMNS + PAIR_COLUMNS + ("time_s", "mem_mb")
+# indoor_err_m2: the 3DMatch covariance error (metrics_indoor), NULL for pairs without a gt.info covariance
+_REAL_COLUMNS = MATRIX_COLUMNS + PAIR_COLUMNS + ("time_s", "mem_mb", "indoor_err_m2")
 COLUMNS = ("pair_id", "idx", "status", "error", "gt_provenance") + _REAL_COLUMNS + ("info", "meta", "finished_at")
 
 _SCHEMA = f"""
@@ -49,8 +50,17 @@ class Store:
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable against process death
             self.db.executescript(_SCHEMA)
+            self._add_missing_columns()
         except (OSError, sqlite3.DatabaseError) as exc:
             raise RegbenchError(f"cannot open results store {self.path}: {exc}") from None
+
+    def _add_missing_columns(self) -> None:
+        """A store written by an older regbench lacks columns added since; they are nullable, so add them."""
+        have = {row[1] for row in self.db.execute("PRAGMA table_info(pairs)")}
+        with self.db:
+            for column in _REAL_COLUMNS:
+                if column not in have:
+                    self.db.execute(f"ALTER TABLE pairs ADD COLUMN {column} REAL")
 
     def close(self) -> None:
         self.db.close()

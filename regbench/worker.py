@@ -165,8 +165,23 @@ class PairEvaluator:
             info = {"traceback": traceback.format_exc(limit=-3)[-1500:]}
         errors = pair_errors(T, pair.T_gt)
         row.update(status=status, error=error, time_s=elapsed, mem_mb=mem, info=info, finished_at=time.time(),
+                   indoor_err_m2=self._indoor_error(spec, T, pair.T_gt),
                    **_flat(T, "est"), **{k: float(v) for k, v in errors.items()})
         return row
+
+    def _indoor_error(self, spec, T: np.ndarray, T_gt: np.ndarray) -> float | None:
+        """The 3DMatch covariance error of the scored T, for datasets that give each pair a gt.info covariance."""
+        covariance = getattr(self.split.dataset, "covariance", None)
+        if covariance is None:
+            return None
+        from .errors import DataError
+        from .metrics_indoor import covariance_error
+
+        try:
+            sigma = covariance(spec.seq, spec.target_frame, spec.source_frame)
+        except DataError:  # no gt.info entry for this pair: it is simply not part of the indoor recall
+            return None
+        return covariance_error(T, T_gt, sigma)
 
 
 def method_device(method) -> str:

@@ -157,3 +157,39 @@ def test_registration_recall_is_averaged_per_scene():
     edge = [IndoorPair("c", 0, 2, se3.make_T(t=[x, 0, 0]), np.eye(4), sigma) for x in (0.19, 0.21)]
     assert registration_recall(edge)["scenes"]["c"] == 0.5
     assert np.isnan(registration_recall([])["rr"]) and rng is not None
+
+
+def test_a_3dmatch_run_stores_the_covariance_recall_and_reports_it(tmp_path):
+    """End to end: the worker scores each pair's covariance error, summary.json and the report carry the recall,
+    and it equals registration_recall computed independently from the stored transforms."""
+    from regbench.metrics_indoor import IndoorPair, registration_recall
+    from regbench.reports import build_report, load_runs
+    from regbench.runner import RunOptions, run
+    from regbench.store import matrices, read_run
+
+    made = write_3dmatch(tmp_path / "3dm")
+    sigma = {(i, j): s for i, j, _, s in made["info"]}
+    result = run(RunOptions(method="identity", split="3dmatch", data_root=str(tmp_path / "3dm"),
+                            out=tmp_path / "run", threads=1))
+    _, df = read_run(result.run_dir)
+    assert df["indoor_err_m2"].notna().all()
+    est, gt = matrices(df, "est"), matrices(df, "gt")
+    expected = registration_recall(
+        IndoorPair(SCENE, int(p.split("/")[1][:6]), int(p.split("/")[1][7:]), est[k], gt[k],
+                   sigma[(int(p.split("/")[1][:6]), int(p.split("/")[1][7:]))])
+        for k, p in enumerate(df["pair_id"]))
+    assert result.summary["metrics"]["indoor"]["rr"] == pytest.approx(expected["rr"])
+    assert result.summary["metrics"]["indoor"]["pairs"] == expected["pairs"] > 0
+    report = build_report(load_runs([result.run_dir]))
+    assert "## Registration recall, 3DMatch convention" in report
+    assert f"{100 * expected['rr']:.1f}" in report.split("3DMatch convention")[1].split("##")[0]
+
+
+def test_an_outdoor_report_has_no_indoor_table(tiny_kitti, tmp_path):
+    from regbench.reports import build_report, load_runs
+    from regbench.runner import RunOptions, run
+
+    root, split, _ = tiny_kitti
+    result = run(RunOptions(method="identity", split=str(split), data_root=str(root), out=tmp_path / "r", threads=1))
+    assert "indoor" not in result.summary["metrics"]
+    assert "3DMatch convention" not in build_report(load_runs([result.run_dir]))

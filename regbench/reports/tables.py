@@ -106,6 +106,10 @@ TABLES: tuple[TableSpec, ...] = (
                Column("mem_peak_mb", "Memory (MB)", "peak", 1),
                Column("pairs", "Pairs", "total", 0),
                Column("failed", "Pairs", "failed", 0))),
+    TableSpec("indoor", "Registration recall, 3DMatch convention",
+              "A pair is registered when xi^T Sigma xi / Sigma[0,0] < 0.2^2 (Sigma from gt.info, xi = (t, q_xyz) of "
+              "inv(T_gt) T_est); pairs with j - i <= 1 are not counted; RR is averaged over scenes. Higher is better.",
+              (Column("indoor_rr_pct", "RR (%)", "", 1, "higher"),)),
 )
 
 SUMMARY_KEYS: tuple[str, ...] = tuple(dict.fromkeys(c.key for spec in TABLES for c in spec.columns))
@@ -182,7 +186,18 @@ def run_summary(run: Run, thresholds: Thresholds = THRESHOLD_PRESETS["geotransfo
         "time_mean_ms": 1000 * s["time"]["mean_s"], "time_median_ms": 1000 * s["time"]["median_s"],
         "mem_peak_mb": s["memory"]["peak_mb"],
         "pairs": s["pairs"], "failed": s["failed"],
+        "indoor_rr_pct": _indoor_rr_pct(run),
     }
+
+
+def _indoor_rr_pct(run: Run) -> float:
+    from ..metrics_indoor import summarize_stored
+
+    if "indoor_err_m2" not in run.pairs:
+        return float("nan")
+    indoor = summarize_stored(list(run.pairs["pair_id"]), _column(run.pairs, "indoor_err_m2"),
+                              (run.pairs["status"] != "ok").to_numpy())
+    return float("nan") if indoor is None else 100 * indoor["rr"]
 
 
 def summary_frame(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"]) -> pd.DataFrame:
@@ -230,7 +245,9 @@ def build_table(summary: pd.DataFrame, spec: TableSpec) -> Table:
 def build_tables(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"]) -> list[Table]:
     """The four report tables (paper accuracy, isotropic accuracy, recall, compute) of the given runs."""
     summary = summary_frame(runs, thresholds)
-    return [build_table(summary, spec) for spec in TABLES]
+    # The indoor recall exists only for 3DMatch-style runs: an outdoor report does not print an empty table.
+    return [build_table(summary, spec) for spec in TABLES
+            if spec.name != "indoor" or summary["indoor_rr_pct"].notna().any()]
 
 
 def provenance_by_split(runs: Iterable[Run]) -> dict[str, str]:
