@@ -120,6 +120,28 @@ def test_translating_the_inputs_moves_the_estimate_consistently(scans) -> None:
     np.testing.assert_allclose(moved, Mt @ T @ se3.inv(Ms), atol=1e-4)
 
 
+@pytest.mark.parametrize("origin", ["sensor", "centroid"])
+def test_training_ground_truth_is_in_the_frame_the_network_sees(scans, monkeypatch, origin) -> None:
+    """training_losses() shifts T_gt by the clouds' frame origins exactly as register() shifts the estimate back:
+    the ground truth it hands the losses maps the network's source points onto its target points."""
+    from scipy.spatial import cKDTree
+
+    from regbench.methods.posdiffnet import model as model_mod
+
+    src, _ = scans
+    T = se3.make_T(se3.rot_z(0.2), [30.0, -12.0, 2.0])  # far from the identity, centroids far apart
+    tgt = se3.apply(T, src).astype(np.float32)
+    method = make(position_origin=origin)
+    seen = {}
+    monkeypatch.setattr(model_mod.PosDiffNetModel, "losses", lambda self, batch: seen.setdefault("batch", batch))
+    method.training_losses(method.build_model(), src, tgt, T)
+    batch = seen["batch"]
+    T_local = batch.gt.T_gt.double().numpy()
+    moved = se3.apply(T_local, batch.src.points[0].numpy())
+    assert np.median(cKDTree(batch.tgt.points[0].numpy()).query(moved)[0]) < 0.5 * method.config.voxel_size
+    assert batch.gt.patch_overlap.max() > 0.5
+
+
 def test_checkpoint_is_loaded_and_reported(scans, tmp_path) -> None:
     from regbench.methods.posdiffnet.checkpoint import save_checkpoint
 

@@ -189,3 +189,27 @@ def test_checkpoint_round_trip_and_mismatch(tmp_path) -> None:
         load_checkpoint(tmp_path / "junk.pt", fresh, config)
     with pytest.raises(ConfigError, match="not found"):
         load_checkpoint(tmp_path / "missing.pt", fresh, config)
+
+
+def test_a_checkpoint_fits_a_run_that_only_changes_the_loss_terms(tmp_path) -> None:
+    """window_loss is a training option: it adds a loss-balancing weight that forward() never reads. Weights trained
+    with it (the shipped ones) must still load without it, and register exactly the same; other keys stay strict."""
+    from regbench.methods.posdiffnet.method import SHIPPED_WEIGHTS, WEIGHTS_DIR
+
+    config, no_window = tiny_config(), tiny_config(window_loss="false")
+    batch = pair_batch(config)
+    model = build(config, seed=1).eval()
+    path = save_checkpoint(tmp_path / "w.pt", model, config)
+    fresh = build(no_window, seed=2).eval()
+    load_checkpoint(path, fresh, no_window)
+    with torch.inference_mode():
+        assert torch.equal(model(batch)[0], fresh(batch)[0])
+    data = torch.load(path, weights_only=True)
+    del data["state_dict"]["patch_proj.bias"]
+    torch.save(data, tmp_path / "broken.pt")
+    with pytest.raises(ConfigError, match="patch_proj.bias"):
+        load_checkpoint(tmp_path / "broken.pt", build(config), config)
+    cls = methods.get("posdiffnet")
+    shipped = cls(config_mod.build(cls.Config, {"window_loss": "false"}))
+    assert shipped.model is not None and shipped._weights == f"shipped {SHIPPED_WEIGHTS['full']}"
+    assert (WEIGHTS_DIR / SHIPPED_WEIGHTS["full"]).is_file()

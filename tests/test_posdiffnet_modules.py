@@ -99,6 +99,30 @@ def test_ground_truth_overlaps_follow_the_transform(pyramid: preprocess.Pyramid)
     assert far.max() == 0
 
 
+def test_ground_truth_overlaps_and_point_positives_use_source_to_target(pyramid: preprocess.Pyramid) -> None:
+    """target = T @ source: the ground truth moves the source by T (the identity above cannot tell T from its
+    inverse)."""
+    from regbench.methods.posdiffnet.losses import point_ground_truth
+
+    T = se3.make_T(se3.rot_z(0.5), [6.0, -4.0, 1.0])
+    fine = pyramid.points[1]
+    groups = membership(pyramid.patch_points, len(fine))
+    moved = se3.apply(T, fine)
+    real = np.asarray(groups.sum(1)).ravel() > 0
+    right = group_overlap(fine, groups, moved, groups, T, 0.1)
+    wrong = group_overlap(fine, groups, moved, groups, se3.inv(T), 0.1)
+    assert np.allclose(np.diag(right)[real], 1.0) and np.diag(wrong)[real].mean() < 0.5
+    src = torch.as_tensor(fine[None, :40], dtype=torch.float32)
+    perm = torch.randperm(40, generator=torch.Generator().manual_seed(0))
+    tgt = torch.as_tensor(moved[None, :40], dtype=torch.float32)[:, perm]
+    mask = torch.ones(1, 40, dtype=torch.bool)
+    expected = torch.zeros(1, 40, 40, dtype=torch.bool)
+    expected[0, perm, torch.arange(40)] = True  # source point perm[j] became target point j
+    T_t = torch.as_tensor(T, dtype=torch.float32)
+    assert torch.equal(point_ground_truth(src, tgt, mask, mask, T_t, 0.05), expected)
+    assert not point_ground_truth(src, tgt, mask, mask, torch.linalg.inv(T_t), 0.05).any()
+
+
 # ---------------------------------------------------------------- graphs, backbone, windows
 
 

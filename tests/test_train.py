@@ -157,3 +157,37 @@ def test_every_learned_method_follows_the_protocol() -> None:
     assert len(learned) == 6 and all(is_trainable(methods.get(n)) for n in learned)
     assert not is_trainable(methods.get("icp-p2l"))
     assert os.path.basename(str(WEIGHTS_DIR)) == "weights"
+
+
+def test_validation_scores_pairs_with_an_initial_guess_as_a_benchmark_run_does() -> None:
+    """With T_init != I a benchmark run scores ``estimate @ T_init`` against the split's T_gt (worker.py);
+    validation must give the same numbers, not the errors of the moved-frame estimate."""
+    from regbench import se3
+    from regbench.metrics import pair_errors
+    from regbench.train.data import TrainPair
+    from regbench.train.trainer import validate
+
+    rng = np.random.default_rng(3)
+    T_gt = se3.make_T(se3.euler_zyx_to_R(0.3, 0.02, -0.01), [4.0, -1.0, 0.2])  # the split's ground truth
+    T_init = se3.make_T(se3.euler_zyx_to_R(0.25, 0.0, 0.0), [3.0, 0.5, 0.0])  # the split's initial guess
+    T_est = se3.make_T(se3.euler_zyx_to_R(0.04, 0.01, 0.0), [1.2, -1.1, 0.1])  # what the method returns
+
+    class Val:
+        def __len__(self) -> int:
+            return 1
+
+        def validation_pair(self, k, seed):
+            points = rng.normal(size=(10, 3)).astype(np.float32)
+            return TrainPair("p", se3.apply(T_init, points), points, T_gt @ se3.inv(T_init), T_init)
+
+    class Method:
+        def estimate(self, model, source, target):
+            from regbench.core import Estimate
+
+            return Estimate(T_est)
+
+    got = validate(Method(), torch.nn.Linear(1, 1), Val(), 0, TrainProgress(), 1)
+    expected = pair_errors(T_est @ T_init, T_gt)  # worker.py: check_rigid(estimate.T) @ pair.T_init vs pair.T_gt
+    dt = np.array([expected[f"dt_{a}_m"] for a in "xyz"])
+    assert got["val_rte_rmse_m"] == pytest.approx(float(np.sqrt(np.mean(dt**2))))
+    assert got["val_rte_median_m"] == pytest.approx(float(expected["rte_m"]))

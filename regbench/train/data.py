@@ -12,7 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -25,12 +25,17 @@ DEFAULT_AUGMENT = ("gaussian:sigma=0.25",)
 
 @dataclass
 class TrainPair:
-    """One pair as the trainer hands it to a method: the source already moved by the split's initial guess."""
+    """One pair as the trainer hands it to a method: the source already moved by the split's initial guess.
+
+    ``T_gt`` maps that moved source into the target; ``T_init`` is the guess it was moved by (a benchmark run scores
+    ``estimate @ T_init`` against the split's own ground truth ``T_gt @ T_init``).
+    """
 
     pair_id: str
     source: np.ndarray
     target: np.ndarray
     T_gt: np.ndarray
+    T_init: np.ndarray = field(default_factory=lambda: np.eye(4))
 
 
 class PairSource:
@@ -101,4 +106,4 @@ class PairSource:
         source = pair.source.points
         if not np.allclose(T_init, np.eye(4)):
             source = se3.apply(T_init, source).astype(np.float32)
-        return TrainPair(pair.pair_id, source, pair.target.points, np.asarray(pair.T_gt) @ se3.inv(T_init))
+        return TrainPair(pair.pair_id, source, pair.target.points, np.asarray(pair.T_gt) @ se3.inv(T_init), T_init)

@@ -173,7 +173,9 @@ def validate(method, model, val: PairSource, seed: int, progress: TrainProgress,
         except Exception:  # noqa: BLE001 - a failed estimate scores as the identity, as in a benchmark run
             T, good = np.eye(4), False
         times.append(time.perf_counter() - start)
-        errors.append(pair_errors(T if good else np.eye(4), pair.T_gt))
+        # scored as a benchmark run scores it: the estimate composed with the initial guess, against the split's
+        # ground truth (not the moved-frame one: the two differ in translation and Euler angles when T_init != I)
+        errors.append(pair_errors((T if good else np.eye(4)) @ pair.T_init, pair.T_gt @ pair.T_init))
         ok.append(good)
         progress.validation_step(epoch, k + 1)
     model.train()

@@ -16,6 +16,7 @@ from torch import nn
 from ...errors import ConfigError
 
 FORMAT = "regbench-posdiffnet/1"
+TRAINING_ONLY = "balance.weights."  # state-dict keys of the learnable loss weights (losses.BalancedLoss)
 
 
 def save_checkpoint(path: str | Path, model: nn.Module, config, extra: dict[str, Any] | None = None) -> Path:
@@ -72,7 +73,11 @@ def apply_checkpoint(data: dict[str, Any], model: nn.Module, config, path: str |
         raise ConfigError(f"checkpoint {path} was made for another configuration (preset {data.get('preset')!r}, "
                           f"ablation {data.get('ablation')!r}): " + ", ".join(diffs))
     result = model.load_state_dict(data["state_dict"], strict=False)
-    if result.missing_keys or result.unexpected_keys:
-        raise ConfigError(f"checkpoint {path} does not fit the model: missing {result.missing_keys[:5]}, "
-                          f"unexpected {result.unexpected_keys[:5]}")
+    # The loss-balancing weights are training-only (never read by forward()); which terms exist follows
+    # ``window_loss``, a loss option, so a checkpoint trained with the window term still fits a run without it.
+    missing = [k for k in result.missing_keys if not k.startswith(TRAINING_ONLY)]
+    unexpected = [k for k in result.unexpected_keys if not k.startswith(TRAINING_ONLY)]
+    if missing or unexpected:
+        raise ConfigError(f"checkpoint {path} does not fit the model: missing {missing[:5]}, "
+                          f"unexpected {unexpected[:5]}")
     return {k: v for k, v in data.items() if k not in ("state_dict", "trainer")}
