@@ -170,3 +170,13 @@ def test_runs_through_the_runner(tiny_kitti, tmp_path) -> None:
     assert len(df) == 5 and (df["status"] == "ok").all(), df.get("error")
     assert np.isfinite(matrices(df, "est")).all()
     assert meta["method_config"]["preset"] == "mini" and meta["method_config"]["max_points"] == 500
+
+
+def test_shipped_weights_with_other_solver_settings_say_so() -> None:
+    from regbench.methods.posdiffnet.method import PosDiffNet, shipped_weights
+
+    path, note = shipped_weights(PosDiffNet.Config())
+    assert path is not None and note == ""
+    path, note = shipped_weights(PosDiffNet.Config(ode_method="dopri5", beltrami_time=3.0))
+    assert path is not None
+    assert "ode_method='dopri5' (trained with 'euler')" in note and "beltrami_time=3.0" in note

@@ -122,6 +122,7 @@ def test_the_command_line_trains_and_reports(cache, tmp_path) -> None:
     (["--method", "posdiffnet", "--epochs", "0"], "--epochs must be >= 1"),
     (["--method", "posdiffnet", "--preset", "huge"], "expected one of paper, reference, mini"),
     (["--method", "posdiffnet", "--resume"], "nothing to resume"),
+    (["--method", "posdiffnet", "-o", "checkpoint=some.pt"], "does not fine-tune"),
 ])
 def test_bad_input_is_a_one_line_error(cache, tmp_path, args, message) -> None:
     result = CliRunner().invoke(main, ["train", "--split", "sim-train", "--out", str(tmp_path / "x"), *args,

@@ -104,6 +104,10 @@ def build_trainable(opts: TrainOptions):
     cls = methods.get(opts.method)
     require_trainable(opts.method, cls)
     overrides = dict(opts.method_overrides)
+    if overrides.get("checkpoint", "").lower() not in ("", "random", "none"):
+        # Training starts from the seeded initialisation; silently ignoring a checkpoint would mislead.
+        raise ConfigError("regbench train starts from the random initialisation and does not fine-tune from "
+                          "-o checkpoint=...; continue a training run with --resume instead")
     fields = {f for f in cfg.as_dict(cls.Config())} if hasattr(cls.Config, "__dataclass_fields__") else set()
     for key, value in (("preset", opts.preset), ("device", opts.device)):
         if value is not None:

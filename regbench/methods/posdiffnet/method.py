@@ -32,6 +32,8 @@ RANDOM_CHECKPOINTS = ("random", "none")  # -o checkpoint=random: the seeded rand
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 # The weights shipped in the package, per ablation; each is for the ``mini`` preset without overrides.
 SHIPPED_WEIGHTS = {"full": "posdiffnet-mini.pt", "nodiff": "posdiffnet-nodiff-mini.pt"}
+INFERENCE_FIELDS = ("ode_method", "ode_step", "ode_rtol", "ode_atol", "beltrami_time", "transformer_time",
+                    "sinkhorn_temperature", "sinkhorn_iters")
 
 
 def shipped_weights(config: PosDiffNetConfig) -> tuple[Path | None, str]:
@@ -49,7 +51,12 @@ def shipped_weights(config: PosDiffNetConfig) -> tuple[Path | None, str]:
     diffs = arch_differences(read_checkpoint(path), config)
     if diffs:
         return None, f"the shipped weights {name} are for another configuration: " + ", ".join(diffs)
-    return path, ""
+    # Solver and matching settings change no weight's shape, so the weights still load; but they were trained
+    # with the preset's values, and the estimate should say when a run integrates or matches differently.
+    trained = type(config)(preset="mini")
+    changed = [f"{field}={getattr(config, field)!r} (trained with {getattr(trained, field)!r})"
+               for field in INFERENCE_FIELDS if getattr(config, field) != getattr(trained, field)]
+    return path, (f"shipped {name} used with other inference settings: " + ", ".join(changed)) if changed else ""
 
 
 def resolve_device(name: str):
