@@ -300,7 +300,8 @@ def train(opts: TrainOptions, progress: TrainProgress | None = None) -> TrainRes
                          "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
                          "history": history, "best": best, "sessions": sessions}
         weights = method.checkpoint_state(model)
-        atomic_save({**weights, "trainer": trainer_state}, out / f"epoch-{epoch:03d}.pt")
+        # best.pt / weights.pt before the epoch's checkpoint: a resume starts from the last epoch-NNN.pt, whose
+        # record of the best must never name an epoch whose best.pt a crash kept from being written.
         if improved:
             atomic_save({**weights, "trainer": {**trainer_state, "optimizer": {}, "scheduler": {}}}, out / "best.pt")
             extra = dict(weights.get("extra", {}))
@@ -309,6 +310,7 @@ def train(opts: TrainOptions, progress: TrainProgress | None = None) -> TrainRes
                           "val_split": val.split.name if val else None, "augment": list(opts.augment),
                           "validation": {k: v for k, v in best.items() if k.startswith("val_")}})
             atomic_save({**weights, "extra": extra}, out / "weights.pt")
+        atomic_save({**weights, "trainer": trainer_state}, out / f"epoch-{epoch:03d}.pt")
         report.write(out, history, sessions, facts, best)
         progress.epoch_end(record)
     wall = sum(s["wall_s"] for s in sessions)
