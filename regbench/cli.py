@@ -20,6 +20,7 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 # Commands that live in their own modules, imported only when invoked (or listed by --help).
 _LAZY_COMMANDS = {
     "data": "regbench.commands.data:data",
+    "label": "regbench.commands.label:label",
     "show": "regbench.commands.show:show",
     "train": "regbench.commands.train:train",
 }
@@ -113,9 +114,12 @@ def _plugin_option(f):
 @click.option("--gt-refine", type=click.Choice(["none", "icp"]), default=None,
               help="Ground truth: the dataset's own, or refined by ICP (cached) [default: the split's].")
 @click.option("--resume", is_flag=True, help="Continue an interrupted run in the same folder.")
+@click.option("--label", default=None, metavar="NAME",
+              help="The run's row name in reports (tells apart runs of one method on one split); not part of the "
+                   "run's identity. Change it later with `regbench label`.")
 @_plugin_option
 def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opts, split_opts, perturb, data_root,
-        checkpoint, gt_refine, resume, plugins) -> None:
+        checkpoint, gt_refine, resume, label, plugins) -> None:
     """Run METHOD over the pairs of SPLIT and store the results in a run folder."""
     from .config import parse_assignments
     from .runner import RunOptions
@@ -136,7 +140,7 @@ def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opt
                       timeout_s=timeout_s, out=out, resume=resume,
                       method_overrides=method_overrides,
                       split_overrides=split_overrides, perturb=list(perturb),
-                      plugins=list(plugins), data_root=data_root, command=["regbench", *sys.argv[1:]])
+                      plugins=list(plugins), data_root=data_root, command=["regbench", *sys.argv[1:]], label=label)
     with RichProgress(f"{method} on {split}") as progress:
         try:
             result = run_benchmark(opts, progress)
@@ -162,32 +166,42 @@ def list_(what, plugins) -> None:
 
 @main.command()
 @click.argument("run_dirs", nargs=-1, required=True, type=click.Path(path_type=Path))
-@click.option("--format", "fmt", type=click.Choice(["md", "csv", "latex"]), default="md", show_default=True)
+@click.option("--format", "fmt", type=click.Choice(["md", "csv", "latex", "html"]), default="md", show_default=True,
+              help="html: one self-contained page with every table, the figures inline and the run provenance.")
 @click.option("--out", type=click.Path(path_type=Path), default=None,
               help="Write the report here (plots go beside it) [default: print; plots into ./report-plots].")
 @click.option("--thresholds", type=click.Choice(["geotransformer", "mac"]), default="geotransformer",
               show_default=True, help="Registration-recall thresholds: 5 deg / 2 m, or MAC's 5 deg / 0.6 m.")
-@click.option("--no-plots", is_flag=True, help="Skip the ECDF plots.")
-def report(run_dirs, fmt, out, thresholds, no_plots) -> None:
-    """Tables across runs (paper layout) and ECDF plots of RTE and RRE."""
+@click.option("--published", multiple=True, metavar="NAME[:TABLE,...]",
+              help="Add a paper's published rows beside the measured ones of the same split and convention "
+                   "(e.g. posdiffnet_aaai24, or posdiffnet_aaai24:kitti_training); repeatable.")
+@click.option("--no-plots", is_flag=True, help="Skip the plot files (ECDF, robustness and distance curves).")
+def report(run_dirs, fmt, out, thresholds, published, no_plots) -> None:
+    """Tables across runs (paper layout), ECDF plots of RTE and RRE, and robustness curves.
+
+    RUN_DIRS are run folders, or folders of run folders (a sweep's output). Rows are runs' labels (their
+    methods where they have none); columns are splits.
+    """
     from .metrics import THRESHOLD_PRESETS
     from .reports import build_report, load_runs, write_plots
 
+    if fmt == "html" and out is None:
+        raise RegbenchError("--format html writes a file: add --out report.html")
     runs = load_runs(run_dirs)
-    text = build_report(runs, fmt=fmt, thresholds=THRESHOLD_PRESETS[thresholds])
+    text = build_report(runs, fmt=fmt, thresholds=THRESHOLD_PRESETS[thresholds], published=published)
     if out is None:
         click.echo(text)
         plot_dir = Path("report-plots")
     else:
         try:
             out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(text)
+            out.write_text(text, encoding="utf-8")
         except OSError as exc:
             raise RegbenchError(f"cannot write the report to {out}: {exc.strerror or exc}") from None
         click.echo(f"report written to {out}", err=True)
         plot_dir = out.parent / f"{out.stem}-plots"
     if not no_plots:
-        paths = write_plots(runs, plot_dir)
+        paths = write_plots(runs, plot_dir, THRESHOLD_PRESETS[thresholds])
         click.echo(f"{len(paths)} plot files written to {plot_dir}/", err=True)
 
 

@@ -21,6 +21,7 @@ import numpy as np
 from . import config as cfg
 from .environment import describe_environment
 from .errors import RegbenchError
+from .reports.labels import LABEL_KEY, check_label
 from .store import COLUMNS, Store, pairs_provenance
 from .worker import WorkerInit, build_method
 
@@ -46,6 +47,7 @@ class RunOptions:
     plugins: list[str] = field(default_factory=list)
     data_root: str | None = None
     command: list[str] = field(default_factory=list)
+    label: str | None = None  # the run's row in reports; not part of its identity
 
 
 @dataclass
@@ -77,6 +79,8 @@ def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
     split = Split(opts.split, opts.split_overrides, Path(opts.data_root) if opts.data_root else None, opts.perturb)
     if opts.limit is not None and opts.limit < 1:
         raise RegbenchError(f"--limit must be >= 1, got {opts.limit}")
+    if opts.label is not None:
+        check_label(opts.label)
 
     identity = {"method": opts.method, "method_config": cfg.as_dict(method.config), "split": split.resolved(),
                 "seed": opts.seed}
@@ -130,8 +134,10 @@ def _meta(store: Store, opts: RunOptions, run_dir: Path, fingerprint: str, ident
     session = {"command": opts.command, "limit": opts.limit, "workers": opts.workers, "threads": opts.threads,
                "timeout_s": opts.timeout_s, "data_root": opts.data_root, "pairs_done_before": len(store.done_ids()),
                **describe_environment(opts.threads, method_device(method))}
-    sessions = store.read_meta().get("sessions", []) + [session]
-    return {"run_id": run_dir.name, "fingerprint": fingerprint, **identity, "split": split.name,
+    stored = store.read_meta()
+    sessions = stored.get("sessions", []) + [session]
+    label = {LABEL_KEY: check_label(opts.label)} if opts.label is not None else {}  # a resume without --label keeps it
+    return {**label, "run_id": run_dir.name, "fingerprint": fingerprint, **identity, "split": split.name,
             "split_config": split.resolved(), "split_description": split.description,
             "gt_provenance": split.gt_provenance, "method_description": type(method).description,
             **session, "sessions": sessions}

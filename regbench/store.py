@@ -76,6 +76,10 @@ class Store:
             self.db.executemany("INSERT OR REPLACE INTO run VALUES (?, ?)",
                                 [(k, json.dumps(v, default=str)) for k, v in meta.items()])
 
+    def delete_meta(self, key: str) -> None:
+        with self.db:
+            self.db.execute("DELETE FROM run WHERE key = ?", (key,))
+
     def read_meta(self) -> dict[str, Any]:
         return {k: json.loads(v) for k, v in self.db.execute("SELECT key, value FROM run")}
 

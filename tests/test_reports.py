@@ -163,7 +163,7 @@ def test_recall_failed_pairs_and_ties(runs):
 def test_nan_is_never_marked_and_prints_a_dash(runs):
     summary = pd.DataFrame({"method": ["a", "b", "c"], "split": "s", "run_id": ["1", "2", "3"],
                             "rr_pct": [0.0, 50.0, 90.0], "te_cm": [np.nan, 7.0, 5.0], "re_deg": [np.nan, 0.2, 0.2]})
-    values = build_table(summary, TABLES[2]).values.set_index(["method", "column"])
+    values = build_table(summary, TABLES[2]).values.set_index(["row", "column"])
     assert values.loc[("a", "te_cm"), "mark"] == ""
     assert values.loc[("c", "te_cm"), "mark"] == "best"
     assert values.loc[("b", "te_cm"), "mark"] == ""  # only two values: no "second"
@@ -295,15 +295,20 @@ def test_importing_reports_stays_light():
 
 
 
-def test_one_split_name_run_with_different_parameters_is_refused(runs):
+def test_one_split_name_run_with_different_parameters_gets_a_column_group_per_variant(runs):
     config = {"name": "sim", "description": "sim test pairs", "dataset": {"name": "sim", "frames": 100}, "perturb": []}
     plain = [Run({**run.meta, "split_config": config}, run.pairs) for run in runs]
     noisy = {**config, "perturb": [{"name": "gaussian", "sigma": 0.5, "on": "both"}]}
-    other = Run({**plain[1].meta, "split_config": noisy}, plain[1].pairs)  # gicp on "sim", with noise
-    with pytest.raises(RegbenchError, match="icp-sim-0001.*gicp-sim-0001.*different parameters"):
-        build_report([plain[0], other])
-    with pytest.raises(RegbenchError, match="different parameters"):
-        write_plots([plain[0], other], "/nonexistent-never-written")
+    icp_noisy = Run({**plain[0].meta, "run_id": "icp-sim-noisy", "split_config": noisy}, plain[1].pairs)
+    report = build_report([plain[0], icp_noisy], "md")
+    table = md_table(report, TABLES[0].title)
+    variant = "sim [gaussian.sigma=0.5 gaussian.on=both]"
+    assert list(table.index) == ["icp"]
+    expected = summary_frame([plain[0], icp_noisy]).set_index("split")
+    assert expected.loc[variant, "run_id"] == "icp-sim-noisy" and expected.loc["sim", "run_id"] == "icp-sim-0001"
+    noisy_value = expected.loc[variant, "paper_rte_mae_cm"]
+    assert table.loc["icp", f"{variant}<br>RTE (cm) MAE"].strip("*") == f"{noisy_value:.2f}"
+    assert noisy_value == pytest.approx(summary_frame([plain[1]]).loc[0, "paper_rte_mae_cm"])  # gicp's pairs
     reworded = Run({**plain[1].meta, "split_config": {**config, "description": "edited"}}, plain[1].pairs)
     assert build_report([plain[0], reworded], "csv") == build_report(runs[:2], "csv")  # a description changes nothing
 

@@ -10,13 +10,15 @@ from ..errors import RegbenchError, UnknownNameError
 from ..metrics import PAIR_COLUMNS, THRESHOLD_PRESETS, Thresholds
 from .tables import Run, Table, build_tables, provenance_by_split, summary_frame, unique_runs
 
-FORMATS = ("md", "csv", "latex")
+FORMATS = ("md", "csv", "latex", "html")
 
 MARKUP = {
     "md": {"best": "**{}**", "second": "<u>{}</u>", "": "{}"},
     "latex": {"best": "\\textbf{{{}}}", "second": "\\underline{{{}}}", "": "{}"},
+    "html": {"best": "{}", "second": "{}", "": "{}"},  # the page marks cells with a class instead
 }
-NAN_TEXT = {"md": "–", "latex": "--"}
+NAN_TEXT = {"md": "–", "latex": "--", "html": "–"}
+PUBLISHED_MARKUP = {"md": "*{}*", "latex": "\\textit{{{}}}", "html": "{}"}
 
 
 def conventions(thresholds: Thresholds) -> list[str]:
@@ -54,24 +56,38 @@ def _cell_text(value: float, decimals: int, mark: str, fmt: str) -> str:
     return MARKUP[fmt][mark].format(f"{value:.{decimals}f}")
 
 
-def _grid(table: Table, fmt: str) -> list[list[str]]:
-    """Body cells, one row per method: the method name, then each split group's columns in order."""
-    cells = {(r.method, r.split, r.column): (r.value, r.mark) for r in table.values.itertuples(index=False)}
+def _grid(table: Table, fmt: str) -> list[tuple[str, list[str]]]:
+    """Body rows as (row name, cells): the measured rows (label, else method), then the published ones; the
+    cells are each split group's columns in order. Published numbers print as the paper printed them."""
+    cells = {(r.row, r.split, r.column): (r.value, r.mark) for r in table.values.itertuples(index=False)}
     rows = []
-    for method in table.methods:
+    for name in table.rows:
         row = []
         for split in table.splits:
             for column in table.spec.columns:
-                found = cells.get((method, split, column.key))
+                found = cells.get((name, split, column.key))
                 row.append("" if found is None else _cell_text(found[0], column.decimals, found[1], fmt))
-        rows.append(row)
+        rows.append((name, row))
+    for published in table.published:
+        row = []
+        for split in table.splits:
+            for column in table.spec.columns:
+                text = published.cells.get((split, column.key))
+                row.append("" if text is None else PUBLISHED_MARKUP[fmt].format(text))
+        rows.append((published.name, row))
     return rows
+
+
+def published_notes(runs: list[Run], thresholds: Thresholds, published: list | None) -> list[str]:
+    from .published import unplaced_notes
+
+    return unplaced_notes(published, sorted({run.split_group for run in runs}), thresholds) if published else []
 
 
 # --- Markdown -------------------------------------------------------------------------------------------------
 
 def _md_escape(text: str) -> str:
-    return str(text).replace("|", "\\|")
+    return str(text).replace("|", "\\|").replace("*", "\\*")
 
 
 def _md_table(header: list[str], rows: list[list[str]], numeric: bool = True) -> list[str]:
@@ -86,16 +102,16 @@ def _md_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
     lines = ["# regbench report", "", "## Conventions", ""]
     lines += [f"- {sentence}" for sentence in conventions(thresholds)]
     lines += ["", f"Recall thresholds: {thresholds.label()}.", "", "## Ground truth per split", ""]
-    descriptions = {run.split: run.meta.get("split_description") for run in runs}
+    descriptions = {run.split_group: run.meta.get("split_description") for run in runs}
     for split, provenance in provenance_by_split(runs).items():
         description = f" — {descriptions[split]}" if descriptions.get(split) else ""
         lines.append(f"- `{split}`: {provenance}{description}")
     lines += ["", f"## Runs ({len(runs)})", ""]
-    rows = [[_md_escape(run.run_id), _md_escape(run.method), _md_escape(run.split),
+    rows = [[_md_escape(run.run_id), _md_escape(run.label or ""), _md_escape(run.method), _md_escape(run.split_group),
              str(run.meta.get("seed", "")), str(run.meta.get("created", "")), _md_escape(run.meta.get("device", "")),
              str(run.meta.get("threads", "")), str(len(run.pairs)), str(int((run.pairs["status"] != "ok").sum()))]
             for run in runs]
-    lines += _md_table(["run id", "method", "split", "seed", "created", "device", "threads", "pairs", "failed"],
+    lines += _md_table(["run id", "label", "method", "split", "seed", "created", "device", "threads", "pairs", "failed"],
                        rows, numeric=False)
     notes = _run_notes(runs)
     if notes:
@@ -107,19 +123,27 @@ def _md_render(table: Table, thresholds: Thresholds) -> list[str]:
     spec = table.spec
     header = ["Method"] + [f"{_md_escape(split)}<br>{c.family} {c.stat}".rstrip()
                            for split in table.splits for c in spec.columns]
-    rows = [[_md_escape(method)] + row for method, row in zip(table.methods, _grid(table, "md"))]
-    return [f"## {spec.title}", "", spec.note.format(thresholds=thresholds.label()), "", *_md_table(header, rows)]
+    rows = [[_md_escape(name)] + row for name, row in _grid(table, "md")]
+    lines = [f"## {spec.title}", "", spec.note.format(thresholds=thresholds.label()), "", *_md_table(header, rows)]
+    footnotes = table.footnotes()
+    return lines + (["", *(f"{note}  " for note in footnotes)] if footnotes else [])
+
+
+def _md_plain(table) -> list[str]:
+    rows = [[_md_escape(cell) for cell in row] for row in table.rows]
+    return [f"## {table.title}", "", table.note, "", *_md_table([_md_escape(h) for h in table.header], rows)]
 
 
 # --- LaTeX ----------------------------------------------------------------------------------------------------
 
 _LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
                   "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}", "|": r"\textbar{}",
-                  "<": r"$<$", ">": r"$>$"}
+                  "<": r"$<$", ">": r"$>$", "†": r"$^\dagger$", "∼": r"$\sim$", "–": "--", "²": r"$^2$",
+                  "≤": r"$\le$"}
 
 
 def _tex(text: str) -> str:
-    escaped = re.sub(r"[\\&%$#_{}~^|<>]", lambda m: _LATEX_SPECIAL[m.group()], str(text))
+    escaped = re.sub(r"[\\&%$#_{}~^|<>†∼–²≤]", lambda m: _LATEX_SPECIAL[m.group()], str(text))
     return escaped.replace("(deg)", "($^\\circ$)")
 
 
@@ -158,11 +182,31 @@ def _latex_render(table: Table, thresholds: Thresholds) -> list[str]:
     else:
         lines.append("Method & " + _multicolumns(family_spans) + " \\\\")
     lines.append("\\midrule")
-    for method, row in zip(table.methods, _grid(table, "latex")):
-        lines.append(" & ".join([_tex(method), *row]) + " \\\\")
+    grid = _grid(table, "latex")
+    for i, (name, row) in enumerate(grid):
+        if i == len(table.rows) and i:
+            lines.append("\\midrule")  # the published rows, apart from the measured ones
+        lines.append(" & ".join([_tex(name), *(_tex_cell(cell) for cell in row)]) + " \\\\")
     caption = f"{spec.title}. {spec.note.format(thresholds=thresholds.label())}"
-    lines += ["\\bottomrule", "\\end{tabular}", f"\\caption{{{_tex(caption)}}}",
-              f"\\label{{tab:regbench_{spec.name}}}", "\\end{table}"]
+    lines += ["\\bottomrule", "\\end{tabular}"]
+    lines += [f"\\par\\footnotesize {_tex(note)}" for note in table.footnotes()]
+    lines += [f"\\caption{{{_tex(caption)}}}", f"\\label{{tab:regbench_{spec.name}}}", "\\end{table}"]
+    return lines
+
+
+def _tex_cell(cell: str) -> str:
+    """A rendered cell: marks are LaTeX already; only a published value's approximation sign needs escaping."""
+    return cell.replace("∼", "$\\sim$")
+
+
+def _latex_plain(table) -> list[str]:
+    k = len(table.header)
+    lines = ["\\begin{table}[htbp]", "\\centering", "\\small", f"\\begin{{tabular}}{{l{'c' * (k - 1)}}}",
+             "\\toprule", " & ".join(_tex(h) for h in table.header) + " \\\\", "\\midrule"]
+    lines += [" & ".join(_tex(c) for c in row) + " \\\\" for row in table.rows]
+    label = re.sub(r"[^A-Za-z0-9]+", "_", table.name).strip("_")
+    lines += ["\\bottomrule", "\\end{tabular}", f"\\caption{{{_tex(table.title + '. ' + table.note)}}}",
+              f"\\label{{tab:regbench_{label}}}", "\\end{table}"]
     return lines
 
 
@@ -173,7 +217,7 @@ def _latex_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
     lines.append("% Ground truth per split:")
     lines += [f"% - {split}: {provenance}" for split, provenance in provenance_by_split(runs).items()]
     lines.append("% Runs:")
-    lines += [f"% - {run.run_id}: {run.method} on {run.split} (seed {run.meta.get('seed', '?')}, "
+    lines += [f"% - {run.run_id}: {run.row} ({run.method}) on {run.split_group} (seed {run.meta.get('seed', '?')}, "
               f"device {run.meta.get('device', '?')}, created {run.meta.get('created', '?')})" for run in runs]
     lines += [f"% Note: {note}" for note in _run_notes(runs)]
     return lines
@@ -182,36 +226,57 @@ def _latex_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
 # --- the report -----------------------------------------------------------------------------------------------
 
 def build_report(runs: Iterable[Run], fmt: str = "md",
-                 thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"]) -> str:
+                 thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+                 published: Iterable[str] = ()) -> str:
     """The whole report over ``runs`` as text: a header, then the accuracy (paper and isotropic), recall and
-    compute tables, with one row per method and one column group per split.
+    compute tables, with one row per label (or method) and one column group per split, then the robustness,
+    distance and per-sequence tables where the runs make them.
 
     Args:
-        runs: one run per (method, split); the order of first appearance orders the rows and the split groups.
-        fmt: ``"md"`` (GitHub Markdown), ``"latex"`` (booktabs tables, the header as ``%`` comments) or ``"csv"``
-            (one row per (method, split) with every number in report units, no markup; the conventions are in
-            the column names: ``paper_*`` / ``iso_*``, units ``_cm`` / ``_deg`` / ``_pct`` / ``_ms`` / ``_mb``,
-            and the recall thresholds in ``rr_thresholds``).
+        runs: the order of first appearance orders the rows and the split groups.
+        fmt: ``"md"`` (GitHub Markdown), ``"latex"`` (booktabs tables, the header as ``%`` comments), ``"html"``
+            (one self-contained page, :mod:`regbench.reports.html`) or ``"csv"`` (one row per (row, split) with
+            every number in report units, no markup; the conventions are in the column names: ``paper_*`` /
+            ``iso_*``, units ``_cm`` / ``_deg`` / ``_pct`` / ``_ms`` / ``_mb``, the recall thresholds in
+            ``rr_thresholds``; published numbers are not part of it).
         thresholds: registration-recall thresholds.
+        published: ``--published`` arguments (``posdiffnet_aaai24``, ``posdiffnet_aaai24:kitti_training``):
+            published rows beside the measured ones of the same split and convention.
 
     Raises:
-        RegbenchError: no runs, an unknown format, or two different runs of the same (method, split).
+        RegbenchError: no runs, an unknown format or published set, or two different runs that would share a
+            row (same label, or same method unlabelled, on one split).
     """
+    from .curves import extra_sections
+    from .published import published_values
+
     if fmt not in FORMATS:
         raise UnknownNameError("report format", fmt, FORMATS)
     runs = unique_runs(runs)
     if not runs:
         raise RegbenchError("no runs to report")
+    values = [v for spec in published for v in published_values(spec)]
     if fmt == "csv":
         return summary_frame(runs, thresholds).to_csv(index=False)
-    tables = build_tables(runs, thresholds)
+    if fmt == "html":
+        from .html import build_html
+
+        return build_html(runs, thresholds, values)
+    tables = build_tables(runs, thresholds, values)
+    extra = extra_sections(runs, thresholds, figures=False)[0]
+    notes = published_notes(runs, thresholds, values)
     if fmt == "md":
         lines = _md_header(runs, thresholds)
+        lines += (["", "Published numbers:", ""] + [f"- {note}" for note in notes]) if notes else []
         for table in tables:
             lines += ["", *_md_render(table, thresholds)]
+        for table in extra:
+            lines += ["", *_md_plain(table)]
     else:
         lines = _latex_header(runs, thresholds)
+        lines += [f"% Published: {note}" for note in notes]
         for table in tables:
             lines += ["", *_latex_render(table, thresholds)]
+        for table in extra:
+            lines += ["", *_latex_plain(table)]
     return "\n".join(lines) + "\n"
-

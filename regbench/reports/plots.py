@@ -42,35 +42,36 @@ def _writing(write, *args, **kwargs) -> None:
         raise RegbenchError(f"cannot write plots: {exc}") from None
 
 
-def write_plots(runs: Iterable[Run], out_dir: Path | str,
-                thresholds: Thresholds | None = THRESHOLD_PRESETS["geotransformer"]) -> list[Path]:
-    """Write ``ecdf_<split>_rte.{png,svg}`` and ``ecdf_<split>_rre.{png,svg}`` under ``out_dir``.
+def ecdf_figures(runs: Iterable[Run], thresholds: Thresholds | None = THRESHOLD_PRESETS["geotransformer"],
+                 max_points: int | None = None) -> list[tuple[str, object]]:
+    """The ECDF figures as (file stem, matplotlib Figure): per column group, one for RTE and one for RRE.
 
-    Each figure has one curve per method over all pairs of its run (failed pairs at their initial guess, as in
-    the tables), a log error axis (errors span centimetres to metres), and a dashed line at the recall
-    threshold (``thresholds=None`` leaves it out). Returns the paths written, PNG before SVG.
-
-    Raises:
-        RegbenchError: two different runs of the same (method, split), or a folder that cannot be written.
+    Each figure has one curve per row (label, else method) over all pairs of its run (failed pairs at their
+    initial guess, as in the tables), a log error axis (errors span centimetres to metres), and a dashed line at
+    the recall threshold (``thresholds=None`` leaves it out). ``max_points`` draws each curve through that many
+    evenly spaced quantiles at most (an HTML report stays small; the curve looks the same).
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    out_dir = Path(out_dir)
     by_split: dict[str, list[Run]] = {}
     for run in unique_runs(runs):
-        by_split.setdefault(run.split, []).append(run)
-    _writing(out_dir.mkdir, parents=True, exist_ok=True)
-    written = []
+        by_split.setdefault(run.split_group, []).append(run)
+    figures = []
     for split, split_runs in by_split.items():
         for tag, column, label, threshold_attr, unit in ERROR_PLOTS:
-            fig = Figure(figsize=(6.4, 4.4), layout="constrained")
+            fig = Figure(figsize=(6.4, 4.4))  # fixed margins: a constrained layout doubles the drawing time
             FigureCanvasAgg(fig)
             ax = fig.add_subplot()
+            fig.subplots_adjust(left=0.11, right=0.97, bottom=0.12, top=0.93)
             for run in split_runs:
                 x, y = ecdf(run.pairs[column].to_numpy(dtype=np.float64))
-                if x.size:
-                    ax.step(np.r_[x[0], x], np.r_[0.0, y], where="post", label=f"{run.method} (n={x.size})")
+                n = x.size
+                if max_points and n > max_points:
+                    keep = np.unique(np.linspace(0, n - 1, max_points).round().astype(int))
+                    x, y = x[keep], y[keep]
+                if n:
+                    ax.step(np.r_[x[0], x], np.r_[0.0, y], where="post", label=f"{run.row} (n={n})")
             if thresholds is not None:
                 value = getattr(thresholds, threshold_attr)
                 ax.axvline(value, color="grey", linestyle="--", linewidth=1,
@@ -82,9 +83,49 @@ def write_plots(runs: Iterable[Run], out_dir: Path | str,
             ax.set_title(f"ECDF of {label}, split {split}")
             ax.grid(True, which="both", alpha=0.3)
             ax.legend(loc="lower right", fontsize="small")
-            stem = out_dir / _file_stem(split, tag)
-            for suffix, metadata in ((".png", {"Software": None}), (".svg", {"Date": None})):
-                path = stem.with_name(stem.name + suffix)  # not with_suffix: split names may hold dots
-                _writing(fig.savefig, path, dpi=150, metadata=metadata)
-                written.append(path)
+            figures.append((_file_stem(split, tag), fig))
+    return figures
+
+
+def save_figures(figures: Iterable[tuple[str, object]], out_dir: Path | str) -> list[Path]:
+    """Write each (stem, Figure) as ``stem.png`` and ``stem.svg`` under ``out_dir``; returns the paths."""
+    out_dir = Path(out_dir)
+    _writing(out_dir.mkdir, parents=True, exist_ok=True)
+    written = []
+    for stem, fig in figures:
+        safe = re.sub(r"[^A-Za-z0-9._-]+", "_", stem).strip("_")
+        for suffix, metadata in ((".png", {"Software": None}), (".svg", {"Date": None})):
+            path = out_dir / (safe + suffix)  # not with_suffix: split names may hold dots
+            _writing(fig.savefig, path, dpi=150, metadata=metadata)
+            written.append(path)
     return written
+
+
+def svg_markup(fig) -> str:
+    """A figure as an inline ``<svg>`` element (text kept as text, no XML prolog, no date)."""
+    import io
+
+    from matplotlib import rc_context
+
+    buffer = io.StringIO()
+    with rc_context({"svg.fonttype": "none"}):
+        fig.savefig(buffer, format="svg", metadata={"Date": None})
+    text = buffer.getvalue()
+    return text[text.index("<svg"):]
+
+
+def write_plots(runs: Iterable[Run], out_dir: Path | str,
+                thresholds: Thresholds | None = THRESHOLD_PRESETS["geotransformer"]) -> list[Path]:
+    """Write the report's figures under ``out_dir`` as PNG and SVG: ``ecdf_<split>_rte`` and ``ecdf_<split>_rre``
+    per column group, and the robustness and distance curves where the runs make them
+    (:func:`regbench.reports.curves.extra_sections`). Returns the paths written, PNG before SVG.
+
+    Raises:
+        RegbenchError: two different runs that would share a row, or a folder that cannot be written.
+    """
+    from .curves import extra_sections
+
+    runs = unique_runs(runs)
+    figures = ecdf_figures(runs, thresholds)
+    figures += extra_sections(runs, thresholds or THRESHOLD_PRESETS["geotransformer"])[1]
+    return save_figures(figures, out_dir)

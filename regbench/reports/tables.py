@@ -8,7 +8,7 @@ Presentation (Markdown, CSV, LaTeX) lives in :mod:`regbench.reports.export`.
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -18,14 +18,21 @@ import pandas as pd
 from ..errors import RegbenchError
 from ..metrics import PAIR_COLUMNS, THRESHOLD_PRESETS, Thresholds, summarize
 from ..store import pairs_provenance, read_run
+from .labels import LABEL_KEY, expand_run_dirs, row_name
+from .variants import method_difference, split_groups
 
 
 @dataclass(frozen=True)
 class Run:
-    """One finished (or partial) run: its metadata and its pairs frame, as :func:`regbench.store.read_run` gives."""
+    """One finished (or partial) run: its metadata and its pairs frame, as :func:`regbench.store.read_run` gives.
+
+    ``group`` is the column group the run's numbers go in (set by :func:`unique_runs`: the split name, with the
+    differing parameters where runs of one split name ran it differently); None before that.
+    """
 
     meta: dict[str, Any]
     pairs: pd.DataFrame
+    group: str | None = None
 
     @property
     def run_id(self) -> str:
@@ -40,6 +47,20 @@ class Run:
         return str(self.meta["split"])
 
     @property
+    def label(self) -> str | None:
+        label = self.meta.get(LABEL_KEY)
+        return str(label) if label else None
+
+    @property
+    def row(self) -> str:
+        """The run's row in the tables: its label, else its method."""
+        return row_name(self.meta)
+
+    @property
+    def split_group(self) -> str:
+        return self.group or self.split
+
+    @property
     def gt_provenance(self) -> str:
         """What the stored pairs say (as ``summary.json`` does), so that a run stopped before its summary was
         written is not reported with the split's provenance where a perturbation replaced the ground truth."""
@@ -50,8 +71,9 @@ class Run:
 
 
 def load_runs(run_dirs: Iterable[Path | str]) -> list[Run]:
-    """Read run folders into :class:`Run` objects, in the order given (which is the order of table rows)."""
-    return [Run(*read_run(run_dir)) for run_dir in run_dirs]
+    """Read run folders into :class:`Run` objects, in the order given (which is the order of table rows); a
+    folder of run folders (a sweep's output) stands for its runs, in name order."""
+    return [Run(*read_run(run_dir)) for run_dir in expand_run_dirs(run_dirs)]
 
 
 @dataclass(frozen=True)
@@ -67,7 +89,7 @@ class Column:
 
 @dataclass(frozen=True)
 class TableSpec:
-    """A table: rows are methods, column groups are splits, each group holds ``columns``."""
+    """A table: rows are runs (by label, else method), column groups are splits, each group holds ``columns``."""
 
     name: str
     title: str
@@ -119,47 +141,51 @@ SUMMARY_KEYS: tuple[str, ...] = tuple(dict.fromkeys(c.key for spec in TABLES for
 class Table:
     """A built table.
 
-    ``values`` is tidy, one row per (method, split, column) that has a run: ``method, split, run_id, column,
-    value, rank, mark``. ``rank`` is the rank of the value as printed (1 = best) among the methods of that
-    split (competition ranking: ties share it, the next one skips), NaN for unranked columns and NaN values;
-    ``mark`` is ``"best"``, ``"second"`` or ``""``.
-    ``methods`` and ``splits`` give the row and group order (first appearance in the runs).
+    ``values`` is tidy, one row per (row, split, column) that has a run: ``row, split, run_id, column, value,
+    rank, mark``. ``row`` is a run's label, or its method where it has none. ``rank`` is the rank of the value as
+    printed (1 = best) among the rows of that split (competition ranking: ties share it, the next one skips),
+    NaN for unranked columns and NaN values; ``mark`` is ``"best"``, ``"second"`` or ``""``.
+    ``rows`` and ``splits`` give the row and group order (first appearance in the runs).
     """
 
     spec: TableSpec
     values: pd.DataFrame
-    methods: list[str]
+    rows: list[str]
     splits: list[str]
+    published: tuple = ()  # PublishedRow objects (regbench.reports.published), printed after the measured rows
+
+    def footnotes(self) -> list[str]:
+        """One footnote per published table whose rows this table shows."""
+        return list(dict.fromkeys(row.table.footnote() for row in self.published))
 
 
 def unique_runs(runs: Iterable[Run]) -> list[Run]:
-    """The runs with repeats of the same run id dropped; two different runs of one (method, split), or two runs
-    whose split of the same name had different parameters, are an error."""
-    seen: dict[tuple[str, str], Run] = {}
-    split_configs: dict[str, Run] = {}
-    out = []
+    """The runs with repeats of the same run id dropped, each with its column :attr:`Run.group` set.
+
+    Two different runs that would share a row and a column group (same label, or same method and no label, on
+    the same split with the same parameters) are an error that says how to label them.
+    """
+    distinct: dict[str, Run] = {}
     for run in runs:
-        key = (run.method, run.split)
-        config = _split_parameters(run)
-        first = split_configs.setdefault(run.split, run) if config is not None else run
-        if _split_parameters(first) != config:
-            raise RegbenchError(f"runs {first.run_id!r} and {run.run_id!r} both say split {run.split!r} but ran it with "
-                                f"different parameters (-s, --perturb or a different split file); their numbers "
-                                f"cannot share a column: report them separately")
+        distinct.setdefault(run.run_id, run)
+    groups = split_groups(distinct.values())
+    seen: dict[tuple[str, str], Run] = {}
+    out = []
+    for run in distinct.values():
+        run = replace(run, group=groups[run.run_id])
+        key = (run.row, run.split_group)
         if key in seen:
-            if seen[key].run_id == run.run_id:
-                continue
-            raise RegbenchError(f"runs {seen[key].run_id!r} and {run.run_id!r} are both method {run.method!r} on "
-                                f"split {run.split!r}; a report takes one run per (method, split)")
+            first = seen[key]
+            differ = method_difference(first.meta, run.meta)
+            what = f"label {run.label!r}" if run.label else f"method {run.method!r}"
+            raise RegbenchError(
+                f"runs {first.run_id!r} and {run.run_id!r} are both {what} on split {run.split_group!r}"
+                + (f" (the second with {differ})" if differ else "")
+                + "; a table row holds one run per split: label them, e.g. `regbench label RUN_DIR NAME` "
+                  "(or `regbench run ... --label NAME`)")
         seen[key] = run
         out.append(run)
     return out
-
-
-def _split_parameters(run: Run) -> dict[str, Any] | None:
-    """The resolved split a run recorded, less its description (which changes no number); None if not recorded."""
-    config = run.meta.get("split_config")
-    return None if config is None else {k: v for k, v in config.items() if k != "description"}
 
 
 def _column(pairs: pd.DataFrame, name: str) -> np.ndarray:
@@ -174,7 +200,8 @@ def run_summary(run: Run, thresholds: Thresholds = THRESHOLD_PRESETS["geotransfo
     s = summarize(errors, ok, _column(pairs, "time_s"), _column(pairs, "mem_mb"), thresholds)
     paper, iso, recall = s["paper"], s["isotropic"], s["recall"]
     return {
-        "method": run.method, "split": run.split, "run_id": run.run_id,
+        "row": run.row, "method": run.method, "label": run.label or "", "split": run.split_group,
+        "run_id": run.run_id,
         "gt_provenance": run.gt_provenance,
         "paper_rte_mae_cm": 100 * paper["rte_mae_m"], "paper_rte_rmse_cm": 100 * paper["rte_rmse_m"],
         "paper_rre_mae_deg": paper["rre_mae_deg"], "paper_rre_rmse_deg": paper["rre_rmse_deg"],
@@ -201,9 +228,11 @@ def _indoor_rr_pct(run: Run) -> float:
 
 
 def summary_frame(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"]) -> pd.DataFrame:
-    """One row per (method, split): identity, ground-truth provenance and every printed number, in report units."""
+    """One row per (table row, split group): identity, ground-truth provenance and every printed number, in
+    report units. ``row`` is the label, or the method where a run has none; ``split`` the column group."""
     rows = [run_summary(run, thresholds) for run in unique_runs(runs)]
-    return pd.DataFrame(rows, columns=["method", "split", "run_id", "gt_provenance", *SUMMARY_KEYS, "rr_thresholds"])
+    return pd.DataFrame(rows, columns=["row", "method", "label", "split", "run_id", "gt_provenance", *SUMMARY_KEYS,
+                                       "rr_thresholds"])
 
 
 def _marks(values: pd.Series, column: Column) -> tuple[pd.Series, pd.Series]:
@@ -229,7 +258,9 @@ def _marks(values: pd.Series, column: Column) -> tuple[pd.Series, pd.Series]:
 
 def build_table(summary: pd.DataFrame, spec: TableSpec) -> Table:
     """Lay one table out from a :func:`summary_frame`."""
-    long = summary.melt(id_vars=["method", "split", "run_id"], value_vars=[c.key for c in spec.columns],
+    if "row" not in summary:
+        summary = summary.assign(row=summary["method"])
+    long = summary.melt(id_vars=["row", "split", "run_id"], value_vars=[c.key for c in spec.columns],
                         var_name="column", value_name="value")
     long["value"] = long["value"].astype(np.float64)
     long["rank"] = np.nan
@@ -239,15 +270,28 @@ def build_table(summary: pd.DataFrame, spec: TableSpec) -> Table:
             rank, mark = _marks(long.loc[index, "value"], column)
             long.loc[index, "rank"] = rank
             long.loc[index, "mark"] = mark
-    return Table(spec, long, list(dict.fromkeys(summary["method"])), list(dict.fromkeys(summary["split"])))
+    return Table(spec, long, list(dict.fromkeys(summary["row"])), list(dict.fromkeys(summary["split"])))
 
 
-def build_tables(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"]) -> list[Table]:
-    """The four report tables (paper accuracy, isotropic accuracy, recall, compute) of the given runs."""
+def build_tables(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+                 published: list | None = None) -> list[Table]:
+    """The report tables (paper accuracy, isotropic accuracy, recall, compute, and the indoor recall where a run
+    has it) of the given runs; ``published`` values (:func:`regbench.reports.published.published_values`) add
+    rows where their split and convention match."""
+    from .published import rows_for
+
     summary = summary_frame(runs, thresholds)
-    # The indoor recall exists only for 3DMatch-style runs: an outdoor report does not print an empty table.
-    return [build_table(summary, spec) for spec in TABLES
-            if spec.name != "indoor" or summary["indoor_rr_pct"].notna().any()]
+    tables = []
+    for spec in TABLES:
+        # The indoor recall exists only for 3DMatch-style runs: an outdoor report does not print an empty table.
+        if spec.name == "indoor" and not summary["indoor_rr_pct"].notna().any():
+            continue
+        table = build_table(summary, spec)
+        if published:
+            rows = rows_for(spec.name, [c.key for c in spec.columns], table.splits, published, thresholds)
+            table = replace(table, published=tuple(rows))
+        tables.append(table)
+    return tables
 
 
 def provenance_by_split(runs: Iterable[Run]) -> dict[str, str]:
@@ -255,7 +299,7 @@ def provenance_by_split(runs: Iterable[Run]) -> dict[str, str]:
     by_split: dict[str, dict[str, list[str]]] = {}
     for run in unique_runs(runs):
         provenance = run.gt_provenance
-        by_split.setdefault(run.split, {}).setdefault(provenance, []).append(run.run_id)
+        by_split.setdefault(run.split_group, {}).setdefault(provenance, []).append(run.run_id)
     out = {}
     for split, kinds in by_split.items():
         if len(kinds) == 1:

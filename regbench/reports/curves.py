@@ -1,0 +1,294 @@
+"""Robustness curves, error against pair distance, and per-sequence breakdowns: tables and figures.
+
+- A **robustness series** is a set of runs whose splits differ in one numeric parameter of one perturbation
+  (``gaussian.sigma`` 0.25, 0.5, 1.0, ...) and in nothing else, with the split that lacks the perturbation (the
+  clean split) as the first point, at 0. Each row label is one line; RR, median RTE and median RRE are plotted
+  against the parameter.
+- A **distance breakdown** bins the pairs of a split whose protocol pairs frames by distance (``kitti-10m``) by
+  the length of their ground-truth translation and gives the same three numbers per bin.
+- A **sequence breakdown** gives them per sequence where a split's pairs span several.
+
+Every number is :func:`regbench.reports.tables.run_summary` over the run's stored pairs (or a subset of them).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from ..metrics import THRESHOLD_PRESETS, Thresholds
+from .tables import Run, run_summary, unique_runs
+from .variants import differing_keys, flat_split_parameters
+
+# (summary key, axis label): the numbers of every curve and breakdown
+CURVE_NUMBERS = (("rr_pct", "RR (%)"), ("iso_rte_median_cm", "median RTE (cm)"),
+                 ("iso_rre_median_deg", "median RRE (deg)"))
+DISTANCE_BINS = 6
+
+
+@dataclass(frozen=True)
+class Series:
+    """Runs that differ in one perturbation parameter: ``points`` are (x, run), the clean runs at x = 0 first."""
+
+    parameter: str  # flat key, e.g. "gaussian.sigma"
+    base: str  # the column group of the clean split, or the split name of the first run
+    clean: frozenset[str]  # run ids of the clean runs
+    points: tuple[tuple[float, Run], ...]
+
+    @property
+    def has_clean(self) -> bool:
+        return bool(self.clean)
+
+    @property
+    def title(self) -> str:
+        return f"Robustness to {self.parameter} on {self.base}"
+
+
+def _number(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and np.isfinite(value)
+
+
+def robustness_series(runs: Iterable[Run]) -> list[Series]:
+    """Every robustness series among ``runs`` (at least two distinct parameter values, the clean split counting
+    as 0), in order of first appearance."""
+    runs = unique_runs(runs)
+    flats = {r.run_id: flat_split_parameters(r.meta.get("split_config")) for r in runs
+             if r.meta.get("split_config") is not None}
+    known = [r for r in runs if r.run_id in flats]
+    prefixes = list(dict.fromkeys(k for f in flats.values() for k, v in f.items() if "." not in k and v is True))
+    out = []
+    for prefix in prefixes:
+        def rest(run: Run) -> tuple:
+            items = [(k, v) for k, v in flats[run.run_id].items() if k != prefix and not k.startswith(prefix + ".")]
+            return tuple(sorted(items, key=lambda kv: kv[0]))
+
+        groups: dict[tuple, list[Run]] = {}
+        for run in known:
+            if prefix in flats[run.run_id]:
+                groups.setdefault(rest(run), []).append(run)
+        for base_key, members in groups.items():
+            clean = [r for r in known if prefix not in flats[r.run_id] and rest(r) == base_key]
+            own = [{k: v for k, v in flats[r.run_id].items() if k.startswith(prefix + ".")} for r in members]
+            varying = differing_keys(own)
+            if len(varying) > 1:
+                continue  # more than one parameter changes: not a curve of one parameter
+            if not varying:
+                numeric = [k for k, v in own[0].items() if _number(v)]
+                if not clean or not numeric:
+                    continue
+                varying = numeric[:1]
+            parameter = varying[0]
+            if not all(_number(p.get(parameter)) for p in own):
+                continue
+            points = [(0.0, r) for r in clean]
+            points += sorted(((float(p[parameter]), r) for p, r in zip(own, members)), key=lambda xr: xr[0])
+            if len({x for x, _ in points}) < 2:
+                continue
+            base = clean[0].split_group if clean else members[0].split
+            out.append(Series(parameter, base, frozenset(r.run_id for r in clean), tuple(points)))
+    return out
+
+
+def robustness_frame(series: Series, thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"]) -> pd.DataFrame:
+    """One row per (row label, x): ``row, x, clean, run_id, split`` and the numbers of :data:`CURVE_NUMBERS`."""
+    rows = []
+    for x, run in series.points:
+        summary = run_summary(run, thresholds)
+        rows.append({"row": run.row, "x": x, "clean": run.run_id in series.clean, "run_id": run.run_id, "split": run.split_group, "pairs": summary["pairs"],
+                     **{key: summary[key] for key, _ in CURVE_NUMBERS}})
+    frame = pd.DataFrame(rows)
+    order = {row: i for i, row in enumerate(dict.fromkeys(frame["row"]))}
+    return frame.sort_values(["row", "x"], key=lambda c: c.map(order) if c.name == "row" else c,
+                             kind="stable").reset_index(drop=True)
+
+
+def _subset_rows(run: Run, masks: Iterable[tuple[object, np.ndarray]], thresholds: Thresholds) -> list[dict]:
+    rows = []
+    for key, mask in masks:
+        if not mask.any():
+            continue
+        summary = run_summary(Run(run.meta, run.pairs[mask], run.group), thresholds)
+        rows.append({"row": run.row, "key": key, "pairs": summary["pairs"],
+                     **{k: summary[k] for k, _ in CURVE_NUMBERS}})
+    return rows
+
+
+def gt_distance_m(pairs: pd.DataFrame) -> np.ndarray:
+    """Length of each pair's ground-truth translation (metres): how far apart the two scans were taken."""
+    t = pairs[["gt_3", "gt_7", "gt_11"]].to_numpy(dtype=np.float64)
+    return np.linalg.norm(t, axis=1)
+
+
+def distance_groups(runs: list[Run]) -> dict[str, list[Run]]:
+    """Column group -> runs, for the groups whose split pairs frames by distance (the 10 m protocol)."""
+    out: dict[str, list[Run]] = {}
+    for run in runs:
+        config = run.meta.get("split_config") or {}
+        if (config.get("protocol") or {}).get("name") == "distance":
+            out.setdefault(run.split_group, []).append(run)
+    return out
+
+
+def distance_frame(runs: list[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+                   bins: int = DISTANCE_BINS) -> pd.DataFrame:
+    """Runs of one column group, binned by ground-truth distance with edges at the quantiles of all their pairs:
+    ``row, lo_m, hi_m, pairs`` and :data:`CURVE_NUMBERS` per (row, bin)."""
+    distances = {run.run_id: gt_distance_m(run.pairs) for run in runs}
+    every = np.concatenate(list(distances.values()))
+    every = every[np.isfinite(every)]
+    if every.size == 0:
+        return pd.DataFrame(columns=["row", "lo_m", "hi_m", "pairs", *(k for k, _ in CURVE_NUMBERS)])
+    edges = np.unique(np.quantile(every, np.linspace(0, 1, bins + 1)))
+    if edges.size == 1:
+        edges = np.array([edges[0], edges[0]])
+    rows = []
+    for run in runs:
+        d = distances[run.run_id]
+        index = np.clip(np.searchsorted(edges, d, side="right") - 1, 0, edges.size - 2)
+        masks = (((float(edges[b]), float(edges[b + 1])), np.isfinite(d) & (index == b)) for b in range(edges.size - 1))
+        rows += _subset_rows(run, masks, thresholds)
+    frame = pd.DataFrame(rows)
+    frame[["lo_m", "hi_m"]] = pd.DataFrame(frame.pop("key").tolist(), index=frame.index)
+    return frame[["row", "lo_m", "hi_m", "pairs", *(k for k, _ in CURVE_NUMBERS)]]
+
+
+def sequences(pairs: pd.DataFrame) -> np.ndarray:
+    """The sequence of each pair (the part of its id before ``/``; ids are ``SEQ/TARGET-SOURCE``)."""
+    return pairs["pair_id"].astype(str).str.rsplit("/", n=1).str[0].to_numpy()
+
+
+def sequence_frame(runs: list[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"]) -> pd.DataFrame:
+    """Per (row, sequence) numbers of one column group; empty when its pairs come from a single sequence."""
+    seqs = {run.run_id: sequences(run.pairs) for run in runs}
+    names = list(dict.fromkeys(s for values in seqs.values() for s in values))
+    if len(names) < 2:
+        return pd.DataFrame()
+    rows = []
+    for run in runs:
+        rows += _subset_rows(run, ((name, seqs[run.run_id] == name) for name in names), thresholds)
+    return pd.DataFrame(rows).rename(columns={"key": "sequence"})
+
+
+def by_group(runs: Iterable[Run]) -> dict[str, list[Run]]:
+    out: dict[str, list[Run]] = {}
+    for run in unique_runs(runs):
+        out.setdefault(run.split_group, []).append(run)
+    return out
+
+
+# --- figures --------------------------------------------------------------------------------------------------
+
+def _three_panels(title: str):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11.0, 3.6))  # fixed margins: a constrained layout doubles the drawing time
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 3)
+    fig.subplots_adjust(left=0.06, right=0.99, bottom=0.16, top=0.86, wspace=0.28)
+    fig.suptitle(title)
+    return fig, axes
+
+
+def robustness_figure(series: Series, frame: pd.DataFrame):
+    """RR, median RTE and median RRE against the parameter, one line per row label."""
+    fig, axes = _three_panels(series.title)
+    for ax, (key, label) in zip(axes, CURVE_NUMBERS):
+        for row, points in frame.groupby("row", sort=False):
+            ax.plot(points["x"], points[key], marker="o", label=row)
+        ax.set_xlabel(series.parameter + (" (0 = clean split)" if series.has_clean else ""))
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize="small")
+    return fig
+
+
+def distance_figure(group: str, frame: pd.DataFrame):
+    """The three numbers against the middle of each distance bin, one line per row label."""
+    fig, axes = _three_panels(f"Error against pair distance, split {group}")
+    for ax, (key, label) in zip(axes, CURVE_NUMBERS):
+        for row, points in frame.groupby("row", sort=False):
+            ax.plot((points["lo_m"] + points["hi_m"]) / 2, points[key], marker="o", label=row)
+        ax.set_xlabel("distance between the scans (m)")
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize="small")
+    return fig
+
+
+# --- the report sections --------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class PlainTable:
+    """A table of text cells, as every output format prints it (no ranking, no column groups)."""
+
+    name: str
+    title: str
+    note: str
+    header: tuple[str, ...]
+    rows: tuple[tuple[str, ...], ...]
+
+
+def _decimals(key: str) -> int:
+    from .tables import TABLES
+
+    return next(c.decimals for spec in TABLES for c in spec.columns if c.key == key)
+
+
+def _numbers(record) -> list[str]:
+    out = []
+    for key, _ in CURVE_NUMBERS:
+        value = float(record[key])
+        out.append("–" if not np.isfinite(value) else f"{value:.{_decimals(key)}f}")
+    return out
+
+
+_NUMBER_HEADER = tuple(label for _, label in CURVE_NUMBERS)
+
+
+def _x_text(x: float) -> str:
+    return f"{x:g}"
+
+
+def extra_sections(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+                   figures: bool = True) -> tuple[list[PlainTable], list[tuple[str, object]]]:
+    """The robustness, distance and sequence tables of ``runs``, and (with ``figures``) their figures as
+    (file stem, matplotlib Figure)."""
+    runs = unique_runs(runs)
+    tables: list[PlainTable] = []
+    figs: list[tuple[str, object]] = []
+    for series in robustness_series(runs):
+        frame = robustness_frame(series, thresholds)
+        rows = tuple((r["row"], _x_text(r["x"]) + (" (clean)" if r["clean"] else ""), r["split"], *_numbers(r),
+                      str(r["pairs"])) for r in frame.to_dict("records"))
+        tables.append(PlainTable(f"robustness_{series.parameter}_{series.base}", series.title,
+                                 f"One line per row; the clean split ({series.base}) is the first point, at 0. "
+                                 f"Success: {thresholds.label()}; medians over all pairs, isotropic convention.",
+                                 ("Row", series.parameter, "Split", *_NUMBER_HEADER, "Pairs"), rows))
+        if figures:
+            figs.append((f"robustness_{series.parameter}_{series.base}", robustness_figure(series, frame)))
+    groups = by_group(runs)
+    for group, members in distance_groups(runs).items():
+        frame = distance_frame(members, thresholds)
+        if frame.empty:
+            continue
+        rows = tuple((r["row"], f"{r['lo_m']:.1f}–{r['hi_m']:.1f}", str(r["pairs"]), *_numbers(r))
+                     for r in frame.to_dict("records"))
+        tables.append(PlainTable(f"distance_{group}", f"Error against pair distance, split {group}",
+                                 "Pairs binned by the length of their ground-truth translation (bin edges at the "
+                                 f"quantiles of all pairs). Success: {thresholds.label()}.",
+                                 ("Row", "Distance (m)", "Pairs", *_NUMBER_HEADER), rows))
+        if figures:
+            figs.append((f"distance_{group}", distance_figure(group, frame)))
+    for group, members in groups.items():
+        frame = sequence_frame(members, thresholds)
+        if frame.empty:
+            continue
+        rows = tuple((r["row"], str(r["sequence"]), str(r["pairs"]), *_numbers(r)) for r in frame.to_dict("records"))
+        tables.append(PlainTable(f"sequences_{group}", f"Per sequence, split {group}",
+                                 f"Success: {thresholds.label()}; medians over each sequence's pairs.",
+                                 ("Row", "Sequence", "Pairs", *_NUMBER_HEADER), rows))
+    return tables, figs

@@ -1,0 +1,118 @@
+"""Run labels: the name of a run's row in every report table, stored in the run's metadata.
+
+A label is what tells two runs of one method on one split apart (``icp-p2l`` at two voxel sizes, PosDiffNet with
+and without its windows, two checkpoints). It is not part of the run's identity: labelling a run, or running it
+with ``--label``, never changes its fingerprint or folder name.
+
+    regbench run --method posdiffnet --split kitti -o use_windows=false --label "w/o window"
+    regbench label runs/posdiffnet_kitti_seed0_ab12cd "w/o window"     # after the fact
+
+Sweeps label each cell from the grid values that vary (:func:`sweep_label`) under :data:`LABEL_KEY`.
+This module imports nothing heavy: the runner and the CLI use it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+from ..errors import RegbenchError
+
+LABEL_KEY = "label"  # the run-metadata key (results.sqlite table `run`, and summary.json's "meta")
+MAX_LABEL_CHARS = 80
+
+
+def check_label(label: str) -> str:
+    """The label, stripped; empty, multi-line or overlong labels are an error (they would break table rows)."""
+    text = str(label).strip()
+    if not text:
+        raise RegbenchError("a label must not be empty")
+    if any(not ch.isprintable() for ch in text):
+        raise RegbenchError(f"a label must be one line of printable text, got {label!r}")
+    if len(text) > MAX_LABEL_CHARS:
+        raise RegbenchError(f"a label has at most {MAX_LABEL_CHARS} characters, got {len(text)}")
+    return text
+
+
+def _value_text(value: Any) -> str:
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, (list, tuple)):
+        return ",".join(_value_text(v) for v in value)
+    return str(value)
+
+
+def sweep_label(method: str, varying: Mapping[str, Any]) -> str:
+    """The label of a sweep cell: the method, then ``key=value`` for each grid value that varies, in grid order.
+
+    >>> sweep_label("icp-p2l", {"voxel_size": 0.5})
+    'icp-p2l voxel_size=0.5'
+    >>> sweep_label("posdiffnet", {"use_windows": False, "gaussian.sigma": 0.25})
+    'posdiffnet use_windows=false gaussian.sigma=0.25'
+    """
+    parts = [method] + [f"{key}={_value_text(value)}" for key, value in varying.items()]
+    return check_label(" ".join(parts))
+
+
+def row_name(meta: Mapping[str, Any]) -> str:
+    """A run's row in the tables: its label, or its method when it has none."""
+    label = meta.get(LABEL_KEY)
+    return str(label) if label else str(meta["method"])
+
+
+def set_label(run_dir: Path | str, label: str | None) -> str | None:
+    """Label (or with ``None`` unlabel) a finished or running run; returns the label stored.
+
+    The store is the source of truth; ``summary.json`` (when the run wrote one) is updated to say the same.
+    """
+    from ..store import DB_NAME, Store
+
+    run_dir = Path(run_dir)
+    if not (run_dir / DB_NAME).is_file():
+        raise RegbenchError(f"{run_dir} is not a regbench run folder (no {DB_NAME})")
+    text = None if label is None else check_label(label)
+    with Store(run_dir) as store:
+        if "run_id" not in store.read_meta():
+            raise RegbenchError(f"{run_dir} holds no run yet; label it once `regbench run` has listed its pairs")
+        if text is None:
+            store.delete_meta(LABEL_KEY)
+        else:
+            store.write_meta({LABEL_KEY: text})
+    summary_path = run_dir / "summary.json"
+    if summary_path.is_file():
+        try:
+            summary = json.loads(summary_path.read_text())
+            meta = summary.setdefault("meta", {})
+            if text is None:
+                meta.pop(LABEL_KEY, None)
+            else:
+                meta[LABEL_KEY] = text
+            tmp = summary_path.with_name(f"summary.json.tmp{os.getpid()}")
+            tmp.write_text(json.dumps(summary, indent=2, default=str, allow_nan=True))
+            os.replace(tmp, summary_path)
+        except (OSError, ValueError) as exc:
+            raise RegbenchError(f"labelled the store, but cannot update {summary_path}: {exc}") from None
+    return text
+
+
+def expand_run_dirs(paths: Iterable[Path | str]) -> list[Path]:
+    """Run folders from the paths given: a run folder stands for itself, a folder of run folders (a sweep's
+    output) for its run folders in name order. Anything else is an error that says what a run folder is."""
+    from ..store import DB_NAME
+
+    out: list[Path] = []
+    for path in map(Path, paths):
+        if (path / DB_NAME).is_file():
+            out.append(path)
+            continue
+        children = sorted(p for p in path.iterdir() if (p / DB_NAME).is_file()) if path.is_dir() else []
+        if not children:
+            raise RegbenchError(f"{path} is neither a regbench run folder (no {DB_NAME}) nor a folder of run "
+                                f"folders (a sweep's output); make one with `regbench run`")
+        out.extend(children)
+    return out

@@ -1,0 +1,112 @@
+"""What tells runs apart: their split's parameters, flattened, and the method configs they ran with.
+
+Runs of one split name may run it with different parameters (``--perturb gaussian:sigma=0.5``, ``-s ...``, a
+sweep over a perturbation). Each such variant gets a column group of its own, named by the split and the
+parameters in which it differs from the other runs of that name: ``sim [gaussian.sigma=0.5]``. The same flat
+parameters find the robustness series (:mod:`regbench.reports.curves`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+from .labels import _value_text
+
+_NOT_PARAMETERS = ("name", "description")  # a split's name and wording change no number
+
+
+def flat_split_parameters(config: Mapping[str, Any] | None) -> dict[str, Any]:
+    """A resolved split (``Split.resolved()``) as ``{"dataset.frames": 100, "gaussian.sigma": 0.25, ...}``.
+
+    Perturbations are keyed by their name (``gaussian.sigma``), or by ``name#position`` where the list holds the
+    same perturbation twice. Lists are kept as tuples so that values compare and hash.
+    """
+    if not config:
+        return {}
+    out: dict[str, Any] = {}
+    for section, value in config.items():
+        if section in _NOT_PARAMETERS:
+            continue
+        if section == "perturb":
+            names = [p.get("name", "?") for p in value]
+            for i, perturbation in enumerate(value):
+                prefix = names[i] if names.count(names[i]) == 1 else f"{names[i]}#{i}"
+                out[prefix] = True  # presence, so that a perturbation without parameters still tells runs apart
+                for key, item in perturbation.items():
+                    if key != "name":
+                        out[f"{prefix}.{key}"] = _hashable(item)
+        elif isinstance(value, Mapping):
+            for key, item in value.items():
+                out[f"{section}.{key}"] = _hashable(item)
+        else:
+            out[section] = _hashable(value)
+    return out
+
+
+def _hashable(value: Any) -> Any:
+    if isinstance(value, list | tuple):
+        return tuple(_hashable(v) for v in value)
+    if isinstance(value, Mapping):
+        return tuple(sorted((k, _hashable(v)) for k, v in value.items()))
+    return value
+
+
+def differing_keys(params: Iterable[Mapping[str, Any]]) -> list[str]:
+    """Keys whose values are not the same in every mapping (a key missing from one counts as differing)."""
+    params = list(params)
+    keys = list(dict.fromkeys(k for p in params for k in p))
+    missing = object()
+    return [k for k in keys if len({repr(p.get(k, missing)) for p in params}) > 1]
+
+
+def variant_keys(params: Iterable[Mapping[str, Any]]) -> list[str]:
+    """The keys that tell flat split parameters apart, as briefly as possible: values that differ among the
+    mappings that have them, and for a perturbation only some have, its parameters (all of them where none of
+    them differs among those that have it)."""
+    params = list(params)
+    keys = list(dict.fromkeys(k for p in params for k in p))
+    varying = [k for k in keys if len({repr(p[k]) for p in params if k in p}) > 1]
+    for key in keys:
+        present = [p for p in params if key in p]
+        if "." in key or len(present) in (0, len(params)) or present[0][key] is not True:
+            continue
+        own = [k for k in keys if k.startswith(key + ".")]
+        if not any(k in varying for k in own):
+            varying += own or [key]
+    return [k for k in keys if k in varying]
+
+
+def describe(params: Mapping[str, Any], keys: Iterable[str]) -> str:
+    """``key=value`` for the keys a mapping has; a bare perturbation name for a presence flag."""
+    parts = []
+    for key in keys:
+        if key not in params:
+            continue
+        value = params[key]
+        parts.append(key if (value is True and "." not in key) else f"{key}={_value_text(value)}")
+    return " ".join(parts)
+
+
+def split_groups(runs: Iterable[Any]) -> dict[str, str]:
+    """run id -> the column group of its numbers: the split name, with the differing parameters in brackets
+    where runs of one split name ran it differently. Runs that recorded no split parameters keep the name."""
+    by_name: dict[str, list[Any]] = {}
+    for run in runs:
+        by_name.setdefault(run.split, []).append(run)
+    groups: dict[str, str] = {}
+    for name, members in by_name.items():
+        flats = {run.run_id: flat_split_parameters(run.meta.get("split_config")) for run in members}
+        recorded = [run.run_id for run in members if run.meta.get("split_config") is not None]
+        keys = variant_keys(flats[i] for i in recorded) if len(recorded) > 1 else []
+        for run in members:
+            text = describe(flats[run.run_id], keys) if run.run_id in recorded else ""
+            groups[run.run_id] = f"{name} [{text}]" if text else name
+    return groups
+
+
+def method_difference(a: Mapping[str, Any], b: Mapping[str, Any]) -> str:
+    """The method-config values in which run metadata ``b`` differs from ``a`` (``use_windows=false``), or ""."""
+    config_a, config_b = a.get("method_config") or {}, b.get("method_config") or {}
+    keys = differing_keys([config_a, config_b])
+    return " ".join(f"{k}={_value_text(config_b.get(k))}" for k in keys)
