@@ -175,7 +175,9 @@ def list_(what, plugins) -> None:
 @click.option("--published", multiple=True, metavar="NAME[:TABLE,...]",
               help="Add a paper's published rows beside the measured ones of the same split and convention "
                    "(e.g. posdiffnet_aaai24, or posdiffnet_aaai24:kitti_training); repeatable.")
-@click.option("--no-plots", is_flag=True, help="Skip the plot files (ECDF, robustness and distance curves).")
+@click.option("--no-plots", is_flag=True,
+              help="Skip the plot files (ECDF, robustness and distance curves; an HTML report never writes them: "
+                   "its figures are inline).")
 def report(run_dirs, fmt, out, thresholds, published, no_plots) -> None:
     """Tables across runs (paper layout), ECDF plots of RTE and RRE, and robustness curves.
 
@@ -200,7 +202,7 @@ def report(run_dirs, fmt, out, thresholds, published, no_plots) -> None:
             raise RegbenchError(f"cannot write the report to {out}: {exc.strerror or exc}") from None
         click.echo(f"report written to {out}", err=True)
         plot_dir = out.parent / f"{out.stem}-plots"
-    if not no_plots:
+    if not no_plots and fmt != "html":  # the page carries its figures inline
         paths = write_plots(runs, plot_dir, THRESHOLD_PRESETS[thresholds])
         click.echo(f"{len(paths)} plot files written to {plot_dir}/", err=True)
 

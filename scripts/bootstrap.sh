@@ -18,7 +18,7 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   echo "installing regbench and its pinned dependencies into $VENV"
   "$VENV/bin/python" -m pip install -q --upgrade pip
   # constraints.txt pins every transitive version we test with; torch==2.13.0 is the CPU build on disk here.
-  "$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[learned,test]"
+  "$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[learned,test,browser]"
   echo "$want" > "$stamp"
 fi
 
@@ -32,4 +32,20 @@ if ! "$VENV/bin/python" -c "import open3d" >/dev/null 2>&1; then
     exit 1
   fi
   "$VENV/bin/python" -c "import open3d" || { echo "error: open3d still fails to import" >&2; exit 1; }
+fi
+
+# The report tests render the HTML report in the system's headless Chromium and compile the LaTeX report with
+# pdflatex (booktabs is in texlive-latex-recommended). Playwright drives the system browser: it downloads none.
+missing=()
+command -v chromium >/dev/null || missing+=(chromium)
+command -v pdflatex >/dev/null || missing+=(texlive-latex-base texlive-latex-recommended)
+if [ ${#missing[@]} -gt 0 ]; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "installing ${missing[*]} (for the HTML and LaTeX report tests)"
+    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+      "${missing[@]}") >/dev/null
+  else
+    echo "warning: the report tests need ${missing[*]}: run 'sudo apt-get install ${missing[*]}' (Debian/Ubuntu);" \
+         "without them those tests are skipped" >&2
+  fi
 fi

@@ -93,8 +93,8 @@ def runs(runs_and_truth):
     return runs_and_truth[0]
 
 
-def md_table(report: str, title: str) -> pd.DataFrame:
-    """The Markdown table under ``## title`` as a frame of cell strings indexed by method."""
+def md_table(report: str, title: str, index: str = "Method") -> pd.DataFrame:
+    """The Markdown table under ``## title`` as a frame of cell strings indexed by its ``index`` column."""
     lines = report.splitlines()
     start = lines.index(f"## {title}")
     rows = []
@@ -104,7 +104,7 @@ def md_table(report: str, title: str) -> pd.DataFrame:
         if line.startswith("|"):
             rows.append([cell.strip() for cell in line.strip().strip("|").split(" | ")])
     header, body = rows[0], rows[2:]
-    return pd.DataFrame(body, columns=header).set_index("Method")
+    return pd.DataFrame(body, columns=header).set_index(index)
 
 
 def test_paper_and_isotropic_numbers_match_numpy(runs, runs_and_truth):
@@ -237,7 +237,7 @@ def test_duplicate_method_split_raises_unless_same_run(runs):
 
 def test_bad_format_and_no_runs(runs):
     with pytest.raises(RegbenchError, match="report format"):
-        build_report(runs, "html")
+        build_report(runs, "pdf")
     with pytest.raises(RegbenchError, match="no runs"):
         build_report([])
 

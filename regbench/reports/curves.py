@@ -72,23 +72,22 @@ def robustness_series(runs: Iterable[Run]) -> list[Series]:
         for base_key, members in groups.items():
             clean = [r for r in known if prefix not in flats[r.run_id] and rest(r) == base_key]
             own = [{k: v for k, v in flats[r.run_id].items() if k.startswith(prefix + ".")} for r in members]
-            varying = differing_keys(own)
-            if len(varying) > 1:
-                continue  # more than one parameter changes: not a curve of one parameter
-            if not varying:
-                numeric = [k for k, v in own[0].items() if _number(v)]
-                if not clean or not numeric:
-                    continue
-                varying = numeric[:1]
-            parameter = varying[0]
-            if not all(_number(p.get(parameter)) for p in own):
-                continue
-            points = [(0.0, r) for r in clean]
-            points += sorted(((float(p[parameter]), r) for p, r in zip(own, members)), key=lambda xr: xr[0])
-            if len({x for x, _ in points}) < 2:
-                continue
-            base = clean[0].split_group if clean else members[0].split
-            out.append(Series(parameter, base, frozenset(r.run_id for r in clean), tuple(points)))
+            numeric = [k for k in own[0] if all(_number(p.get(k)) for p in own)]
+            single_setting = not differing_keys(own)
+            for parameter in numeric:
+                # runs that agree on every other parameter of the perturbation form one curve of this one
+                curves: dict[str, list[int]] = {}
+                for i, p in enumerate(own):
+                    curves.setdefault(repr(sorted((k, v) for k, v in p.items() if k != parameter)), []).append(i)
+                for indices in curves.values():
+                    xs = {float(own[i][parameter]) for i in indices}
+                    # one setting against the clean split: a curve of the perturbation's first parameter only
+                    if len(xs) < 2 and not (clean and single_setting and parameter == numeric[0]):
+                        continue
+                    points = [(0.0, r) for r in clean]
+                    points += sorted(((float(own[i][parameter]), members[i]) for i in indices), key=lambda xr: xr[0])
+                    base = clean[0].split_group if clean else members[indices[0]].split
+                    out.append(Series(parameter, base, frozenset(r.run_id for r in clean), tuple(points)))
     return out
 
 
@@ -156,8 +155,10 @@ def distance_frame(runs: list[Run], thresholds: Thresholds = THRESHOLD_PRESETS["
 
 
 def sequences(pairs: pd.DataFrame) -> np.ndarray:
-    """The sequence of each pair (the part of its id before ``/``; ids are ``SEQ/TARGET-SOURCE``)."""
-    return pairs["pair_id"].astype(str).str.rsplit("/", n=1).str[0].to_numpy()
+    """The sequence of each pair: the part of its id before ``/`` (ids are ``SEQ/TARGET-SOURCE``), "" for ids
+    without one."""
+    ids = pairs["pair_id"].astype(str)
+    return np.where(ids.str.contains("/", regex=False), ids.str.rsplit("/", n=1).str[0], "")
 
 
 def sequence_frame(runs: list[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"]) -> pd.DataFrame:

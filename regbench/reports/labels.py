@@ -112,7 +112,7 @@ def expand_run_dirs(paths: Iterable[Path | str]) -> list[Path]:
             continue
         children = sorted(p for p in path.iterdir() if (p / DB_NAME).is_file()) if path.is_dir() else []
         if not children:
-            raise RegbenchError(f"{path} is neither a regbench run folder (no {DB_NAME}) nor a folder of run "
-                                f"folders (a sweep's output); make one with `regbench run`")
+            raise RegbenchError(f"{path} is not a regbench run folder (no {DB_NAME}) nor a folder of run folders "
+                                f"(a sweep's output); make one with `regbench run`")
         out.extend(children)
     return out

@@ -1,0 +1,130 @@
+"""The HTML report as a reader sees it in headless Chromium, and the LaTeX report through pdflatex."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from regbench.cli import main
+from regbench.reports import build_report, load_runs
+from regbench.reports.html import show_command, worst_pairs
+from regbench.reports.tables import TABLES, summary_frame, unique_runs
+from regbench.metrics import THRESHOLD_PRESETS
+
+from .browser import render
+from .report_data import split_config, synthetic_pairs, synthetic_run, write_run
+
+PUBLISHED = "posdiffnet_aaai24:kitti_training,ablation_modules"
+
+
+@pytest.fixture(scope="module")
+def report_runs():
+    kitti = split_config("kitti", dataset="kitti")
+    runs = [synthetic_run("pdn-kitti", "posdiffnet", kitti, synthetic_pairs(30, 0, 0.04, 0.15, ("08", "09"))),
+            synthetic_run("pdn-kitti-nowin", "posdiffnet", kitti, synthetic_pairs(30, 1, 0.05, 0.16, ("08", "09")),
+                          label="w/o window", method_config={"use_windows": False}),
+            synthetic_run("icp-kitti", "icp", kitti, synthetic_pairs(30, 2, 0.08, 0.2, ("08", "09"), failed=2))]
+    for i, sigma in enumerate((0.25, 0.5)):
+        runs.append(synthetic_run(f"icp-kitti-{sigma}", "icp",
+                                  split_config("kitti", [{"name": "gaussian", "sigma": sigma, "on": "both"}],
+                                               dataset="kitti"),
+                                  synthetic_pairs(30, 3 + i, 0.08 * (1 + 3 * sigma), 0.2, ("08", "09"))))
+    runs.append(synthetic_run("icp-10m", "icp", split_config("kitti-10m", protocol="distance", dataset="kitti"),
+                              synthetic_pairs(30, 7, 0.3, 0.4, distance_m=(10, 25))))
+    return unique_runs(runs)
+
+
+def test_the_page_is_self_contained(report_runs):
+    page = build_report(report_runs, "html", published=[PUBLISHED])
+    assert page.startswith("<!DOCTYPE html>")
+    assert not re.search(r"""(src|href)\s*=\s*["']?(https?:|//)""", page)
+    assert "@import" not in page and "<link rel=\"stylesheet\"" not in page and "<img" not in page
+    assert page.count("<svg") == page.count("<figure") == 2 + 2 * 4  # robustness + distance, two ECDFs per column group
+    assert len(set(re.findall(r'\bid="([^"]+)"', page))) == len(re.findall(r'\bid="([^"]+)"', page))
+    # the worst pairs of a run, with the command that draws one
+    run = report_runs[2]
+    worst = worst_pairs(run, THRESHOLD_PRESETS["geotransformer"])
+    score = np.fmax(run.pairs["rte_m"] / 2.0, run.pairs["rre_deg"] / 5.0)
+    assert list(worst["idx"]) == list(run.pairs.loc[score.sort_values(ascending=False).index[:10], "idx"])
+    assert show_command(run, 3) == "regbench show --split kitti --pair 3 --seed 0 --out icp-kitti_pair3.png"
+    assert ("regbench show --split kitti --pair 0 --seed 0 --perturb gaussian:sigma=0.25,on=both --out "
+            "icp-kitti-0.25_pair0.png") == show_command(report_runs[3], 0)
+
+
+def test_the_report_reads_right_in_chromium(report_runs, tmp_path):
+    out = tmp_path / "report.html"
+    for run in report_runs:
+        write_run(tmp_path / "runs" / run.run_id, run)
+    result = CliRunner().invoke(main, ["report", str(tmp_path / "runs"), "--format", "html", "--out", str(out),
+                                       "--published", PUBLISHED])
+    assert result.exit_code == 0, result.output
+    assert not (tmp_path / "report-plots").exists()  # the page carries its figures
+
+    def sort_by_rte(page):  # the kitti group's RTE MAE (every row has one there)
+        page.click(f"table[data-table=paper] thead tr.sort th:nth-child({2 + len(TABLES[0].columns)})")
+
+    facts = render(out, screenshot=tmp_path / "report.png", pdf=tmp_path / "report.pdf", actions=sort_by_rte)
+    assert facts.console_errors == []
+    assert facts.requests == [out.resolve().as_uri()]  # nothing else was asked for, let alone sent out
+    assert facts.title == "regbench report"
+    # every figure is drawn, with a real size
+    assert len(facts.figures) == 10 and all(w > 200 and h > 100 for w, h in facts.figures)
+    # the paper-convention table, sorted by the first split's RTE MAE: measured rows with our numbers...
+    summary = summary_frame(load_runs([tmp_path / "runs"]))  # the folder's runs, in name order
+    first_split = summary["split"].iloc[0]
+    assert first_split == "kitti-10m"  # icp-10m comes first by name
+    summary = summary.set_index(["row", "split"])
+    rows = facts.tables["paper"]
+    measured = {r[0]: r for r in rows if "†" not in r[0]}
+    assert set(measured) == {"posdiffnet", "w/o window", "icp"}
+    column = TABLES[0].columns[0]
+    for name, cells in measured.items():
+        expected = summary.loc[(name, first_split), column.key] if (name, first_split) in summary.index else None
+        assert cells[1] == ("" if expected is None else f"{expected:.{column.decimals}f}")
+    k = len(TABLES[0].columns)
+    for name in ("posdiffnet", "w/o window", "icp"):  # the kitti group comes second
+        assert measured[name][1 + k] == f"{summary.loc[(name, 'kitti'), column.key]:.{column.decimals}f}"
+    values = [float(r[1 + k]) for r in rows]
+    assert values == sorted(values)  # the click sorted it, published rows among the measured ones
+    # ...and the paper's, as printed
+    published = {r[0]: r for r in rows if "†" in r[0]}
+    assert published["PosDiffNet † (KITTI-trained)"][1 + k:1 + 2 * k] == ["3.97", "6.44", "0.15", "0.23"]
+    assert published["w/o window † (ablation: modules)"][1 + k] == "4.34"
+    assert "robustness_gaussian.sigma_kitti" in facts.tables and "distance_kitti-10m" in facts.tables
+    assert [r[1] for r in facts.tables["sequences_kitti"]][:2] == ["08", "09"]
+    screenshot = (tmp_path / "report.png").read_bytes()
+    assert screenshot[:8] == b"\x89PNG\r\n\x1a\n" and len(screenshot) > 50_000
+    pdf = (tmp_path / "report.pdf").read_bytes()
+    assert pdf[:5] == b"%PDF-" and len(re.findall(rb"/Type\s*/Page[^s]", pdf)) >= 3
+
+
+def pdflatex() -> str:
+    path = shutil.which("pdflatex")
+    if not path:
+        if os.environ.get("REGBENCH_REQUIRE_LATEX") == "1":
+            pytest.fail("REGBENCH_REQUIRE_LATEX=1 but pdflatex is missing (apt-get install texlive-latex-recommended)")
+        pytest.skip("pdflatex is not installed")
+    return path
+
+
+def test_the_latex_report_compiles_with_booktabs(report_runs, tmp_path):
+    odd = synthetic_run("odd", "icp", split_config("kitti", dataset="kitti"), synthetic_pairs(10, 9, 0.1, 0.2),
+                        label="w/o ODE & 50% of #pairs_x ~ {café}")
+    text = build_report([*report_runs, odd], "latex", published=[PUBLISHED])
+    (tmp_path / "report.tex").write_text(text, encoding="utf-8")
+    (tmp_path / "main.tex").write_text("\\documentclass{article}\n\\usepackage[utf8]{inputenc}\n"
+                                       "\\usepackage{booktabs}\n\\usepackage[a4paper,landscape,margin=1cm]{geometry}\n"
+                                       "\\begin{document}\n\\input{report.tex}\n\\end{document}\n")
+    done = subprocess.run([pdflatex(), "-interaction=nonstopmode", "-halt-on-error", "main.tex"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout[-3000:]
+    assert (tmp_path / "main.pdf").read_bytes()[:5] == b"%PDF-"
+    log = (tmp_path / "main.log").read_text(errors="replace")
+    assert "Undefined control sequence" not in log and "Missing $ inserted" not in log
+    assert text.count("\\begin{table}") == 4 + 1 + 1 + 3  # results; robustness; distance; a sequence table per kitti group
