@@ -120,3 +120,21 @@ def test_unknown_sets_and_tables_are_clear_errors():
         published_values("posdiffnet_aaai23")
     with pytest.raises(RegbenchError, match="kitti_training"):
         published_values("posdiffnet_aaai24:kitti_trainig")
+
+
+def test_the_ablation_rows_name_the_regbench_variant_that_makes_them():
+    import shlex
+
+    from regbench import config as cfg
+    from regbench.registry import methods
+
+    variants = {(v.table, v.row): v.variant for v in published_values("posdiffnet_aaai24") if v.variant}
+    assert variants[("ablation_modules", "w/o window")] == "posdiffnet -o use_windows=false"
+    assert len(variants) == 13
+    for (table, row), variant in variants.items():
+        words = shlex.split(variant)
+        name, overrides = words[0], dict(w.split("=", 1) for w in words[2::2])
+        assert words[1::2] == ["-o"] * len(overrides)
+        config = cfg.build(methods.get(name).Config, overrides)  # a real method, options it accepts
+        for key, value in overrides.items():
+            assert str(getattr(config, key)).lower() == value, (table, row)

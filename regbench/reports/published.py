@@ -41,6 +41,7 @@ class PublishedValue:
     split: str | None  # the regbench split it was measured on (None: the paper names none)
     metric: str | None  # the regbench summary key it corresponds to
     group: str = ""  # the table's row group, where it has one ("Rain")
+    variant: str = ""  # for ablation rows: the regbench method and -o overrides that make it
 
     @property
     def value(self) -> float:
@@ -97,7 +98,7 @@ def _load(name: str) -> tuple[dict, tuple[PublishedTable, ...], tuple[PublishedV
                 values.append(PublishedValue(name, table["key"], row["row"], column["name"], text, column["unit"],
                                              table["convention"], source["citation"],
                                              row.get("split", column.get("split")), column.get("metric"),
-                                             row.get("group", "")))
+                                             row.get("group", ""), row.get("regbench", "")))
     return source, tuple(tables), tuple(values)
 
 
