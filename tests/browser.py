@@ -5,27 +5,27 @@ downloads nothing."""
 
 from __future__ import annotations
 
-import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import pytest
+try:
+    from .conftest import missing
+except ImportError:  # imported as a top-level module by scripts/report_example.py
+    from conftest import missing
 
 
 def chromium() -> str:
     """The system Chromium, or a skip (a failure where CI requires the browser: REGBENCH_REQUIRE_BROWSER=1)."""
     path = shutil.which("chromium") or shutil.which("chromium-browser")
-    missing = None if path else "no chromium on PATH (Debian: apt-get install chromium; scripts/bootstrap.sh does)"
+    problem = None if path else "no chromium on PATH (Debian: apt-get install chromium; scripts/bootstrap.sh does)"
     if path:
         try:
             import playwright.sync_api  # noqa: F401
         except ImportError:
-            missing = "playwright is not installed (pip install -e '.[browser]')"
-    if missing:
-        if os.environ.get("REGBENCH_REQUIRE_BROWSER") == "1":
-            pytest.fail(f"REGBENCH_REQUIRE_BROWSER=1 but {missing}")
-        pytest.skip(missing)
+            problem = "playwright is not installed (pip install -e '.[browser]')"
+    if problem:
+        missing("REGBENCH_REQUIRE_BROWSER", problem)
     return path
 
 

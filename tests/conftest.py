@@ -21,12 +21,17 @@ def _isolated_cache(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("REGBENCH_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
 
 
+def missing(requirement: str, what: str) -> None:
+    """Skip the test for lack of ``what``, or fail it where CI requires it (the variable ``requirement`` is 1)."""
+    if os.environ.get(requirement) == "1":
+        pytest.fail(f"{requirement}=1 but {what}")
+    pytest.skip(what)
+
+
 @pytest.fixture(scope="session")
 def shared_kitti() -> Path:
     if not SHARED_KITTI.is_dir():
-        if os.environ.get("REGBENCH_REQUIRE_SHARED_DATA") == "1":
-            pytest.fail(f"REGBENCH_REQUIRE_SHARED_DATA=1 but {SHARED_KITTI} is missing")
-        pytest.skip(f"shared KITTI slice not found at {SHARED_KITTI}")
+        missing("REGBENCH_REQUIRE_SHARED_DATA", f"the shared KITTI slice is missing at {SHARED_KITTI}")
     return SHARED_KITTI
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import tomllib
 from importlib import resources
 
@@ -14,6 +13,7 @@ from regbench.reports import build_report
 from regbench.reports.published import available, published_tables, published_values
 from regbench.reports.tables import SUMMARY_KEYS
 
+from .conftest import missing
 from .paper_tables import PAPER_TEX, table_rows
 from .report_data import split_config, synthetic_pairs, synthetic_run
 from .test_reports import md_table
@@ -26,9 +26,7 @@ def _data() -> dict:
 @pytest.fixture(scope="module")
 def tex() -> str:
     if not PAPER_TEX.is_file():
-        if os.environ.get("REGBENCH_REQUIRE_SHARED_DATA") == "1":
-            pytest.fail(f"REGBENCH_REQUIRE_SHARED_DATA=1 but {PAPER_TEX} is missing")
-        pytest.skip(f"the paper's LaTeX source is not at {PAPER_TEX}")
+        missing("REGBENCH_REQUIRE_SHARED_DATA", f"the paper's LaTeX source is missing at {PAPER_TEX}")
     return PAPER_TEX.read_text()
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import re
 import shutil
 import subprocess
@@ -18,6 +17,7 @@ from regbench.reports.tables import TABLES, summary_frame, unique_runs
 from regbench.metrics import THRESHOLD_PRESETS
 
 from .browser import render
+from .conftest import missing
 from .report_data import split_config, synthetic_pairs, synthetic_run, write_run
 
 PUBLISHED = "posdiffnet_aaai24:kitti_training,ablation_modules"
@@ -107,9 +107,7 @@ def test_the_report_reads_right_in_chromium(report_runs, tmp_path):
 def pdflatex() -> str:
     path = shutil.which("pdflatex")
     if not path:
-        if os.environ.get("REGBENCH_REQUIRE_LATEX") == "1":
-            pytest.fail("REGBENCH_REQUIRE_LATEX=1 but pdflatex is missing (apt-get install texlive-latex-recommended)")
-        pytest.skip("pdflatex is not installed")
+        missing("REGBENCH_REQUIRE_LATEX", "pdflatex is missing (apt-get install texlive-latex-recommended)")
     return path
 
 
