@@ -24,7 +24,7 @@ from .tables import Run, Table, build_tables, provenance_by_split
 
 WORST_PAIRS = 10
 MONO = ' class="mono"'
-ECDF_POINTS = 400  # quantiles per inline ECDF curve: the same picture at a fraction of the size
+ECDF_POINTS = 250  # quantiles per inline ECDF curve: the same picture at a fraction of the size
 
 _CSS = """
 :root { --ink: #1d232a; --muted: #5b6570; --rule: #d5dae0; --best: #0b6e4f; --band: #f5f7f9; }
@@ -154,8 +154,14 @@ def _plain_table(table: PlainTable, anchor: str | None = None, text_columns: int
             f'<thead><tr class="sort">{head}</tr></thead><tbody>{"".join(rows)}</tbody></table></div>')
 
 
+def _compact_path(match: re.Match) -> str:
+    """A path's coordinates to 0.1 pt (a tenth of a screen pixel at these sizes) and single spaces."""
+    d = re.sub(r"-?\d+\.\d+", lambda m: f"{float(m.group()):.1f}".removesuffix(".0"), match.group(1))
+    return f' d="{" ".join(d.split())}"'
+
+
 def _figure(fig, caption: str, index: int) -> str:
-    svg = svg_markup(fig)
+    svg = re.sub(r'\sd="([^"]*)"', _compact_path, svg_markup(fig))
     prefix = f"f{index}-"  # ids must stay unique across the inline figures of one page
     svg = re.sub(r'\bid="', f'id="{prefix}', svg)
     svg = svg.replace("url(#", f"url(#{prefix}").replace('href="#', f'href="#{prefix}')

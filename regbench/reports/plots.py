@@ -53,6 +53,7 @@ def ecdf_figures(runs: Iterable[Run], thresholds: Thresholds | None = THRESHOLD_
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+    from matplotlib.ticker import FuncFormatter, NullFormatter
 
     by_split: dict[str, list[Run]] = {}
     for run in unique_runs(runs):
@@ -77,6 +78,9 @@ def ecdf_figures(runs: Iterable[Run], thresholds: Thresholds | None = THRESHOLD_
                 ax.axvline(value, color="grey", linestyle="--", linewidth=1,
                            label=f"recall threshold {value:g} {unit} ({thresholds.name})")
             ax.set_xscale("log", nonpositive="clip")
+            # plain tick labels (0.01, 0.1, 1): readable in metres, and no mathtext to parse per label
+            ax.xaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
+            ax.xaxis.set_minor_formatter(NullFormatter())
             ax.set_ylim(0.0, 1.02)
             ax.set_xlabel(label)
             ax.set_ylabel("fraction of pairs with error ≤ x")

@@ -67,7 +67,7 @@ class Run:
         default = str(self.meta.get("gt_provenance", "unknown"))
         if "gt_provenance" not in self.pairs:
             return default
-        return pairs_provenance(self.pairs["gt_provenance"], default)
+        return pairs_provenance(self.pairs["gt_provenance"].dropna().unique(), default)
 
 
 def load_runs(run_dirs: Iterable[Path | str]) -> list[Run]:
@@ -220,7 +220,7 @@ def run_summary(run: Run, thresholds: Thresholds = THRESHOLD_PRESETS["geotransfo
 def _indoor_rr_pct(run: Run) -> float:
     from ..metrics_indoor import summarize_stored
 
-    if "indoor_err_m2" not in run.pairs:
+    if "indoor_err_m2" not in run.pairs or not run.pairs["indoor_err_m2"].notna().any():
         return float("nan")
     indoor = summarize_stored(list(run.pairs["pair_id"]), _column(run.pairs, "indoor_err_m2"),
                               (run.pairs["status"] != "ok").to_numpy())
