@@ -62,7 +62,9 @@ code, dd.mono { font-family: ui-monospace, Menlo, Consolas, monospace; font-size
   body { max-width: none; padding: 0; font-size: 10pt; }
   nav, .hint { display: none; }
   .scroll { overflow: visible; }
-  table { font-size: 7.5pt; } th, td { padding: 1pt 3pt; }
+  table { font-size: 6.5pt; width: 100%; } th, td { padding: 1pt 2pt; white-space: normal; }
+  table.results tbody th { position: static; }
+  td.cmd { min-width: 0; overflow-wrap: anywhere; }
   figure, .scroll, .run { break-inside: avoid; } h2, h3 { break-after: avoid; }
   thead tr.sort th::after { content: "" !important; }
 }
