@@ -69,7 +69,8 @@ def _fmt(value: float, scale: float = 1.0, digits: int = 2) -> str:
 def print_summary(result: RunResult) -> None:
     metrics = result.summary["metrics"]["geotransformer"]
     meta = result.summary["meta"]
-    table = Table(title=f"{meta['method']} on {meta['split']} ({metrics['pairs']} pairs, {metrics['failed']} failed)")
+    name = f"{meta['label']} ({meta['method']})" if meta.get("label") else meta["method"]
+    table = Table(title=f"{name} on {meta['split']} ({metrics['pairs']} pairs, {metrics['failed']} failed)")
     for column in ("RTE MAE cm", "RTE RMSE cm", "RRE MAE deg", "RRE RMSE deg", "RR %", "RTE median cm",
                    "time/pair s"):
         table.add_column(column, justify="right")

@@ -34,10 +34,11 @@ def conventions(thresholds: Thresholds) -> list[str]:
         "registration success.",
         f"Registration recall: a pair succeeds when {thresholds.label()}; RR is the share of all pairs, "
         "TE / RE are averaged over the successful pairs.",
-        "Per split and column, the best value is in bold and the second best (exactly one value better) underlined, "
-        "compared as printed; ties share a mark, and a second best is marked only when at least three methods "
-        "have a value. Blank cells: no run of that method on that split; a dash: "
-        "no value (e.g. no successful pair).",
+        "Rows are runs, named by their label or, unlabelled, their method. Per split and column, the best value is "
+        "in bold and the second best (exactly one value better) underlined, compared as printed; ties share a "
+        "mark, and a second best is marked only when at least three rows have a value. Published rows (marked "
+        "with a dagger) are never ranked. Blank cells: no run of that row on that split; a dash: no value (e.g. "
+        "no successful pair).",
     ]
 
 
