@@ -187,8 +187,12 @@ def report(run_dirs, fmt, out, thresholds, published, no_plots) -> None:
     from .metrics import THRESHOLD_PRESETS
     from .reports import build_report, load_runs, write_plots
 
+    from .reports.published import published_values
+
     if fmt == "html" and out is None:
         raise RegbenchError("--format html writes a file: add --out report.html")
+    for spec in published:  # a misspelt name is reported before any run is read
+        published_values(spec)
     runs = load_runs(run_dirs)
     text = build_report(runs, fmt=fmt, thresholds=THRESHOLD_PRESETS[thresholds], published=published)
     if out is None:
