@@ -13,12 +13,13 @@ pair" in its mask; the toolbox does not, and neither does this.)
 from __future__ import annotations
 
 from collections import defaultdict
-from collections.abc import Iterable
-from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from . import se3
+from .metric import Column, Metric, RunColumns, ScoredPair, TableSpec
+from .metrics import Thresholds
 
 
 def covariance_error(T_est: np.ndarray, T_gt: np.ndarray, sigma: np.ndarray) -> float:
@@ -41,7 +42,7 @@ def summarize_stored(pair_ids: list[str], errors: np.ndarray, failed: np.ndarray
 
     Pair ids are ``scene/TARGET-SOURCE``. A failed pair whose error could not be computed (its worker died)
     counts as a miss; an ok pair without one (no gt.info entry) is not counted; pairs with source - target <= 1
-    are not counted, as in :func:`registration_recall`.
+    are not counted (the benchmark's rule).
     """
     errors = np.asarray(errors, dtype=np.float64)
     if not np.isfinite(errors).any():
@@ -60,31 +61,37 @@ def summarize_stored(pair_ids: list[str], errors: np.ndarray, failed: np.ndarray
             "pairs": int(sum(counted.values())), "registered": int(sum(good.values())), "threshold_m": threshold_m}
 
 
-@dataclass(frozen=True)
-class IndoorPair:
-    """One evaluated pair: scene, fragment numbers (target i, source j), both transforms and gt.info's Sigma."""
-
-    scene: str
-    target: int
-    source: int
-    T_est: np.ndarray
-    T_gt: np.ndarray
-    sigma: np.ndarray
 
 
-def registration_recall(pairs: Iterable[IndoorPair], threshold_m: float = 0.2) -> dict:
-    """``{"rr": mean over scenes, "scenes": {scene: recall}, "pairs": counted, "registered": n}``.
+class IndoorRecall(Metric):
+    """The 3DMatch covariance recall, for datasets whose pairs carry a gt.info covariance (else no column value,
+    no summary and no table)."""
 
-    Pairs with ``source - target <= 1`` are not counted. A pair the method failed on should be passed with its
-    fallback estimate (the harness scores failures at their initial guess), so that it counts as a miss.
-    """
-    counted: dict[str, int] = defaultdict(int)
-    good: dict[str, int] = defaultdict(int)
-    for p in pairs:
-        if p.source - p.target <= 1:
-            continue
-        counted[p.scene] += 1
-        good[p.scene] += covariance_error(p.T_est, p.T_gt, p.sigma) < threshold_m ** 2
-    scenes = {s: good[s] / counted[s] for s in sorted(counted)}
-    return {"rr": float(np.mean(list(scenes.values()))) if scenes else float("nan"), "scenes": scenes,
-            "pairs": int(sum(counted.values())), "registered": int(sum(good.values()))}
+    name = "indoor"
+    description = "3DMatch / 3DLoMatch registration recall from the gt.info covariances (0.2 m), mean over scenes"
+    columns = ("indoor_err_m2",)
+    tables = (TableSpec("indoor", "Registration recall, 3DMatch convention",
+                        "A pair is registered when xi^T Sigma xi / Sigma[0,0] < 0.2^2 (Sigma from gt.info, xi = (t, "
+                        "q_xyz) of inv(T_gt) T_est); pairs with j - i <= 1 are not counted; RR is averaged over "
+                        "scenes. Higher is better.",
+                        (Column("indoor_rr_pct", "RR (%)", "", 1, "higher"),)),)
+
+    def score(self, pair: ScoredPair) -> dict[str, float | None]:
+        if pair.dataset is None or pair.spec is None:  # a pair whose worker died: no covariance at hand
+            return {}
+        from .errors import DataError
+
+        try:
+            sigma = pair.dataset.covariance(pair.spec.seq, pair.spec.target_frame, pair.spec.source_frame)
+        except DataError:  # no gt.info entry for this pair: it is simply not part of the indoor recall
+            return {}
+        if sigma is None:  # no gt.info entry for this pair the dataset has no covariances (outdoor)
+            return {}
+        return {"indoor_err_m2": covariance_error(pair.T_est, pair.T_gt, sigma)}
+
+    def summarize(self, run: RunColumns, thresholds: Thresholds) -> dict[str, Any] | None:
+        return summarize_stored(run.pair_ids, run.column("indoor_err_m2"), ~run.ok)
+
+    def report(self, run: RunColumns, thresholds: Thresholds) -> dict[str, float]:
+        indoor = self.summarize(run, thresholds)
+        return {"indoor_rr_pct": float("nan") if indoor is None else 100 * indoor["rr"]}

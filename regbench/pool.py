@@ -20,19 +20,20 @@ from typing import Any
 
 import numpy as np
 
-from . import se3
 from .errors import DataWarning, RegbenchError
-from .worker import THREAD_VARS, PairEvaluator, WorkerInit, score_failure
+from .recipe import Recipe
+from .store import PairResult
+from .worker import THREAD_VARS, PairEvaluator, score_failure
 
 STARTUP_TIMEOUT_S = 300.0
 
 
-def _child(conn, init: WorkerInit) -> None:
+def _child(conn, recipe: Recipe, threads: int) -> None:
     # The parent handles Ctrl-C and stops its workers; a worker must not die half-way through a reply.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     warnings.simplefilter("ignore", DataWarning)  # the parent has already said it once
     try:
-        evaluator = PairEvaluator(init)
+        evaluator = PairEvaluator(recipe, threads)
     except Exception as exc:  # noqa: BLE001 - reported to the parent as a fatal, one-line error
         conn.send(("fatal", _one_line(exc)))
         return
@@ -56,16 +57,16 @@ def _one_line(exc: BaseException) -> str:
 
 
 class _Worker:
-    def __init__(self, ctx, init: WorkerInit):
+    def __init__(self, ctx, recipe: Recipe, threads: int):
         self.conn, child_conn = ctx.Pipe()
-        self.process = ctx.Process(target=_child, args=(child_conn, init), daemon=True)
-        with _thread_limits(init.threads):
+        self.process = ctx.Process(target=_child, args=(child_conn, recipe, threads), daemon=True)
+        with _thread_limits(threads):
             self.process.start()
         child_conn.close()
         self.ready = False
         self.dead = False
         self.spec = None
-        self.started: dict[str, Any] | None = None
+        self.started: PairResult | None = None
         self.deadline = time.monotonic() + STARTUP_TIMEOUT_S
 
     def send(self, spec, timeout_s: float) -> None:
@@ -117,14 +118,15 @@ def _exit_reason(code: int | None) -> str:
 
 
 class LocalPool:
-    """Evaluate pair specs on ``workers`` processes; yields one row per spec, in completion order."""
+    """Evaluate pair specs of ``recipe`` on ``workers`` processes (``threads`` each); yields one
+    :class:`~regbench.store.PairResult` per spec, in completion order. The caller checks the counts
+    (``workers >= 1``, ``timeout_s > 0``); a ValueError here is a programming error."""
 
-    def __init__(self, init: WorkerInit, workers: int = 1, timeout_s: float = 600.0):
-        if workers < 1:
-            raise RegbenchError(f"--workers must be >= 1, got {workers}")
-        if timeout_s <= 0:
-            raise RegbenchError(f"--timeout must be > 0 seconds, got {timeout_s}")
-        self.init, self.workers, self.timeout_s = init, workers, timeout_s
+    def __init__(self, recipe: Recipe, threads: int = 1, workers: int = 1, timeout_s: float = 600.0):
+        if workers < 1 or threads < 1 or not timeout_s > 0:
+            raise ValueError(f"LocalPool needs workers >= 1, threads >= 1, timeout_s > 0; got {workers}, {threads}, "
+                             f"{timeout_s}")
+        self.recipe, self.threads, self.workers, self.timeout_s = recipe, threads, workers, timeout_s
         self.ctx = mp.get_context("spawn")  # fork after OpenMP / TBB use can deadlock; spawn is safe everywhere
         self.pool: list[_Worker] = []
         self.retired: list[_Worker] = []
@@ -147,13 +149,13 @@ class LocalPool:
     def start(self) -> LocalPool:
         """Start the workers now, so that they import their libraries while the caller prepares the data."""
         if not self.pool:
-            self.pool = [_Worker(self.ctx, self.init) for _ in range(self.workers)]
+            self.pool = [_Worker(self.ctx, self.recipe, self.threads) for _ in range(self.workers)]
         return self
 
-    def imap(self, specs: Iterable) -> Iterator[dict[str, Any]]:
+    def imap(self, specs: Iterable) -> Iterator[PairResult]:
         todo = deque(specs)
         if not self.pool:
-            self.pool = [_Worker(self.ctx, self.init) for _ in range(min(self.workers, len(todo)))]
+            self.pool = [_Worker(self.ctx, self.recipe, self.threads) for _ in range(min(self.workers, len(todo)))]
         while self.pool:
             for worker in list(self.pool):
                 if worker.spec is None and not todo:
@@ -181,9 +183,9 @@ class LocalPool:
                 if worker.dead:
                     self.pool.remove(worker)
                     if todo:
-                        self.pool.append(_Worker(self.ctx, self.init))
+                        self.pool.append(_Worker(self.ctx, self.recipe, self.threads))
 
-    def _service(self, worker: _Worker, ready: list) -> dict[str, Any] | None:
+    def _service(self, worker: _Worker, ready: list) -> PairResult | None:
         """Read what a worker said, or notice its death or timeout; returns a finished row, if any."""
         if worker.conn in ready:
             try:
@@ -218,11 +220,10 @@ class LocalPool:
             return row
         return None
 
-    def _failed(self, worker: _Worker, reason: str) -> dict[str, Any]:
+    def _failed(self, worker: _Worker, reason: str) -> PairResult:
         spec, started = worker.spec, worker.started
         worker.spec = None
         if started is None:  # died while reading the pair: scored at the protocol's ground truth from the identity
-            started = {"pair_id": spec.pair_id, "idx": spec.index, "gt_provenance": spec.gt_provenance or None, "meta": {},
-                       **{f"gt_{k}": v for k, v in enumerate(se3.to_3x4_row(spec.T_gt))},
-                       **{f"est_{k}": v for k, v in enumerate(se3.to_3x4_row(np.eye(4)))}}
+            started = PairResult(spec.pair_id, spec.index, np.array(spec.T_gt, dtype=np.float64), np.eye(4), np.eye(4),
+                                 "failed", gt_provenance=spec.gt_provenance or None)
         return score_failure(started, reason)

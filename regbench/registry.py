@@ -1,9 +1,10 @@
 """Names -> plugins: built-ins (imported lazily), entry points and ``--plugin path/to/file.py``.
 
 A built-in is listed as ``"module:attr"`` so that nothing is imported until a name is used. Third-party packages
-add methods through the entry-point group ``regbench.methods`` (and ``regbench.perturbations``); a single file
-is loaded with :func:`load_plugin_file`, which registers every :class:`~regbench.methods.Method` subclass (or
-perturbation) that the file defines with a ``name``.
+add methods through the entry-point group ``regbench.methods`` (and ``regbench.perturbations``,
+``regbench.datasets``, ``regbench.metrics``); a single file is loaded with :func:`load_plugin_file`, which
+registers every :class:`~regbench.methods.Method`, perturbation, dataset or :class:`~regbench.metric.Metric`
+subclass that the file defines with a ``name``.
 """
 
 from __future__ import annotations
@@ -44,6 +45,11 @@ class Registry:
     def names(self) -> list[str]:
         self._load_entry_points()
         return sorted(set(self._builtins) | set(self._classes))
+
+    def ordered_names(self) -> list[str]:
+        """The built-ins in the order they are declared, then entry points, then classes added at run time."""
+        self._load_entry_points()
+        return list(dict.fromkeys([*self._builtins, *self._classes]))
 
     def get(self, name: str) -> type:
         """The class registered as ``name``; an unknown name raises with suggestions."""
@@ -128,7 +134,21 @@ datasets = Registry(
     "regbench.datasets.base:Dataset",
 )
 
-_REGISTRIES = (methods, perturbations, datasets)
+# The order is the order of summary.json's sections and of the report's tables.
+metrics = Registry(
+    "metric",
+    "regbench.metrics",
+    {
+        "paper": "regbench.metric:Paper",
+        "isotropic": "regbench.metric:Isotropic",
+        "recall": "regbench.metric:Recall",
+        "compute": "regbench.metric:Compute",
+        "indoor": "regbench.metrics_indoor:IndoorRecall",
+    },
+    "regbench.metric:Metric",
+)
+
+_REGISTRIES = (methods, perturbations, datasets, metrics)
 
 
 def load_plugin_file(path: str | Path) -> list[str]:
@@ -155,5 +175,6 @@ def load_plugin_file(path: str | Path) -> list[str]:
                     registry.add(obj)
                     added.append(obj.name)
     if not added:
-        raise RegbenchError(f"plugin {path.name} defines no Method (or Perturbation) subclass with a `name`")
+        raise RegbenchError(f"plugin {path.name} defines no Method (or Perturbation, Dataset, Metric) subclass with "
+                            f"a `name`")
     return added

@@ -7,8 +7,6 @@
 
 from __future__ import annotations
 
-import csv
-import hashlib
 import json
 import os
 import shutil
@@ -16,36 +14,36 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from . import config as cfg
 from .environment import describe_environment
 from .errors import RegbenchError
-from .store import COLUMNS, Store, pairs_provenance
-from .worker import WorkerInit, build_method
+from .recipe import Recipe
+from .store import PairResult, Store, pairs_provenance
 
 DEFAULT_RUNS_DIR = Path("runs")
 
 
-@dataclass
+@dataclass(frozen=True)
 class RunOptions:
-    """One ``regbench run`` invocation."""
+    """One ``regbench run`` invocation: the recipe (what decides the numbers) and how to execute it.
+    The counts are checked by the caller (the CLI words the errors); ``run`` refuses nonsense with ValueError."""
 
-    method: str
-    split: str
-    seed: int = 0
+    recipe: Recipe
     limit: int | None = None
     workers: int = 1
     threads: int = 1
     timeout_s: float = 600.0
     out: Path | None = None
     resume: bool = False
-    method_overrides: dict[str, str] = field(default_factory=dict)
-    split_overrides: dict[str, str] = field(default_factory=dict)
-    perturb: list[str] = field(default_factory=list)
-    plugins: list[str] = field(default_factory=list)
-    data_root: str | None = None
-    command: list[str] = field(default_factory=list)
+    command: tuple[str, ...] = field(default=())
+
+    @classmethod
+    def make(cls, method: str, split: str, *, seed: int = 0, method_overrides=None, split_overrides=None,
+             perturb=(), plugins=(), data_root: str | None = None, label: str | None = None,
+             **execution: Any) -> RunOptions:
+        """Options from the recipe's fields and the execution's, by keyword (for scripts and tests)."""
+        recipe = Recipe(method, method_overrides or {}, split, split_overrides or {}, seed, tuple(perturb),
+                        tuple(plugins), data_root, label)
+        return cls(recipe, **execution)
 
 
 @dataclass
@@ -61,31 +59,26 @@ class Progress:
 
     def preparing(self, done: int, total: int) -> None: ...
     def start(self, total: int, already_done: int) -> None: ...
-    def advance(self, row: dict[str, Any]) -> None: ...
+    def advance(self, result: PairResult) -> None: ...
     def refining(self, done: int, total: int) -> None: ...
 
 
 def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
     """Run a method over a split; an existing run folder is continued only with ``resume``."""
-    from .datasets.split import Split
-    from .registry import load_plugin_file
+    from .metric import active_metrics
 
+    if opts.workers < 1 or opts.threads < 1 or not opts.timeout_s > 0 or (opts.limit is not None and opts.limit < 1):
+        raise ValueError(f"run needs workers, threads, limit >= 1 and timeout_s > 0: {opts}")
     progress = progress or Progress()
-    for plugin in opts.plugins:
-        load_plugin_file(plugin)
-    method = build_method(opts.method, opts.method_overrides, opts.threads)  # validates -o before any work
-    split = Split(opts.split, opts.split_overrides, Path(opts.data_root) if opts.data_root else None, opts.perturb)
-    if opts.limit is not None and opts.limit < 1:
-        raise RegbenchError(f"--limit must be >= 1, got {opts.limit}")
-
-    identity = {"method": opts.method, "method_config": cfg.as_dict(method.config), "split": split.resolved(),
-                "seed": opts.seed}
-    fingerprint = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:12]
+    recipe = opts.recipe
+    method = recipe.build_method(opts.threads)  # loads the plugins; validates -o before any work
+    split = recipe.build_split()
+    fingerprint, identity = recipe.fingerprint(method, split)
     run_dir = Path(opts.out) if opts.out else \
-        DEFAULT_RUNS_DIR / f"{opts.method}_{split.name}_seed{opts.seed}_{fingerprint[:6]}"
-    pool = _pool(opts)  # validates --workers / --timeout before the run folder is made
+        DEFAULT_RUNS_DIR / f"{recipe.method}_{split.name}_seed{recipe.seed}_{fingerprint[:6]}"
+    pool = _pool(opts)
     new_folder = not run_dir.exists()
-    store = _open_store(run_dir, fingerprint, opts.resume)
+    store = _open_store(run_dir, fingerprint, opts.resume, _metric_columns(active_metrics()))
     try:
         pool.start()  # workers import their libraries while the data is prepared
         split.dataset.prepare(progress.preparing)
@@ -95,9 +88,9 @@ def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
         todo = [s for s in specs if s.pair_id not in done]
         store.write_meta(_meta(store, opts, run_dir, fingerprint, identity, split, method))
         progress.start(len(specs), len(specs) - len(todo))
-        for row in pool.imap(todo):
-            store.add(row)
-            progress.advance(row)
+        for result in pool.imap(todo):
+            store.add(result)
+            progress.advance(result)
     except BaseException:
         pool.close()
         store.close()
@@ -108,6 +101,10 @@ def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
     store.close()
     summary = write_outputs(run_dir)
     return RunResult(run_dir, summary, len(todo), len(specs) - len(todo))
+
+
+def _metric_columns(metrics) -> tuple[str, ...]:
+    return tuple(dict.fromkeys(c for metric in metrics for c in metric.columns))
 
 
 def _unique(specs: list, split_name: str) -> list:
@@ -127,11 +124,13 @@ def _meta(store: Store, opts: RunOptions, run_dir: Path, fingerprint: str, ident
     run still says which versions, threads and revision produced which pairs."""
     from .worker import method_device
 
-    session = {"command": opts.command, "limit": opts.limit, "workers": opts.workers, "threads": opts.threads,
-               "timeout_s": opts.timeout_s, "data_root": opts.data_root, "pairs_done_before": len(store.done_ids()),
+    session = {"command": list(opts.command), "limit": opts.limit, "workers": opts.workers, "threads": opts.threads,
+               "timeout_s": opts.timeout_s, "data_root": opts.recipe.data_root,
+               "pairs_done_before": len(store.done_ids()),
                **describe_environment(opts.threads, method_device(method))}
     sessions = store.read_meta().get("sessions", []) + [session]
-    return {"run_id": run_dir.name, "fingerprint": fingerprint, **identity, "split": split.name,
+    label = {"label": opts.recipe.label} if opts.recipe.label else {}  # absent, not null, in unlabelled runs
+    return {"run_id": run_dir.name, "fingerprint": fingerprint, **identity, "split": split.name, **label,
             "split_config": split.resolved(), "split_description": split.description,
             "gt_provenance": split.gt_provenance, "method_description": type(method).description,
             **session, "sessions": sessions}
@@ -144,9 +143,9 @@ def _has_pairs(run_dir: Path) -> bool:
         return bool(store.done_ids())
 
 
-def _open_store(run_dir: Path, fingerprint: str, resume: bool) -> Store:
+def _open_store(run_dir: Path, fingerprint: str, resume: bool, metric_columns: tuple[str, ...]) -> Store:
     existing = (run_dir / "results.sqlite").is_file()
-    store = Store(run_dir)
+    store = Store(run_dir, metric_columns)
     if existing:
         meta, n = store.read_meta(), len(store.done_ids())
         if meta.get("fingerprint", fingerprint) != fingerprint:
@@ -163,44 +162,25 @@ def _open_store(run_dir: Path, fingerprint: str, resume: bool) -> Store:
 def _pool(opts: RunOptions):
     from .pool import LocalPool
 
-    init = WorkerInit(opts.method, opts.method_overrides, opts.split, opts.split_overrides, opts.seed, opts.threads,
-                      opts.perturb, [str(Path(p).resolve()) for p in opts.plugins], opts.data_root)
-    return LocalPool(init, workers=opts.workers, timeout_s=opts.timeout_s)
+    return LocalPool(opts.recipe, threads=opts.threads, workers=opts.workers, timeout_s=opts.timeout_s)
 
 
 def write_outputs(run_dir: Path) -> dict[str, Any]:
-    """(Re)write pairs.csv and summary.json from the store; returns the summary."""
-    from .metrics import THRESHOLD_PRESETS, PAIR_COLUMNS, summarize
-    from .metrics_indoor import summarize_stored
+    """(Re)write pairs.csv and summary.json from the store; returns the summary. Every registered metric
+    (plugins loaded in this process included) summarises the run."""
+    from .metric import summarize_run
 
     with Store(run_dir) as store:
-        meta, rows = store.read_meta(), store.rows()
-    first = ["pair_id"] + [f"est_{k}" for k in range(12)] + [f"gt_{k}" for k in range(12)] + \
-        ["rte_m", "rre_deg", "time_s", "status"]
-    order = first + [c for c in COLUMNS if c not in first]
-    position = [COLUMNS.index(c) for c in order]
-    tmp_csv = Path(run_dir) / f"pairs.csv.tmp{os.getpid()}"
-    with open(tmp_csv, "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(order)
-        writer.writerows([row[k] for k in position] for row in rows)
-    os.replace(tmp_csv, Path(run_dir) / "pairs.csv")
-    column = {name: [row[k] for row in rows] for k, name in enumerate(COLUMNS)}
+        meta = store.read_meta()
+        rows = store.write_csv(Path(run_dir) / "pairs.csv")
+        columns, column = store.run_columns(rows)
     # What the pairs say wins over what the split said: a perturbation (se3) can replace the ground truth.
     provenance = pairs_provenance(column["gt_provenance"], meta.get("gt_provenance", "unknown"))
     if provenance != meta.get("gt_provenance"):
         meta["gt_provenance"] = provenance
         with Store(run_dir) as store:
             store.write_meta({"gt_provenance": meta["gt_provenance"]})
-    as_float = lambda name: np.array(column[name], dtype=float)  # noqa: E731 - NULL becomes NaN
-    errors = {c: as_float(c) for c in PAIR_COLUMNS}
-    ok = np.array([status == "ok" for status in column["status"]], dtype=bool)
-    metrics = {name: summarize(errors, ok, as_float("time_s"), as_float("mem_mb"), thresholds)
-               for name, thresholds in THRESHOLD_PRESETS.items()}
-    indoor = summarize_stored(column["pair_id"], as_float("indoor_err_m2"), ~ok)
-    if indoor is not None:
-        metrics["indoor"] = indoor
-    summary = {"meta": meta, "metrics": metrics}
+    summary = {"meta": meta, "metrics": summarize_run(columns)}
     tmp = Path(run_dir) / f"summary.json.tmp{os.getpid()}"
     tmp.write_text(json.dumps(summary, indent=2, default=str, allow_nan=True))
     os.replace(tmp, Path(run_dir) / "summary.json")

@@ -1,5 +1,11 @@
 """The results store: one SQLite file per run folder, in WAL mode, one row per pair.
 
+The store owns the row schema: a pair travels from the worker as a :class:`PairResult` holding whole 4x4
+transforms, and only this module turns them into ``est_0..est_11`` / ``gt_0..gt_11`` columns (3x4 row-major)
+and back (:func:`matrices`), and decides the column order of ``pairs.csv`` (:meth:`Store.write_csv`). Metric
+columns come from the registered metrics (:mod:`regbench.metric`); a plugin metric's columns are added to the
+table when a run first uses it.
+
 Every finished pair is committed at once, so a run killed at any point (even ``kill -9``) keeps every pair it
 finished; the primary key on ``pair_id`` makes a resumed run unable to duplicate one. Reports and exports are
 queries over this file (:func:`read_run`).
@@ -7,21 +13,73 @@ queries over this file (:func:`read_run`).
 
 from __future__ import annotations
 
+import csv
 import json
+import os
 import sqlite3
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
+from . import se3
 from .errors import RegbenchError
-from .metrics import PAIR_COLUMNS
+from .metric import PAIR_ERROR_COLUMNS
 
 DB_NAME = "results.sqlite"
 MATRIX_COLUMNS = tuple(f"est_{k}" for k in range(12)) + tuple(f"gt_{k}" for k in range(12))
-# indoor_err_m2: the 3DMatch covariance error (metrics_indoor), NULL for pairs without a gt.info covariance
-_REAL_COLUMNS = MATRIX_COLUMNS + PAIR_COLUMNS + ("time_s", "mem_mb", "indoor_err_m2")
-COLUMNS = ("pair_id", "idx", "status", "error", "gt_provenance") + _REAL_COLUMNS + ("info", "meta", "finished_at")
+# The built-in metrics' columns, in the order every run folder has had them. indoor_err_m2: the 3DMatch
+# covariance error (metrics_indoor), NULL for pairs without a gt.info covariance.
+_REAL_COLUMNS = MATRIX_COLUMNS + PAIR_ERROR_COLUMNS + ("time_s", "mem_mb", "indoor_err_m2")
+_KEY_COLUMNS = ("pair_id", "idx", "status", "error", "gt_provenance")
+_TAIL_COLUMNS = ("info", "meta", "finished_at")
+COLUMNS = _KEY_COLUMNS + _REAL_COLUMNS + _TAIL_COLUMNS
+# pairs.csv starts with these; the other columns follow in store order
+CSV_FIRST = ("pair_id",) + MATRIX_COLUMNS + ("rte_m", "rre_deg", "time_s", "status")
+
+
+@dataclass
+class PairResult:
+    """One evaluated pair as the worker hands it over: whole 4x4 transforms (mapping the source into the
+    target; ``T_est`` already composed with the initial guess ``T_init``) and the metrics' per-pair values."""
+
+    pair_id: str
+    idx: int
+    T_gt: np.ndarray
+    T_init: np.ndarray
+    T_est: np.ndarray
+    status: Literal["ok", "failed"] = "ok"
+    error: str | None = None
+    gt_provenance: str | None = None
+    scores: dict[str, float | None] = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+    finished_at: float | None = None
+
+    def values(self) -> dict[str, Any]:
+        """The row as the store's columns (the one place a transform becomes 12 numbers)."""
+        return {"pair_id": self.pair_id, "idx": self.idx, "status": self.status, "error": self.error,
+                "gt_provenance": self.gt_provenance, "info": self.info, "meta": self.meta,
+                "finished_at": self.finished_at, **_flat(self.T_est, "est"), **_flat(self.T_gt, "gt"),
+                **self.scores}
+
+    @classmethod
+    def from_values(cls, row: dict[str, Any]) -> PairResult:
+        """The inverse of :meth:`values`: a stored (or exported) row back as a result. ``T_init`` is not
+        stored; it comes back as the identity."""
+        scores = {k: v for k, v in row.items() if k not in COLUMNS[:5] + _TAIL_COLUMNS + MATRIX_COLUMNS}
+        return cls(str(row["pair_id"]), int(row["idx"]), _matrix(row, "gt"), np.eye(4), _matrix(row, "est"),
+                   row["status"], row.get("error"), row.get("gt_provenance"), scores, row.get("info"),
+                   row.get("meta"), row.get("finished_at"))
+
+
+def _matrix(row: dict[str, Any], prefix: str) -> np.ndarray:
+    return se3.from_3x4_row([float(row[f"{prefix}_{k}"]) for k in range(12)])
+
+
+def _flat(T: np.ndarray, prefix: str) -> dict[str, float]:
+    return {f"{prefix}_{k}": v for k, v in enumerate(se3.to_3x4_row(T))}
 
 _SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS run (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -42,7 +100,8 @@ CREATE TABLE IF NOT EXISTS pairs (
 class Store:
     """A run's SQLite file. Open one per process; writes happen only in the run's main process."""
 
-    def __init__(self, run_dir: Path | str):
+    def __init__(self, run_dir: Path | str, metric_columns: tuple[str, ...] = ()):
+        """``metric_columns``: REAL columns of plugin metrics this run stores (added when missing)."""
         self.path = Path(run_dir) / DB_NAME
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -50,17 +109,23 @@ class Store:
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable against process death
             self.db.executescript(_SCHEMA)
-            self._add_missing_columns()
+            self._add_missing_columns(metric_columns)
         except (OSError, sqlite3.DatabaseError) as exc:
             raise RegbenchError(f"cannot open results store {self.path}: {exc}") from None
 
-    def _add_missing_columns(self) -> None:
-        """A store written by an older regbench lacks columns added since; they are nullable, so add them."""
-        have = {row[1] for row in self.db.execute("PRAGMA table_info(pairs)")}
+    def _add_missing_columns(self, metric_columns: tuple[str, ...]) -> None:
+        """A store written by an older regbench lacks columns added since, and a plugin metric brings its own;
+        they are nullable, so add them. ``self.columns``: every column, plugin ones before the tail."""
+        have = [row[1] for row in self.db.execute("PRAGMA table_info(pairs)")]
         with self.db:
-            for column in _REAL_COLUMNS:
+            for column in dict.fromkeys(_REAL_COLUMNS + tuple(metric_columns)):
                 if column not in have:
-                    self.db.execute(f"ALTER TABLE pairs ADD COLUMN {column} REAL")
+                    _check_identifier(column)
+                    self.db.execute(f'ALTER TABLE pairs ADD COLUMN "{column}" REAL')
+                    have.append(column)
+        extra = tuple(c for c in have if c not in COLUMNS)
+        self.real_columns = _REAL_COLUMNS + extra
+        self.columns = _KEY_COLUMNS + self.real_columns + _TAIL_COLUMNS
 
     def close(self) -> None:
         self.db.close()
@@ -82,28 +147,59 @@ class Store:
     def done_ids(self) -> set[str]:
         return {row[0] for row in self.db.execute("SELECT pair_id FROM pairs")}
 
-    def add(self, row: dict[str, Any]) -> None:
-        """Commit one finished pair (a dict with the keys of :data:`COLUMNS`; missing reals are NULL)."""
+    def add(self, result: PairResult) -> None:
+        """Commit one finished pair (metric columns it has no value for are NULL)."""
+        row = result.values()
         values = []
-        for column in COLUMNS:
+        for column in self.columns:
             value = row.get(column)
             if column in ("info", "meta") and value is not None:
                 value = json.dumps(value, default=_json_default)
-            elif column in _REAL_COLUMNS and value is not None:
+            elif column in self.real_columns and value is not None:
                 value = float(value)
             values.append(value)
+        names = ", ".join(f'"{c}"' for c in self.columns)
         with self.db:
-            self.db.execute(f"INSERT INTO pairs ({', '.join(COLUMNS)}) VALUES ({', '.join('?' * len(COLUMNS))})", values)
+            self.db.execute(f"INSERT INTO pairs ({names}) VALUES ({', '.join('?' * len(self.columns))})", values)
 
     def rows(self) -> list[tuple]:
-        """All pairs as tuples in :data:`COLUMNS` order, in pair order (no pandas: the run path stays light)."""
-        return self.db.execute(f"SELECT {', '.join(COLUMNS)} FROM pairs ORDER BY idx").fetchall()
+        """All pairs as tuples in ``self.columns`` order, in pair order (no pandas: the run path stays light)."""
+        names = ", ".join(f'"{c}"' for c in self.columns)
+        return self.db.execute(f"SELECT {names} FROM pairs ORDER BY idx").fetchall()
 
     def frame(self):
         """All pairs as a pandas DataFrame, in pair order."""
         import pandas as pd
 
-        return pd.DataFrame(self.rows(), columns=list(COLUMNS))
+        return pd.DataFrame(self.rows(), columns=list(self.columns))
+
+    def write_csv(self, path: Path) -> list[tuple]:
+        """Write ``pairs.csv`` (atomically) in its column order; returns the rows in store order."""
+        rows = self.rows()
+        order = list(CSV_FIRST) + [c for c in self.columns if c not in CSV_FIRST]
+        position = [self.columns.index(c) for c in order]
+        tmp = Path(path).with_name(f"{Path(path).name}.tmp{os.getpid()}")
+        with open(tmp, "w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(order)
+            writer.writerows([row[k] for k in position] for row in rows)
+        os.replace(tmp, path)
+        return rows
+
+    def run_columns(self, rows: list[tuple] | None = None):
+        """The stored pairs column by column, for the metrics' summaries (:class:`regbench.metric.RunColumns`)."""
+        from .metric import RunColumns
+
+        rows = self.rows() if rows is None else rows
+        column = {name: [row[k] for row in rows] for k, name in enumerate(self.columns)}
+        return RunColumns([str(p) for p in column["pair_id"]],
+                          np.array([status == "ok" for status in column["status"]], dtype=bool),
+                          {name: np.array(column[name], dtype=float) for name in self.real_columns}), column
+
+
+def _check_identifier(name: str) -> None:
+    if not name.isidentifier():
+        raise RegbenchError(f"metric column {name!r} is not a valid column name (letters, digits, underscores)")
 
 
 def _json_default(value: Any) -> Any:
@@ -112,6 +208,18 @@ def _json_default(value: Any) -> Any:
     if isinstance(value, np.generic):
         return value.item()
     return str(value)
+
+
+def frame_columns(df):
+    """A pairs DataFrame column by column, for the metrics (:class:`regbench.metric.RunColumns`)."""
+    import pandas as pd
+
+    from .metric import RunColumns
+
+    skip = set(_KEY_COLUMNS + _TAIL_COLUMNS)
+    values = {name: pd.to_numeric(df[name], errors="coerce").to_numpy(dtype=np.float64)
+              for name in df.columns if name not in skip}
+    return RunColumns([str(p) for p in df["pair_id"]], (df["status"] == "ok").to_numpy(), values)
 
 
 def matrices(df, prefix: str) -> np.ndarray:

@@ -11,46 +11,23 @@ import random
 import sys
 import time
 import traceback
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from . import config as cfg
 from . import se3
-from .metrics import pair_errors
+from .metric import ScoredPair, active_metrics, score_pair
+from .recipe import Recipe
+from .store import PairResult
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
                "VECLIB_MAXIMUM_THREADS", "TBB_NUM_THREADS")
-
-
-@dataclass
-class WorkerInit:
-    """Everything a worker needs to rebuild the method and split on its own (sent once, at start)."""
-
-    method: str
-    method_overrides: dict[str, str]
-    split: str
-    split_overrides: dict[str, str]
-    seed: int
-    threads: int = 1
-    perturb: list[str] = field(default_factory=list)
-    plugins: list[str] = field(default_factory=list)
-    data_root: str | None = None
 
 
 def limit_threads(threads: int) -> None:
     """Cap native thread pools; must run before the native libraries are imported to take full effect."""
     for var in THREAD_VARS:
         os.environ[var] = str(threads)
-
-
-def build_method(name: str, overrides: dict[str, str], threads: int = 1):
-    from .registry import methods
-
-    cls = methods.get(name)
-    return cls(cfg.build(cls.Config, overrides, what=f"{name} option"), threads=threads)
 
 
 class _PeakMemory:
@@ -104,21 +81,16 @@ def _status_kb(key: str) -> float:
 
 
 class PairEvaluator:
-    """Builds the method and split once, then evaluates pairs one by one."""
+    """Builds the recipe's method and split once, then evaluates pairs one by one."""
 
-    def __init__(self, init: WorkerInit):
-        from .datasets.split import Split
-        from .registry import load_plugin_file
-
-        limit_threads(init.threads)
-        for plugin in init.plugins:
-            load_plugin_file(plugin)
-        self.init = init
-        self.method = build_method(init.method, init.method_overrides, init.threads)
+    def __init__(self, recipe: Recipe, threads: int = 1):
+        limit_threads(threads)
+        self.recipe = recipe
+        self.method = recipe.build_method(threads)
         self.method.warm_up()
-        self.split = Split(init.split, init.split_overrides, Path(init.data_root) if init.data_root else None,
-                           init.perturb)
-        self._torch_threads(init.threads)
+        self.split = recipe.build_split()
+        self.metrics = active_metrics()
+        self._torch_threads(threads)
 
     @property
     def device(self) -> str:
@@ -129,18 +101,18 @@ class PairEvaluator:
         if "torch" in sys.modules:
             sys.modules["torch"].set_num_threads(threads)
 
-    def evaluate(self, spec, on_started=None) -> dict[str, Any]:
+    def evaluate(self, spec, on_started=None) -> PairResult:
         """Score one pair. Data errors propagate (the run stops with a clear message); anything the method
         does wrong (raises, returns a non-finite or non-rigid T) becomes a failed pair."""
         from .datasets.split import pair_seed
 
-        seq = pair_seed(self.init.seed, spec.pair_id)
+        seq = pair_seed(self.recipe.seed, spec.pair_id)
         data_seq, method_seq = seq.spawn(2)
         pair = self.split.load_pair(spec, np.random.default_rng(data_seq))
-        row: dict[str, Any] = {"pair_id": spec.pair_id, "idx": spec.index, "gt_provenance": pair.gt_provenance,
-                               "meta": pair.meta, **_flat(pair.T_gt, "gt")}
+        result = PairResult(spec.pair_id, spec.index, pair.T_gt, pair.T_init, pair.T_init, status="failed",
+                            gt_provenance=pair.gt_provenance, meta=pair.meta)
         if on_started is not None:
-            on_started({**row, **_flat(pair.T_init, "est")})
+            on_started(result)
         # Methods that use global random state get a stream of their own per pair.
         method_seed = int(method_seq.generate_state(1)[0])
         random.seed(method_seed)
@@ -163,25 +135,11 @@ class PairEvaluator:
             status, error = "failed", f"{type(exc).__name__}: {exc}"[:2000]
             T = pair.T_init
             info = {"traceback": traceback.format_exc(limit=-3)[-1500:]}
-        errors = pair_errors(T, pair.T_gt)
-        row.update(status=status, error=error, time_s=elapsed, mem_mb=mem, info=info, finished_at=time.time(),
-                   indoor_err_m2=self._indoor_error(spec, T, pair.T_gt),
-                   **_flat(T, "est"), **{k: float(v) for k, v in errors.items()})
-        return row
-
-    def _indoor_error(self, spec, T: np.ndarray, T_gt: np.ndarray) -> float | None:
-        """The 3DMatch covariance error of the scored T, for datasets that give each pair a gt.info covariance."""
-        covariance = getattr(self.split.dataset, "covariance", None)
-        if covariance is None:
-            return None
-        from .errors import DataError
-        from .metrics_indoor import covariance_error
-
-        try:
-            sigma = covariance(spec.seq, spec.target_frame, spec.source_frame)
-        except DataError:  # no gt.info entry for this pair: it is simply not part of the indoor recall
-            return None
-        return covariance_error(T, T_gt, sigma)
+        scores = score_pair(ScoredPair(spec.pair_id, T, pair.T_gt, pair.T_init, status == "ok", elapsed, mem, spec,
+                                       self.split.dataset), self.metrics)
+        result.T_est, result.status, result.error, result.info, result.scores = T, status, error, info, scores
+        result.finished_at = time.time()
+        return result
 
 
 def method_device(method) -> str:
@@ -198,14 +156,9 @@ def _json_safe(info: dict[str, Any]) -> dict[str, Any]:
     return json.loads(json.dumps(info, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v)))
 
 
-def score_failure(started: dict[str, Any], error: str) -> dict[str, Any]:
-    """A failed row for a pair whose worker died or timed out: scored at its initial guess."""
-    T_gt = se3.from_3x4_row([started[f"gt_{k}"] for k in range(12)])
-    T_init = se3.from_3x4_row([started[f"est_{k}"] for k in range(12)])
-    errors = pair_errors(T_init, T_gt)
-    return {**started, "status": "failed", "error": error, "time_s": float("nan"), "mem_mb": float("nan"),
-            "info": {}, "finished_at": time.time(), **{k: float(v) for k, v in errors.items()}}
-
-
-def _flat(T: np.ndarray, prefix: str) -> dict[str, float]:
-    return {f"{prefix}_{k}": v for k, v in enumerate(se3.to_3x4_row(T))}
+def score_failure(started: PairResult, error: str) -> PairResult:
+    """A failed result for a pair whose worker died or timed out: scored at its initial guess (in the parent,
+    without the dataset: metrics that need it leave their columns NULL)."""
+    scores = score_pair(ScoredPair(started.pair_id, started.T_init, started.T_gt, started.T_init, False))
+    return PairResult(started.pair_id, started.idx, started.T_gt, started.T_init, started.T_init, "failed", error,
+                      started.gt_provenance, scores, {}, started.meta, time.time())

@@ -85,7 +85,7 @@ def test_real_registration_lands_on_the_refined_reference(shared_kitti, tmp_path
     methods.get("icp-p2l")  # the methods module is in place
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DataWarning)
-        result = run(RunOptions(method="icp-p2l", split="kitti", split_overrides={"sequences": "00", "stop": "6"},
+        result = run(RunOptions.make(method="icp-p2l", split="kitti", split_overrides={"sequences": "00", "stop": "6"},
                                 data_root=str(shared_kitti), out=tmp_path / "run", threads=2))
     meta, df = read_run(result.run_dir)
     assert meta["gt_provenance"] == "official" and (df["status"] == "ok").all() and len(df) == 5

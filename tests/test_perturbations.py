@@ -342,7 +342,7 @@ def test_results_and_records_do_not_depend_on_worker_count(tiny_kitti, tmp_path)
     frames = {}
     for workers in (1, 2):
         out = tmp_path / f"w{workers}"
-        run(RunOptions(method="identity", split=str(split), data_root=str(root), out=out, threads=1,
+        run(RunOptions.make(method="identity", split=str(split), data_root=str(root), out=out, threads=1,
                        workers=workers, seed=11, perturb=["gaussian:sigma=0.05,on=source"]))
         frames[workers] = read_run(out)[1].set_index("pair_id")
     cols = [f"gt_{k}" for k in range(12)] + ["rte_m", "rre_deg"]

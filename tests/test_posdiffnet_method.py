@@ -163,7 +163,7 @@ def test_every_ablation_registers(name: str, scans) -> None:
 
 def test_runs_through_the_runner(tiny_kitti, tmp_path) -> None:
     root, split, _ = tiny_kitti
-    opts = RunOptions(method="posdiffnet", split=str(split), data_root=str(root), out=tmp_path / "run", threads=1,
+    opts = RunOptions.make(method="posdiffnet", split=str(split), data_root=str(root), out=tmp_path / "run", threads=1,
                       method_overrides={**TINY, "max_points": "500"})
     result = run(opts)
     meta, df = read_run(result.run_dir)

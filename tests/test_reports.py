@@ -16,7 +16,7 @@ from regbench.metrics import THRESHOLD_PRESETS, pair_errors
 from regbench.reports import Run, build_report, load_runs, write_plots
 from regbench.reports.plots import ecdf
 from regbench.reports.tables import TABLES, build_table, summary_frame
-from regbench.store import Store
+from regbench.store import PairResult, Store
 
 N = 20
 FAILED = [0, 5, 9, 13]  # pairs of the "dcp" run on "sim" that fail and are scored at the identity initial guess
@@ -249,7 +249,7 @@ def test_load_runs_reads_the_store(tmp_path, runs):
         with Store(run_dir) as store:
             store.write_meta(run.meta)
             for row in run.pairs.to_dict("records"):
-                store.add(row)
+                store.add(PairResult.from_values(row))
         dirs.append(run_dir)
     loaded = load_runs(dirs)
     assert [r.run_id for r in loaded] == [r.run_id for r in runs[:2]]

@@ -22,7 +22,8 @@ from regbench.errors import RegbenchError
 from regbench.pool import LocalPool
 from regbench.runner import RunOptions, run
 from regbench.metrics import pair_errors
-from regbench.worker import THREAD_VARS, PairEvaluator, WorkerInit
+from regbench.recipe import Recipe
+from regbench.worker import THREAD_VARS, PairEvaluator
 from regbench.store import matrices, read_run
 
 from .conftest import write_split
@@ -34,7 +35,7 @@ EXAMPLE = str(Path(__file__).resolve().parents[1] / "examples" / "my_baseline.py
 def _opts(root, split, tmp_path, **kw) -> RunOptions:
     base = dict(method="identity", split=str(split), data_root=str(root), out=tmp_path / "run", threads=1)
     base.update(kw)
-    return RunOptions(**base)
+    return RunOptions.make(**base)
 
 
 def test_identity_run_scores_the_ground_truth(tiny_kitti, tmp_path):
@@ -173,7 +174,14 @@ def test_run_provenance_follows_the_pairs(tiny_kitti, tmp_path):
 
 def test_bad_pool_options_leave_no_run_folder(tiny_kitti, tmp_path):
     root, split, _ = tiny_kitti
-    with pytest.raises(RegbenchError, match="--timeout must be > 0"):
+    from click.testing import CliRunner
+
+    from regbench.cli import main
+
+    result = CliRunner().invoke(main, ["run", "-m", "identity", "--split", str(split), "--data-root", str(root),
+                                       "--out", str(tmp_path / "run"), "--timeout", "-1"])
+    assert result.exit_code == 2 and "error: --timeout must be > 0" in result.output, result.output
+    with pytest.raises(ValueError):  # the library refuses it too, before making the folder
         run(_opts(root, split, tmp_path, timeout_s=-1))
     assert not (tmp_path / "run").exists()  # else a later `regbench report runs/*` meets an empty store
 
@@ -181,22 +189,22 @@ def test_bad_pool_options_leave_no_run_folder(tiny_kitti, tmp_path):
 def test_a_worker_that_dies_while_idle_fails_one_pair_and_the_run_goes_on(tiny_kitti):
     root, split, _ = tiny_kitti
     specs = Split(str(split), {}, root).pairs()
-    init = WorkerInit("identity", {}, str(split), {}, 0, data_root=str(root))
-    with LocalPool(init, workers=1, timeout_s=60) as pool:
+    recipe = Recipe("identity", {}, str(split), {}, 0, data_root=str(root))
+    with LocalPool(recipe, workers=1, timeout_s=60) as pool:
         worker = pool.start().pool[0]
         assert worker.conn.poll(60), "the worker never said it was ready"
         worker.process.kill()  # e.g. the OOM killer, between pairs: the parent's next send meets a closed pipe
         worker.process.join()
         rows = list(pool.imap(specs))
-    assert sorted(r["pair_id"] for r in rows) == sorted(s.pair_id for s in specs)
-    failed = [r for r in rows if r["status"] == "failed"]
-    assert len(failed) == 1 and "SIGKILL" in failed[0]["error"]
+    assert sorted(r.pair_id for r in rows) == sorted(s.pair_id for s in specs)
+    failed = [r for r in rows if r.status == "failed"]
+    assert len(failed) == 1 and "SIGKILL" in failed[0].error
 
 
 def test_no_pair_left_means_no_wait_for_starting_workers(tiny_kitti, tmp_path):
     root, split, _ = tiny_kitti
-    init = WorkerInit("test-nostart", {}, str(split), {}, 0, plugins=[FAULTY], data_root=str(root))
-    with LocalPool(init, workers=2) as pool:
+    recipe = Recipe("test-nostart", {}, str(split), {}, 0, plugins=[FAULTY], data_root=str(root))
+    with LocalPool(recipe, workers=2) as pool:
         assert list(pool.start().imap([])) == []  # a resumed, finished run: nothing for the workers to do
     with pytest.raises(RegbenchError, match="RuntimeError: no device"):  # with pairs to do, their failure stops it
         run(_opts(root, split, tmp_path, method="test-nostart", plugins=[FAULTY]))
@@ -293,9 +301,9 @@ def test_an_initial_guess_moves_the_source_and_is_composed_after_it(tiny_kitti, 
     rows = {}
     try:
         for method in ("test-fixed", "test-broken"):
-            init = WorkerInit(method, {}, str(split), {}, 0, perturb=["test-guess"], plugins=[str(plugin)],
-                              data_root=str(root))
-            rows[method] = PairEvaluator(init).evaluate(spec)
+            recipe = Recipe(method, {}, str(split), {}, 0, perturb=["test-guess"], plugins=[str(plugin)],
+                            data_root=str(root))
+            rows[method] = PairEvaluator(recipe).evaluate(spec).values()  # the row the store gets
     finally:
         if torch_threads is not None:
             sys.modules["torch"].set_num_threads(torch_threads)

@@ -68,7 +68,7 @@ def test_show_writes_the_image_and_the_clouds_in_their_original_order(tiny_kitti
 def test_show_draws_exactly_the_pair_the_runner_benchmarks(tiny_kitti, tmp_path):
     root, split, _ = tiny_kitti
     perturb = [PERTURB[k + 1] for k in range(0, len(PERTURB), 2)] + ["rain:rate=30"]
-    run(RunOptions(method="identity", split=str(split), data_root=str(root), out=tmp_path / "run", threads=1,
+    run(RunOptions.make(method="identity", split=str(split), data_root=str(root), out=tmp_path / "run", threads=1,
                    seed=9, perturb=perturb))
     stored = json.loads(read_run(tmp_path / "run")[1].set_index("idx").loc[3, "meta"])
     code, text = _show("--split", str(split), "--pair", "3", "--data-root", str(root), "--seed", "9",

@@ -12,7 +12,9 @@ from regbench import se3
 from regbench.datasets.split import Split
 from regbench.datasets.threedmatch import ThreeDMatchDataset, read_gt_info, read_gt_log, write_gt
 from regbench.errors import ConfigError, DataError
-from regbench.metrics_indoor import IndoorPair, covariance_error, registration_recall
+from regbench.metrics_indoor import covariance_error
+
+from .indoor_reference import IndoorPair, registration_recall
 
 SCENE = "7-scenes-redkitchen"
 
@@ -162,14 +164,13 @@ def test_registration_recall_is_averaged_per_scene():
 def test_a_3dmatch_run_stores_the_covariance_recall_and_reports_it(tmp_path):
     """End to end: the worker scores each pair's covariance error, summary.json and the report carry the recall,
     and it equals registration_recall computed independently from the stored transforms."""
-    from regbench.metrics_indoor import IndoorPair, registration_recall
     from regbench.reports import build_report, load_runs
     from regbench.runner import RunOptions, run
     from regbench.store import matrices, read_run
 
     made = write_3dmatch(tmp_path / "3dm")
     sigma = {(i, j): s for i, j, _, s in made["info"]}
-    result = run(RunOptions(method="identity", split="3dmatch", data_root=str(tmp_path / "3dm"),
+    result = run(RunOptions.make(method="identity", split="3dmatch", data_root=str(tmp_path / "3dm"),
                             out=tmp_path / "run", threads=1))
     _, df = read_run(result.run_dir)
     assert df["indoor_err_m2"].notna().all()
@@ -190,6 +191,6 @@ def test_an_outdoor_report_has_no_indoor_table(tiny_kitti, tmp_path):
     from regbench.runner import RunOptions, run
 
     root, split, _ = tiny_kitti
-    result = run(RunOptions(method="identity", split=str(split), data_root=str(root), out=tmp_path / "r", threads=1))
+    result = run(RunOptions.make(method="identity", split=str(split), data_root=str(root), out=tmp_path / "r", threads=1))
     assert "indoor" not in result.summary["metrics"]
     assert "3DMatch convention" not in build_report(load_runs([result.run_dir]))

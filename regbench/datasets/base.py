@@ -1,16 +1,26 @@
-"""The dataset contract: sequences of frames (a cloud and a LiDAR pose each)."""
+"""The dataset contract: sequences of frames (a cloud and a LiDAR pose each).
+
+Everything a dataset can tell the harness is declared on :class:`Dataset` with a default, so that a new
+dataset's author sees the whole contract here: four required methods (``sequences``, ``frame_ids``, ``poses``,
+``load``) and five optional capabilities (``track``, ``listed_pairs``, ``covariance``, ``scan_path`` /
+``scan_reader``, ``check``).
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
 from ..core import Cloud
-from ..errors import DataError
+from ..errors import ConfigError, DataError
 from .roots import CheckReport, resolve_root
+
+if TYPE_CHECKING:
+    from .pairlist import PairEntry
+    from .protocols import Track
 
 
 @dataclass(frozen=True)
@@ -50,6 +60,39 @@ class Dataset:
 
     def load(self, seq: str, frame: int) -> Cloud:
         raise NotImplementedError
+
+    # -- optional capabilities: the defaults say "not provided" -------------------------------------------------
+
+    def track(self, seq: str, require_scans: bool = True) -> Track:
+        """The frames of ``seq`` with poses, LiDAR positions and which have a scan, for pose-based protocols. By
+        default every frame of :meth:`frame_ids` has a scan and its position is its pose's translation."""
+        from .protocols import Track
+
+        frames = list(self.frame_ids(seq))
+        poses = np.asarray(self.poses(seq), dtype=np.float64)
+        return Track(frames, poses, poses[:, :3, 3], np.ones(len(frames), dtype=bool))
+
+    def listed_pairs(self, seq: str) -> list[PairEntry]:
+        """The pairs the dataset itself lists for ``seq`` (protocol ``listed``, e.g. 3DMatch's gt.log)."""
+        raise ConfigError(f"dataset {self.name!r} lists no pairs of its own; use protocol consecutive or distance")
+
+    def covariance(self, seq: str, target: int, source: int) -> np.ndarray | None:
+        """The 6x6 gt.info covariance of pair (target, source), for the 3DMatch recall; None: not provided."""
+        return None
+
+    def scan_path(self, seq: str, frame: int) -> Path | None:
+        """The file a scan is read from, keying the scan and ground-truth caches; None: not cacheable."""
+        return None
+
+    @property
+    def scan_reader(self) -> str:
+        """Names how :meth:`load` turns a scan file into points (part of the cache keys)."""
+        return type(self).name
+
+    @classmethod
+    def check(cls, root: Path, root_source: str = "") -> CheckReport | None:
+        """``regbench data check``'s report on a root folder; None for a dataset not read from a folder."""
+        return None
 
 
 class DiskDataset(Dataset):

@@ -186,7 +186,3 @@ class BoreasDataset(SequenceDataset[BoreasSequence]):
                 report.problems.append(f"{seq}: {len(bad)} corrupt scan(s) (size not a multiple of {4 * FIELDS} "
                                        f"bytes, or empty): {', '.join(bad[:5])}{' ...' if len(bad) > 5 else ''}")
 
-
-def check(root: Path, root_source: str = "") -> CheckReport:
-    """:meth:`BoreasDataset.check`, for callers that hold a folder rather than the class."""
-    return BoreasDataset.check(root, root_source)

@@ -185,10 +185,6 @@ class KittiDataset(SequenceDataset[KittiSequence]):
             report.rows.append(_check_sequence(root, seq, report.problems))
 
 
-def check(root: Path, root_source: str = "") -> CheckReport:
-    """:meth:`KittiDataset.check`, for callers that hold a folder rather than the class."""
-    return KittiDataset.check(root, root_source)
-
 
 def _check_sequence(root: Path, seq: str, problems: list[str]) -> dict:
     scan_dir = root / "sequences" / seq / "velodyne"

@@ -36,13 +36,8 @@ class Track:
 
 
 def track_of(dataset, seq: str, require_scans: bool = True) -> Track:
-    """``dataset.track(seq, require_scans)`` where the dataset provides it; else every frame of ``frame_ids``
-    with its LiDAR position (the simulator and third-party datasets)."""
-    if hasattr(dataset, "track"):
-        return dataset.track(seq, require_scans=require_scans)
-    frames = list(dataset.frame_ids(seq))
-    poses = np.asarray(dataset.poses(seq), dtype=np.float64)
-    return Track(frames, poses, poses[:, :3, 3], np.ones(len(frames), dtype=bool))
+    """``dataset.track(seq, require_scans)`` (the base class's default: every frame of ``frame_ids``)."""
+    return dataset.track(seq, require_scans=require_scans)
 
 
 @dataclass(frozen=True)

@@ -90,13 +90,11 @@ class RefineCache:
 
     def key(self, dataset, entry: PairEntry, p: GtParams) -> str | None:
         """None when the dataset cannot name its scan files (nothing to key the cache on)."""
-        if not hasattr(dataset, "scan_path"):
-            return None
         paths = [dataset.scan_path(entry.seq, f) for f in (entry.target, entry.source)]
         if any(path is None for path in paths):
             return None
         text = json.dumps({"target": self.scans.content_hash(paths[0]), "source": self.scans.content_hash(paths[1]),
-                           "reader": getattr(dataset, "scan_reader", type(dataset).name),
+                           "reader": dataset.scan_reader,
                            "init": [float(f"{v:.12g}") for v in se3.to_3x4_row(entry.T)], "params": asdict(p)},
                           sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()

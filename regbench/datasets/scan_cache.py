@@ -170,8 +170,8 @@ def load_prepared(dataset, seq: str, frame: int, params: ScanParams, cache: Scan
 
     if not params.active:
         return dataset.load(seq, frame).validate(what)
-    path = dataset.scan_path(seq, frame) if hasattr(dataset, "scan_path") else None
+    path = dataset.scan_path(seq, frame)
     if not params.cache or path is None:
         return make().validate(f"{what} after preprocessing")
-    reader = getattr(dataset, "scan_reader", type(dataset).name)
+    reader = dataset.scan_reader
     return (cache or ScanCache()).get(path, reader, params, make).validate(f"{what} after preprocessing")

@@ -164,9 +164,6 @@ class Split:
         if self.protocol_name == "pair-list":
             return pairlist.read(Path(self.protocol.path))
         if self.protocol_name == "listed":
-            if not hasattr(self.dataset, "listed_pairs"):
-                raise ConfigError(f"dataset {self.dataset.name!r} lists no pairs of its own; "
-                                  f"use protocol consecutive or distance")
             return [e for seq in self.dataset.sequences() for e in self.dataset.listed_pairs(seq)]
         out = []
         for seq in self.dataset.sequences():

@@ -1,7 +1,7 @@
 """The numbers of the report tables: one tidy frame per table, built from a list of runs.
 
-Every number comes from :func:`regbench.metrics.summarize` over a run's stored pairs; this module only
-converts units (metres to cm, seconds to ms, fractions to %), lays the summaries out and ranks them.
+Every number comes from a metric's :meth:`~regbench.metric.Metric.report` over a run's stored pairs (the
+tables are the metrics' ``tables``); this module lays the numbers out and ranks them.
 Presentation (Markdown, CSV, LaTeX) lives in :mod:`regbench.reports.export`.
 """
 
@@ -16,8 +16,12 @@ import numpy as np
 import pandas as pd
 
 from ..errors import RegbenchError
-from ..metrics import PAIR_COLUMNS, THRESHOLD_PRESETS, Thresholds, summarize
-from ..store import pairs_provenance, read_run
+from ..metric import Column, Metric, TableSpec, active_metrics
+from ..metrics import THRESHOLD_PRESETS, Thresholds
+from ..store import frame_columns, pairs_provenance, read_run
+
+__all__ = ["Column", "TableSpec", "Table", "Run", "TABLES", "SUMMARY_KEYS", "build_table", "build_tables",
+           "load_runs", "provenance_by_split", "run_summary", "summary_frame", "table_specs", "unique_runs"]
 
 
 @dataclass(frozen=True)
@@ -54,65 +58,17 @@ def load_runs(run_dirs: Iterable[Path | str]) -> list[Run]:
     return [Run(*read_run(run_dir)) for run_dir in run_dirs]
 
 
-@dataclass(frozen=True)
-class Column:
-    """One printed number of a table group: ``key`` in the summary frame, its header and how to rank it."""
-
-    key: str
-    family: str  # first header level inside a split group, with the unit: "RTE (cm)"
-    stat: str  # second header level: "MAE"; "" when the family has a single number
-    decimals: int
-    better: str | None = None  # "lower", "higher", or None for numbers that are not ranked
+def table_specs(metrics: list[Metric] | None = None) -> tuple[TableSpec, ...]:
+    """The report tables of the registered metrics (plugins loaded by now included), in report order."""
+    return tuple(spec for metric in (active_metrics() if metrics is None else metrics) for spec in metric.tables)
 
 
-@dataclass(frozen=True)
-class TableSpec:
-    """A table: rows are methods, column groups are splits, each group holds ``columns``."""
-
-    name: str
-    title: str
-    note: str  # may name ``{thresholds}``
-    columns: tuple[Column, ...]
-
-
-TABLES: tuple[TableSpec, ...] = (
-    TableSpec("paper", "Accuracy, paper convention (DCP / VCR-Net)",
-              "RTE in cm, RRE in degrees; Euler 'zyx' per-axis differences, MAE / RMSE pooled over pairs x 3 axes, "
-              "all pairs counted. Lower is better.",
-              (Column("paper_rte_mae_cm", "RTE (cm)", "MAE", 2, "lower"),
-               Column("paper_rte_rmse_cm", "RTE (cm)", "RMSE", 2, "lower"),
-               Column("paper_rre_mae_deg", "RRE (deg)", "MAE", 3, "lower"),
-               Column("paper_rre_rmse_deg", "RRE (deg)", "RMSE", 3, "lower"))),
-    TableSpec("isotropic", "Accuracy, isotropic convention (GeoTransformer)",
-              "RTE = length of the translation error in cm, RRE = geodesic rotation angle in degrees, all pairs "
-              "counted. Lower is better.",
-              (Column("iso_rte_mae_cm", "RTE (cm)", "MAE", 2, "lower"),
-               Column("iso_rte_rmse_cm", "RTE (cm)", "RMSE", 2, "lower"),
-               Column("iso_rte_median_cm", "RTE (cm)", "median", 2, "lower"),
-               Column("iso_rre_mae_deg", "RRE (deg)", "MAE", 3, "lower"),
-               Column("iso_rre_rmse_deg", "RRE (deg)", "RMSE", 3, "lower"),
-               Column("iso_rre_median_deg", "RRE (deg)", "median", 3, "lower"))),
-    TableSpec("recall", "Registration recall",
-              "Success: {thresholds}. RR over all pairs (higher is better); TE / RE averaged over the successful "
-              "pairs (lower is better).",
-              (Column("rr_pct", "RR (%)", "", 1, "higher"),
-               Column("te_cm", "TE (cm)", "", 2, "lower"),
-               Column("re_deg", "RE (deg)", "", 3, "lower"))),
-    TableSpec("compute", "Compute",
-              "Wall time and peak memory per pair over the successful pairs, as the runner recorded them "
-              "(see the device of each run above). Not ranked.",
-              (Column("time_mean_ms", "Time (ms)", "mean", 1),
-               Column("time_median_ms", "Time (ms)", "median", 1),
-               Column("mem_peak_mb", "Memory (MB)", "peak", 1),
-               Column("pairs", "Pairs", "total", 0),
-               Column("failed", "Pairs", "failed", 0))),
-    TableSpec("indoor", "Registration recall, 3DMatch convention",
-              "A pair is registered when xi^T Sigma xi / Sigma[0,0] < 0.2^2 (Sigma from gt.info, xi = (t, q_xyz) of "
-              "inv(T_gt) T_est); pairs with j - i <= 1 are not counted; RR is averaged over scenes. Higher is better.",
-              (Column("indoor_rr_pct", "RR (%)", "", 1, "higher"),)),
-)
-
+TABLES: tuple[TableSpec, ...] = table_specs()  # the built-in ones (and entry points'): paper, isotropic, ...
 SUMMARY_KEYS: tuple[str, ...] = tuple(dict.fromkeys(c.key for spec in TABLES for c in spec.columns))
+
+
+def _summary_keys(specs: Iterable[TableSpec]) -> list[str]:
+    return list(dict.fromkeys(c.key for spec in specs for c in spec.columns))
 
 
 @dataclass(frozen=True)
@@ -162,48 +118,24 @@ def _split_parameters(run: Run) -> dict[str, Any] | None:
     return None if config is None else {k: v for k, v in config.items() if k != "description"}
 
 
-def _column(pairs: pd.DataFrame, name: str) -> np.ndarray:
-    return pd.to_numeric(pairs[name], errors="coerce").to_numpy(dtype=np.float64)
+def run_summary(run: Run, thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+                metrics: list[Metric] | None = None) -> dict[str, Any]:
+    """One run's printed numbers, in report units, keyed by the metrics' table columns (plus its identity)."""
+    columns = frame_columns(run.pairs)
+    out: dict[str, Any] = {"method": run.method, "split": run.split, "run_id": run.run_id,
+                           "gt_provenance": run.gt_provenance, "rr_thresholds": thresholds.label()}
+    for metric in active_metrics() if metrics is None else metrics:
+        out.update(metric.report(columns, thresholds))
+    return out
 
 
-def run_summary(run: Run, thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"]) -> dict[str, Any]:
-    """One run's printed numbers, in report units, keyed as :data:`SUMMARY_KEYS` (plus its identity)."""
-    pairs = run.pairs
-    errors = {name: _column(pairs, name) for name in PAIR_COLUMNS}
-    ok = (pairs["status"] == "ok").to_numpy()
-    s = summarize(errors, ok, _column(pairs, "time_s"), _column(pairs, "mem_mb"), thresholds)
-    paper, iso, recall = s["paper"], s["isotropic"], s["recall"]
-    return {
-        "method": run.method, "split": run.split, "run_id": run.run_id,
-        "gt_provenance": run.gt_provenance,
-        "paper_rte_mae_cm": 100 * paper["rte_mae_m"], "paper_rte_rmse_cm": 100 * paper["rte_rmse_m"],
-        "paper_rre_mae_deg": paper["rre_mae_deg"], "paper_rre_rmse_deg": paper["rre_rmse_deg"],
-        "iso_rte_mae_cm": 100 * iso["rte_mae_m"], "iso_rte_rmse_cm": 100 * iso["rte_rmse_m"],
-        "iso_rte_median_cm": 100 * iso["rte_median_m"], "iso_rre_mae_deg": iso["rre_mae_deg"],
-        "iso_rre_rmse_deg": iso["rre_rmse_deg"], "iso_rre_median_deg": iso["rre_median_deg"],
-        "rr_pct": 100 * recall["rr"], "te_cm": 100 * recall["te_m"], "re_deg": recall["re_deg"],
-        "rr_thresholds": thresholds.label(),
-        "time_mean_ms": 1000 * s["time"]["mean_s"], "time_median_ms": 1000 * s["time"]["median_s"],
-        "mem_peak_mb": s["memory"]["peak_mb"],
-        "pairs": s["pairs"], "failed": s["failed"],
-        "indoor_rr_pct": _indoor_rr_pct(run),
-    }
-
-
-def _indoor_rr_pct(run: Run) -> float:
-    from ..metrics_indoor import summarize_stored
-
-    if "indoor_err_m2" not in run.pairs:
-        return float("nan")
-    indoor = summarize_stored(list(run.pairs["pair_id"]), _column(run.pairs, "indoor_err_m2"),
-                              (run.pairs["status"] != "ok").to_numpy())
-    return float("nan") if indoor is None else 100 * indoor["rr"]
-
-
-def summary_frame(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"]) -> pd.DataFrame:
+def summary_frame(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+                  metrics: list[Metric] | None = None) -> pd.DataFrame:
     """One row per (method, split): identity, ground-truth provenance and every printed number, in report units."""
-    rows = [run_summary(run, thresholds) for run in unique_runs(runs)]
-    return pd.DataFrame(rows, columns=["method", "split", "run_id", "gt_provenance", *SUMMARY_KEYS, "rr_thresholds"])
+    metrics = active_metrics() if metrics is None else metrics
+    rows = [run_summary(run, thresholds, metrics) for run in unique_runs(runs)]
+    keys = _summary_keys(table_specs(metrics))
+    return pd.DataFrame(rows, columns=["method", "split", "run_id", "gt_provenance", *keys, "rr_thresholds"])
 
 
 def _marks(values: pd.Series, column: Column) -> tuple[pd.Series, pd.Series]:
@@ -243,11 +175,13 @@ def build_table(summary: pd.DataFrame, spec: TableSpec) -> Table:
 
 
 def build_tables(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"]) -> list[Table]:
-    """The four report tables (paper accuracy, isotropic accuracy, recall, compute) of the given runs."""
-    summary = summary_frame(runs, thresholds)
-    # The indoor recall exists only for 3DMatch-style runs: an outdoor report does not print an empty table.
-    return [build_table(summary, spec) for spec in TABLES
-            if spec.name != "indoor" or summary["indoor_rr_pct"].notna().any()]
+    """The report tables of the given runs: every metric's (paper accuracy, isotropic accuracy, recall, compute,
+    then the 3DMatch recall and plugin metrics' tables where some run has a number for them)."""
+    metrics = active_metrics()
+    summary = summary_frame(runs, thresholds, metrics)
+    # e.g. the indoor recall exists only for 3DMatch-style runs: an outdoor report does not print an empty table
+    return [build_table(summary, spec) for metric in metrics for spec in metric.tables
+            if metric.always_reported or summary[[c.key for c in spec.columns]].notna().to_numpy().any()]
 
 
 def provenance_by_split(runs: Iterable[Run]) -> dict[str, str]:

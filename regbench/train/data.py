@@ -44,12 +44,12 @@ class PairSource:
 
     def __init__(self, split_name: str, overrides: dict[str, str] | None = None, limit: int | None = None,
                  augment: tuple[str, ...] = (), data_root: str | None = None, role: str = "training"):
-        from ..datasets.split import Split
         from ..perturbations.base import build as build_perturbation, parse_spec
+        from ..recipe import Recipe
 
         if limit is not None and limit < 1:
             raise RegbenchError(f"the {role} limit must be >= 1, got {limit}")
-        self.split = Split(split_name, overrides, Path(data_root) if data_root else None)
+        self.split = Recipe(split=split_name, split_overrides=overrides or {}, data_root=data_root).build_split()
         self.augment = [build_perturbation(name, params) for name, params in map(parse_spec, augment)]
         self.augment_specs = list(augment)
         self.specs = self.split.pairs(limit=limit)

@@ -25,6 +25,7 @@ import numpy as np
 
 from .. import config as cfg
 from ..errors import ConfigError, RegbenchError
+from ..recipe import Recipe
 from .data import PairSource
 from .protocol import require_trainable
 
@@ -58,6 +59,12 @@ class TrainOptions:
     data_root: str | None = None
     plugins: list[str] = field(default_factory=list)
     command: list[str] = field(default_factory=list)
+
+    @property
+    def recipe(self) -> Recipe:
+        """What builds the method and the training split (the validation split shares its overrides and root)."""
+        return Recipe(self.method, self.method_overrides, self.split, self.split_overrides, self.seed, (),
+                      tuple(self.plugins), self.data_root)
 
 
 @dataclass
@@ -96,11 +103,9 @@ def _check_options(opts: TrainOptions) -> None:
 
 def build_trainable(opts: TrainOptions):
     """The method instance to train, its options from -o, --preset and --device."""
-    from ..registry import load_plugin_file, methods
-    from ..worker import build_method
+    from ..registry import methods
 
-    for plugin in opts.plugins:
-        load_plugin_file(plugin)
+    opts.recipe.load_plugins()
     cls = methods.get(opts.method)
     require_trainable(opts.method, cls)
     overrides = dict(opts.method_overrides)
@@ -114,7 +119,7 @@ def build_trainable(opts: TrainOptions):
             if key not in fields:
                 raise ConfigError(f"method {opts.method!r} has no {key!r} option (--{key})")
             overrides[key] = value
-    return build_method(opts.method, overrides, opts.threads)
+    return opts.recipe.build_method(opts.threads, overrides)
 
 
 def default_out(opts: TrainOptions, method) -> Path:

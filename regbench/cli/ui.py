@@ -8,8 +8,8 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from .runner import Progress as RunProgress
-from .runner import RunResult
+from ..runner import Progress as RunProgress
+from ..runner import RunResult
 
 console = Console(stderr=True)
 
@@ -54,8 +54,8 @@ class RichProgress(RunProgress):
             console.print(f"resuming: {already_done} of {total} pairs already done")
         self.pair_task = self.bar.add_task(self.title, total=total, completed=already_done, rate="", failed=0)
 
-    def advance(self, row: dict[str, Any]) -> None:
-        self.failed += row["status"] != "ok"
+    def advance(self, result) -> None:
+        self.failed += result.status != "ok"
         task = self.bar.tasks[self.pair_task]
         self.bar.update(self.pair_task, advance=1, failed=self.failed)
         speed = task.finished_speed or task.speed
@@ -86,14 +86,14 @@ def print_summary(result: RunResult) -> None:
 
 def print_listing(what: str) -> None:
     """``regbench list``: one row per name, with what it needs or the defaults it can be given."""
-    from . import config as cfg
-    from .registry import methods, perturbations
+    from .. import config as cfg
+    from ..registry import methods, metrics, perturbations
 
     out = Console()
     if not out.is_terminal:  # piped into a file or a pager: no terminal width to fit, so do not squeeze
         out = Console(width=140)
     if what == "splits":
-        from .datasets.split import builtin_splits, read_split_file
+        from ..datasets.split import builtin_splits, read_split_file
 
         table = Table("split", "recipe (dataset / protocol / perturbations)", "description")
         table.columns[0].no_wrap = True
@@ -102,6 +102,17 @@ def print_listing(what: str) -> None:
             perturb = " + ".join(p.get("name", "?") for p in raw.get("perturb", []))
             recipe = f"{raw.get('dataset', {}).get('name', '?')} / {raw.get('protocol', {}).get('name', '?')}"
             table.add_row(name, recipe + (f" / {perturb}" if perturb else ""), raw.get("description", ""))
+        out.print(table)
+        return
+    if what == "metrics":
+        table = Table("metric", "description", "per-pair columns")
+        table.columns[0].no_wrap = True
+        for name in metrics.ordered_names():
+            try:
+                cls = metrics.get(name)
+                table.add_row(name, cls.description, ", ".join(cls.columns) or "-")
+            except Exception as exc:  # noqa: BLE001 - a broken plugin must not hide the others
+                table.add_row(name, f"[red]cannot load: {exc}[/red]", "")
         out.print(table)
         return
     registry = methods if what == "methods" else perturbations

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import click
 
+from .options import data_root_option, split_option, split_overrides_option
+
 
 @click.group()
 def data() -> None:
@@ -20,13 +22,10 @@ def data() -> None:
 
 @data.command()
 @click.argument("name")
-@click.option("--data-root", type=click.Path(file_okay=False), default=None,
-              help="The dataset's root [default: $REGBENCH_<NAME>_ROOT, then the user config].")
+@data_root_option("The dataset's root [default: $REGBENCH_<NAME>_ROOT, then the user config].")
 def check(name, data_root) -> None:
     """Count the scans and poses of dataset NAME (kitti, boreas, 3dmatch, generic), report mismatches and
     corrupt files, and say what is missing against the expected layout. Exit code 1 when something is wrong."""
-    import importlib
-
     from rich.console import Console
     from rich.table import Table
 
@@ -35,11 +34,11 @@ def check(name, data_root) -> None:
     from ..registry import datasets
 
     cls = datasets.get(name)
-    if not hasattr(cls, "check"):
-        raise RegbenchError(f"dataset {name!r} is not read from a folder; there is nothing to check")
-    layout = getattr(importlib.import_module(cls.__module__), "LAYOUT", "")
+    layout = getattr(cls, "layout", "")
     root, source = resolve_root(name, data_root, layout)
     report = cls.check(root, source)
+    if report is None:
+        raise RegbenchError(f"dataset {name!r} is not read from a folder; there is nothing to check")
     out = Console()
     out.print(f"{name} at {report.root} (from {report.root_source})")
     if report.rows:
@@ -59,9 +58,9 @@ def check(name, data_root) -> None:
 
 
 @data.command()
-@click.option("--split", "split_name", required=True, help="Split name or path to a split .toml.")
-@click.option("-s", "split_opts", multiple=True, metavar="KEY=VALUE", help="Override a split parameter.")
-@click.option("--data-root", type=click.Path(file_okay=False), default=None, help="Root folder of the dataset.")
+@split_option("Split name or path to a split .toml.", name="split_name")
+@split_overrides_option()
+@data_root_option("Root folder of the dataset.")
 @click.option("--no-refine", is_flag=True, help="Keep the dataset's own ground truth where the split refines it.")
 @click.option("--poses-only", is_flag=True,
               help="Form the pairs as on a complete download, even where scans are missing.")
@@ -77,13 +76,13 @@ def pairs(split_name, split_opts, data_root, no_refine, poses_only, out) -> None
 
     from ..config import parse_assignments
     from ..datasets import pairlist
-    from ..datasets.split import Split
+    from ..recipe import Recipe
     from ..errors import RegbenchError
 
     overrides = parse_assignments(split_opts, "-s")
     if no_refine:
         overrides["gt.refine"] = "none"
-    split = Split(split_name, overrides, Path(data_root) if data_root else None, poses_only=poses_only)
+    split = Recipe(split=split_name, split_overrides=overrides, data_root=data_root).build_split(poses_only=poses_only)
     split.dataset.prepare()
     with Progress(TextColumn("refining ground truth by ICP"), BarColumn(), MofNCompleteColumn(),
                   TimeRemainingColumn(), transient=True) as bar:

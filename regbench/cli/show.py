@@ -19,36 +19,34 @@ from .. import config as cfg
 from .. import se3
 from ..core import Cloud, Pair
 from ..errors import RegbenchError
+from .options import data_root_option, perturb_option, plugin_option, split_option, split_overrides_option
 
 SOURCE_COLOUR, TARGET_COLOUR = "#e4572e", "#2e86ab"
 
 
 @click.command()
-@click.option("--split", required=True, help="Split name or path to a split .toml (see `regbench list splits`).")
+@split_option()
 @click.option("--pair", "index", type=int, required=True, help="Pair index K (0-based, the `idx` of a run's rows).")
-@click.option("--perturb", multiple=True, metavar="NAME:K=V,...",
-              help="Add a perturbation after the split's own (repeatable, applied in order).")
-@click.option("-s", "split_opts", multiple=True, metavar="KEY=VALUE", help="Override a split parameter.")
+@perturb_option
+@split_overrides_option()
 @click.option("--seed", type=int, default=0, show_default=True, help="The run seed whose pair to show.")
-@click.option("--data-root", type=click.Path(file_okay=False), default=None, help="Root folder of a real dataset.")
+@data_root_option()
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Image file (.png).")
 @click.option("--save-clouds", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Also write the clean and perturbed source and target as PLY files (and meta.json) here.")
 @click.option("--extent", "extent_m", type=float, default=None,
               help="Half-width of the view in metres, around the target sensor [default: fit the clean pair].")
-@click.option("--plugin", "plugins", multiple=True, type=click.Path(dir_okay=False),
-              help="A Python file defining extra perturbations; repeatable.")
+@plugin_option("A Python file defining extra perturbations; repeatable.")
 def show(split, index, perturb, split_opts, seed, data_root, out, save_clouds, extent_m, plugins) -> None:
     """Render pair K of SPLIT before and after its perturbations (bird's-eye view, ground truth applied)."""
-    from ..datasets.split import Split
-    from ..registry import load_plugin_file
+    from ..recipe import Recipe
 
-    for plugin in plugins:
-        load_plugin_file(plugin)
+    recipe = Recipe(split=split, split_overrides=cfg.parse_assignments(split_opts, "-s"), seed=seed,
+                    perturb=tuple(perturb), plugins=tuple(plugins), data_root=data_root)
+    recipe.load_plugins()
     if extent_m is not None and not extent_m > 0:
         raise RegbenchError(f"--extent is a half-width in metres and must be > 0, got {extent_m}")
-    resolved = Split(split, cfg.parse_assignments(split_opts, "-s"), Path(data_root) if data_root else None,
-                     list(perturb))
+    resolved = recipe.build_split()
     clean, perturbed = load_views(resolved, index, seed)
     chain = " -> ".join(_spec(p) for p in resolved.perturbations) or "no perturbations"
     title = f"{resolved.name} / {clean.pair_id} (pair {index}, seed {seed})\n{chain}"

@@ -1,0 +1,91 @@
+"""The ``regbench`` command line: one module per command in this package, the options they share in
+:mod:`.options`, terminal presentation (rich) in :mod:`.ui`. Commands are imported when invoked or listed, and
+import heavy libraries only inside their functions, so that ``--help`` is instant.
+
+Every :class:`~regbench.errors.RegbenchError` becomes a one-line ``error: ...`` on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from ..errors import RegbenchError
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    click.echo(f"warning: {message}", err=True)
+
+
+# Every command lives in a module of its own, imported only when invoked (or listed by --help).
+_LAZY_COMMANDS = {
+    "data": "regbench.cli.data:data",
+    "list": "regbench.cli.listing:list_",
+    "report": "regbench.cli.report:report",
+    "run": "regbench.cli.run:run",
+    "show": "regbench.cli.show:show",
+    "train": "regbench.cli.train:train",
+}
+
+
+class _Group(click.Group):
+    """Turns user errors into one line and an exit code, suggests close command names, loads commands lazily."""
+
+    def list_commands(self, ctx):
+        return sorted(set(super().list_commands(ctx)) | set(self._available_lazy()))
+
+    def get_command(self, ctx, name):
+        command = super().get_command(ctx, name)
+        if command is None and name in self._available_lazy():
+            import importlib
+
+            module, attr = _LAZY_COMMANDS[name].split(":")
+            command = getattr(importlib.import_module(module), attr)
+            self.add_command(command, name)
+        return command
+
+    @staticmethod
+    def _available_lazy() -> list[str]:
+        import importlib.util
+
+        return [name for name, target in _LAZY_COMMANDS.items()
+                if importlib.util.find_spec(target.split(":")[0]) is not None]
+
+    def invoke(self, ctx):
+        import warnings
+
+        warnings.showwarning = _show_warning
+        try:
+            return super().invoke(ctx)
+        except RegbenchError as exc:
+            click.echo(f"error: {exc}", err=True)
+            sys.exit(2)
+        except KeyboardInterrupt:
+            click.echo("interrupted", err=True)
+            sys.exit(130)
+
+    def resolve_command(self, ctx, args):
+        import difflib
+
+        name = args[0] if args else None
+        known = self.list_commands(ctx)
+        if name and name not in known and not name.startswith("-"):
+            close = difflib.get_close_matches(name, known, n=2)
+            hint = f" Did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
+            ctx.fail(f"no such command {name!r}.{hint}")
+        return super().resolve_command(ctx, args)
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="regbench")
+def main() -> None:
+    """Benchmark point-cloud registration methods on LiDAR data under perturbations.
+
+    \b
+    regbench run --method icp-p2l --split sim --limit 50
+    regbench report runs/*
+    regbench list methods
+    """
+

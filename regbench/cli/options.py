@@ -1,0 +1,41 @@
+"""Options several commands share, declared once. Only click is imported here (``--help`` stays instant)."""
+
+from __future__ import annotations
+
+import click
+
+SPLIT_HELP = "Split name or path to a split .toml (see `regbench list splits`)."
+
+
+def split_option(help: str = SPLIT_HELP, name: str = "split"):
+    return click.option("--split", name, required=True, help=help)
+
+
+def split_overrides_option(help: str = "Override a split parameter."):
+    return click.option("-s", "split_opts", multiple=True, metavar="KEY=VALUE", help=help)
+
+
+def data_root_option(help: str = "Root folder of a real dataset."):
+    return click.option("--data-root", type=click.Path(file_okay=False), default=None, help=help)
+
+
+def perturb_option(f):
+    return click.option("--perturb", multiple=True, metavar="NAME:K=V,...",
+                        help="Add a perturbation after the split's own (repeatable, applied in order).")(f)
+
+
+def method_overrides_option(f):
+    return click.option("-o", "method_opts", multiple=True, metavar="KEY=VALUE",
+                        help="Override a method config value.")(f)
+
+
+def plugin_option(help: str = "A Python file defining extra methods (Method subclasses); repeatable."):
+    return click.option("--plugin", "plugins", multiple=True, type=click.Path(dir_okay=False), help=help)
+
+
+def at_least(name: str, value: int | float | None, low: int) -> None:
+    """The one wording of a count that is too small."""
+    from ..errors import RegbenchError
+
+    if value is not None and value < low:
+        raise RegbenchError(f"{name} must be >= {low}, got {value}")

@@ -1,0 +1,44 @@
+"""``regbench report``: tables across runs and ECDF plots."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ..errors import RegbenchError
+from .options import plugin_option
+
+
+@click.command()
+@click.argument("run_dirs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--format", "fmt", type=click.Choice(["md", "csv", "latex"]), default="md", show_default=True)
+@click.option("--out", type=click.Path(path_type=Path), default=None,
+              help="Write the report here (plots go beside it) [default: print; plots into ./report-plots].")
+@click.option("--thresholds", type=click.Choice(["geotransformer", "mac"]), default="geotransformer",
+              show_default=True, help="Registration-recall thresholds: 5 deg / 2 m, or MAC's 5 deg / 0.6 m.")
+@click.option("--no-plots", is_flag=True, help="Skip the ECDF plots.")
+@plugin_option("A Python file defining extra metrics (their report tables); repeatable.")
+def report(run_dirs, fmt, out, thresholds, no_plots, plugins) -> None:
+    """Tables across runs (paper layout) and ECDF plots of RTE and RRE."""
+    from ..metrics import THRESHOLD_PRESETS
+    from ..recipe import Recipe
+    from ..reports import build_report, load_runs, write_plots
+
+    Recipe(plugins=tuple(plugins)).load_plugins()
+    runs = load_runs(run_dirs)
+    text = build_report(runs, fmt=fmt, thresholds=THRESHOLD_PRESETS[thresholds])
+    if out is None:
+        click.echo(text)
+        plot_dir = Path("report-plots")
+    else:
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(text)
+        except OSError as exc:
+            raise RegbenchError(f"cannot write the report to {out}: {exc.strerror or exc}") from None
+        click.echo(f"report written to {out}", err=True)
+        plot_dir = out.parent / f"{out.stem}-plots"
+    if not no_plots:
+        paths = write_plots(runs, plot_dir)
+        click.echo(f"{len(paths)} plot files written to {plot_dir}/", err=True)
