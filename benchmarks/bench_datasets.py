@@ -25,7 +25,7 @@ sys.path.insert(0, str(REPO))
 from regbench.datasets import pairlist  # noqa: E402
 from regbench.datasets.kitti import KittiDataset, KittiParams  # noqa: E402
 from regbench.datasets.scan_cache import ScanCache, ScanParams, load_prepared, preprocess  # noqa: E402
-from regbench.datasets.split import Split  # noqa: E402
+from regbench.split import Split  # noqa: E402
 from regbench.errors import DataWarning  # noqa: E402
 
 

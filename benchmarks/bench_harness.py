@@ -29,7 +29,7 @@ BARE_LOOP = r"""
 import sys, time
 import numpy as np
 import open3d as o3d
-from regbench.datasets.split import Split
+from regbench.split import Split
 threads, pairs = int(sys.argv[1]), int(sys.argv[2])
 o3d.utility.set_max_threads(threads)
 split = Split("sim", {"frames": sys.argv[3]})

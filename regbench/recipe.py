@@ -76,9 +76,9 @@ class Recipe:
         return cls(config, threads=threads)
 
     def build_split(self, poses_only: bool = False, split: str | None = None):
-        """The resolved :class:`~regbench.datasets.split.Split` (``split`` names another split with the same
+        """The resolved :class:`~regbench.split.Split` (``split`` names another split with the same
         overrides and data root, e.g. a validation split)."""
-        from .datasets.split import Split
+        from .split import Split
 
         self.load_plugins()
         return Split(split or self.split, dict(self.split_overrides), self.data_path, list(self.perturb),

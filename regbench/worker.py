@@ -104,7 +104,7 @@ class PairEvaluator:
     def evaluate(self, spec, on_started=None) -> PairResult:
         """Score one pair. Data errors propagate (the run stops with a clear message); anything the method
         does wrong (raises, returns a non-finite or non-rigid T) becomes a failed pair."""
-        from .datasets.split import pair_seed
+        from .split import pair_seed
 
         seq = pair_seed(self.recipe.seed, spec.pair_id)
         data_seq, method_seq = seq.spawn(2)

@@ -127,6 +127,7 @@ for name in runs:
     if json.dumps(scrub(sa["metrics"])) != json.dumps(scrub(sb["metrics"])):  # key order included
         say(f"{name}/summary.json metrics differ")
     ma, mb = sa["meta"], sb["meta"]
+    ma["command"] = [str(c).replace(str(a), str(b)) for c in ma.get("command", [])]  # --out differs
     for key in ("fingerprint", "run_id", "method", "split", "method_config", "split_config", "seed",
                 "gt_provenance", "split_description", "method_description", "command", "limit", "workers",
                 "threads", "timeout_s", "data_root"):

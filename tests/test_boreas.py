@@ -12,7 +12,7 @@ import pytest
 from regbench import se3
 from regbench.datasets import boreas
 from regbench.datasets.boreas import BoreasDataset, BoreasParams
-from regbench.datasets.split import Split
+from regbench.split import Split
 from regbench.errors import DataError, DataWarning
 
 from .conftest import structured_scene
@@ -118,7 +118,7 @@ def test_missing_scans_are_skipped_with_one_warning(tmp_path):
 
 
 def test_builtin_weather_splits_name_the_paper_sequences():
-    from regbench.datasets.split import read_split_file
+    from regbench.split import read_split_file
 
     expected = {"boreas-sunny": "boreas-2021-06-17-17-52", "boreas-night": "boreas-2021-09-14-20-00",
                 "boreas-rain": "boreas-2021-04-29-15-55", "boreas-snow": "boreas-2021-01-26-11-22"}

@@ -190,7 +190,7 @@ def test_sim_end_to_end_run_and_report(tmp_path):
 
 
 def test_sim_splits_follow_their_recipes():
-    from regbench.datasets.split import Split
+    from regbench.split import Split
 
     overrides = {"frames": "40", "beams": "8", "azimuth_step_deg": "1.0"}
     far = Split("sim-10m", overrides).pairs()
@@ -237,3 +237,37 @@ def test_checkpoint_flag_loads_the_given_weights(tiny_kitti, tmp_path):
     code, text = _run("run", "--method", "identity", "--split", str(split), "--data-root", str(root),
                       "--checkpoint", str(shipped))
     _assert_clean_error(code, text, "unknown identity option 'checkpoint'")
+
+
+METRIC_EXAMPLE = str(Path(__file__).resolve().parents[1] / "examples" / "rpe_metric.py")
+
+
+def test_example_metric_plugin_reaches_pairs_csv_summary_and_report(tiny_kitti, tmp_path):
+    """The README's metric plugin through the CLI: its column in pairs.csv, its summary in summary.json and its
+    table in the report, each equal to the relative error computed here from the stored transforms."""
+    import csv
+    import json
+
+    from regbench.store import matrices, read_run
+
+    root, split, _ = tiny_kitti
+    out_dir = tmp_path / "run"
+    code, out = _run("run", "--plugin", EXAMPLE, "--plugin", METRIC_EXAMPLE, "--method", "centroid", "--split",
+                     str(split), "--data-root", str(root), "--out", str(out_dir))
+    assert code == 0, out
+    _, df = read_run(out_dir)
+    est, gt = matrices(df, "est"), matrices(df, "gt")
+    expected = 100 * np.linalg.norm(est[:, :3, 3] - gt[:, :3, 3], axis=1) / np.linalg.norm(gt[:, :3, 3], axis=1)
+    assert np.all(np.isfinite(expected)) and np.ptp(expected) > 0  # the centroid baseline is not exact
+    with open(out_dir / "pairs.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    np.testing.assert_allclose([float(r["rpe_pct"]) for r in rows], expected, rtol=1e-9)
+    summary = json.loads((out_dir / "summary.json").read_text())
+    assert summary["metrics"]["rpe"]["mean_pct"] == pytest.approx(expected.mean(), rel=1e-9)
+    assert summary["metrics"]["rpe"]["pairs"] == len(expected)
+    code, report = _run("report", str(out_dir), "--plugin", METRIC_EXAMPLE, "--no-plots")
+    assert code == 0, report
+    section = report.split("## Relative translation error")[1].split("##")[0]
+    assert f"{expected.mean():.2f}" in section
+    code, listed = _run("list", "metrics", "--plugin", METRIC_EXAMPLE)
+    assert code == 0 and "rpe" in listed and "rpe_pct" in listed

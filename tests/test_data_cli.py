@@ -137,7 +137,7 @@ def test_list_splits_names_the_real_data_splits():
 
 def test_builtin_real_splits_resolve(tmp_path):
     """Every built-in split parses and builds its parameters (against a fixture of its dataset)."""
-    from regbench.datasets.split import Split, builtin_splits
+    from regbench.split import Split, builtin_splits
 
     write_kitti(tmp_path / "kitti", seq="10")
     roots = {"kitti": tmp_path / "kitti", "boreas": tmp_path / "boreas", "3dmatch": tmp_path / "3dm"}

@@ -18,7 +18,7 @@ from regbench.datasets.kitti import KittiDataset, KittiParams
 from regbench.datasets.pairlist import PairEntry
 from regbench.datasets.refine import GtParams, RefineCache
 from regbench.datasets.scan_cache import ScanCache, ScanParams, load_prepared
-from regbench.datasets.split import Split
+from regbench.split import Split
 from regbench.errors import DataError, DataWarning
 
 from .conftest import structured_scene, write_kitti

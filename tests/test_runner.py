@@ -17,7 +17,7 @@ import pandas as pd
 import pytest
 
 from regbench import se3
-from regbench.datasets.split import Split
+from regbench.split import Split
 from regbench.errors import RegbenchError
 from regbench.pool import LocalPool
 from regbench.runner import RunOptions, run

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from regbench import se3
-from regbench.datasets.split import Split
+from regbench.split import Split
 from regbench.datasets.threedmatch import ThreeDMatchDataset, read_gt_info, read_gt_log, write_gt
 from regbench.errors import ConfigError, DataError
 from regbench.metrics_indoor import covariance_error

@@ -68,7 +68,7 @@ def show(split, index, perturb, split_opts, seed, data_root, out, save_clouds, e
 
 def load_views(split: Any, index: int, seed: int) -> tuple[Pair, Pair]:
     """(clean, perturbed) pair ``index`` of ``split``, perturbed with the runner's stream for ``seed``."""
-    from ..datasets.split import pair_seed
+    from ..split import pair_seed
 
     if index < 0:
         raise RegbenchError(f"--pair is a 0-based pair index, got {index}")

@@ -93,7 +93,7 @@ def print_listing(what: str) -> None:
     if not out.is_terminal:  # piped into a file or a pager: no terminal width to fit, so do not squeeze
         out = Console(width=140)
     if what == "splits":
-        from ..datasets.split import builtin_splits, read_split_file
+        from ..split import builtin_splits, read_split_file
 
         table = Table("split", "recipe (dataset / protocol / perturbations)", "description")
         table.columns[0].no_wrap = True

@@ -15,6 +15,7 @@ import numpy as np
 
 from .. import se3
 from ..errors import ConfigError
+from .pairlist import PairEntry
 
 
 @dataclass(frozen=True)
@@ -135,12 +136,62 @@ def distance(frames: list[int], poses: np.ndarray, p: DistanceParams,
 
 
 # name -> (params class, index-pair function or None for the protocols that carry their own ground truth, blurb)
-PROTOCOLS = {
-    "consecutive": (ConsecutiveParams, consecutive, "frames (i, i + stride)"),
-    "distance": (DistanceParams, distance, "pairs at least min_dist_m apart (the 10 m protocol)"),
-    "listed": (ListedParams, None, "the pairs the dataset lists (3DMatch gt.log, a generic pairs.txt)"),
-    "pair-list": (PairListParams, None, "pairs frozen in a pair-list file"),
-}
+class Protocol:
+    """How a split picks its pairs: ``Params`` (the ``[protocol]`` section, overridable with ``-s``) and
+    :meth:`select`, the pairs of a dataset with their ground truth."""
+
+    name: str = ""
+    description: str = ""
+    Params: type = ProtocolParams
+
+    def select(self, dataset, params, poses_only: bool = False) -> list[PairEntry]:
+        raise NotImplementedError
+
+
+class PoseProtocol(Protocol):
+    """Pairs formed from each sequence's poses by ``pairs(frames, poses, params, positions=...)``; a pair needs
+    both scans unless ``poses_only`` (freezing a protocol from poses alone)."""
+
+    def __init__(self, name: str, params: type, pairs, description: str):
+        self.name, self.Params, self.pairs, self.description = name, params, pairs, description
+
+    def select(self, dataset, params, poses_only: bool = False) -> list[PairEntry]:
+        out = []
+        for seq in dataset.sequences():
+            track = track_of(dataset, seq, require_scans=not poses_only)
+            for a, b in self.pairs(track.frames, track.poses, params, positions=track.positions):
+                if poses_only or (track.has_scan[a] and track.has_scan[b]):
+                    out.append(PairEntry(seq, track.frames[a], track.frames[b], relative(track.poses, a, b),
+                                         dataset.gt_provenance))
+        return out
+
+
+class Listed(Protocol):
+    name, Params = "listed", ListedParams
+    description = "the pairs the dataset lists (3DMatch gt.log, a generic pairs.txt)"
+
+    def select(self, dataset, params, poses_only: bool = False) -> list[PairEntry]:
+        return [e for seq in dataset.sequences() for e in dataset.listed_pairs(seq)]
+
+
+class PairList(Protocol):
+    name, Params = "pair-list", PairListParams
+    description = "pairs frozen in a pair-list file"
+
+    def select(self, dataset, params, poses_only: bool = False) -> list[PairEntry]:
+        from pathlib import Path
+
+        from . import pairlist
+
+        return pairlist.read(Path(params.path))
+
+
+PROTOCOLS: dict[str, Protocol] = {p.name: p for p in (
+    PoseProtocol("consecutive", ConsecutiveParams, consecutive, "frames (i, i + stride)"),
+    PoseProtocol("distance", DistanceParams, distance, "pairs at least min_dist_m apart (the 10 m protocol)"),
+    Listed(),
+    PairList(),
+)}
 
 
 def relative(poses: np.ndarray, i: int, j: int) -> np.ndarray:

@@ -93,7 +93,7 @@ class PairSource:
 
     def validation_pair(self, index: int, seed: int) -> TrainPair:
         """Pair ``index`` exactly as ``regbench run --seed SEED`` benchmarks it."""
-        from ..datasets.split import pair_seed
+        from ..split import pair_seed
 
         spec = self.specs[index]
         data_seq, _ = pair_seed(seed, spec.pair_id).spawn(2)

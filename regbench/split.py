@@ -1,4 +1,5 @@
-"""Named splits: a versioned recipe of dataset + protocol + ground truth + scan preparation + perturbations, as TOML.
+"""Named splits (a module of its own: a split assembles a run from a dataset, a protocol, ground truth, scan
+preparation and perturbations; it is not a dataset). A split is a versioned recipe of dataset + protocol + ground truth + scan preparation + perturbations, as TOML.
 
 Built-in splits live in ``regbench/datasets/splits/*.toml``; a path to any ``.toml`` file works as a split name.
 Sections: ``[dataset]`` (name + the dataset's parameters), ``[protocol]`` (name + its parameters), ``[gt]``
@@ -19,16 +20,15 @@ from typing import Any
 
 import numpy as np
 
-from .. import config as cfg
-from ..core import Pair
-from ..errors import ConfigError, UnknownNameError
-from . import pairlist
-from .pairlist import PairEntry
-from .protocols import PROTOCOLS, pair_id, relative, track_of
-from .refine import GtParams, provenance, refine_entries
-from .scan_cache import ScanCache, ScanParams, load_prepared
+from . import config as cfg
+from .core import Pair
+from .datasets.pairlist import PairEntry
+from .datasets.protocols import PROTOCOLS, pair_id
+from .datasets.refine import GtParams, provenance, refine_entries
+from .datasets.scan_cache import ScanCache, ScanParams, load_prepared
+from .errors import ConfigError, UnknownNameError
 
-SPLIT_DIR = Path(__file__).parent / "splits"
+SPLIT_DIR = Path(__file__).parent / "datasets" / "splits"
 
 
 def builtin_splits() -> dict[str, Path]:
@@ -80,8 +80,8 @@ class Split:
 
     def __init__(self, name: str, overrides: dict[str, str] | None = None, data_root: Path | None = None,
                  extra_perturb: list[str] | None = None, poses_only: bool = False):
-        from ..perturbations.base import build as build_perturbation, parse_spec
-        from ..registry import datasets
+        from .perturbations.base import build as build_perturbation, parse_spec
+        from .registry import datasets
 
         path = split_path(name)
         self.name, raw = read_split_file(name)
@@ -110,7 +110,8 @@ class Split:
             protocol_raw = {k: v for k, v in protocol_raw.items() if k == "exclude"}
         if protocol_name not in PROTOCOLS:
             raise UnknownNameError("protocol", protocol_name, PROTOCOLS)
-        protocol_cls, self._protocol_fn, _ = PROTOCOLS[protocol_name]
+        self._protocol = PROTOCOLS[protocol_name]
+        protocol_cls = self._protocol.Params
 
         perturb_names = [p.get("name", "") for p in perturb_raw]
         sections = {"dataset": (dataset_raw, dataset_cls.Params), "protocol": (protocol_raw, protocol_cls),
@@ -161,18 +162,7 @@ class Split:
                 for k, e in enumerate(self.entries(progress, limit))]
 
     def _select(self) -> list[PairEntry]:
-        if self.protocol_name == "pair-list":
-            return pairlist.read(Path(self.protocol.path))
-        if self.protocol_name == "listed":
-            return [e for seq in self.dataset.sequences() for e in self.dataset.listed_pairs(seq)]
-        out = []
-        for seq in self.dataset.sequences():
-            track = track_of(self.dataset, seq, require_scans=not self.poses_only)
-            for a, b in self._protocol_fn(track.frames, track.poses, self.protocol, positions=track.positions):
-                if self.poses_only or (track.has_scan[a] and track.has_scan[b]):
-                    out.append(PairEntry(seq, track.frames[a], track.frames[b], relative(track.poses, a, b),
-                                         self.dataset.gt_provenance))
-        return out
+        return self._protocol.select(self.dataset, self.protocol, self.poses_only)
 
     def load_pair(self, spec: PairSpec, rng: np.random.Generator) -> Pair:
         """Read (or take from the scan cache) the scans of ``spec`` and apply the perturbation chain with ``rng``."""
