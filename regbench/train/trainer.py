@@ -205,10 +205,65 @@ def train(opts: TrainOptions, progress: TrainProgress | None = None) -> TrainRes
     progress = progress or TrainProgress()
     _check_options(opts)
     method = build_trainable(opts)
+    data, val = _pair_sources(opts)
+    out = Path(opts.out) if opts.out else default_out(opts, method)
+    identity = _identity(opts, method, data, val)
+    existing = epoch_files(out)
+    if existing and not opts.resume:
+        raise RegbenchError(f"{out} already holds a training run (epochs 1..{max(existing)}); "
+                            f"pass --resume to continue it or choose another --out")
+    torch.set_num_threads(opts.threads)
+    device = torch.device(getattr(method.config, "device", "cpu"))
+    model, optimizer, scheduler = _model_and_optimiser(method, opts, device)
+    state = _resume(opts, out, existing, identity, method, model, optimizer, scheduler)
+    out.mkdir(parents=True, exist_ok=True)
+
+    session = {"command": list(opts.command), "started": time.time(), "first_epoch": state.first_epoch,
+               "wall_s": 0.0}
+    state.sessions.append(session)
+    start = time.perf_counter()
+    facts = {"options": _options_dict(opts), "identity": identity, "train_data": data.describe(),
+             "val_data": val.describe() if val else None, "device": str(device)}
+    progress.start(opts.epochs, state.first_epoch, len(data), len(val) if val else 0)
+    for epoch in range(state.first_epoch, opts.epochs + 1):
+        progress.epoch_start(epoch)
+        epoch_start = time.perf_counter()
+        record = _train_epoch(method, model, optimizer, scheduler, data, opts.seed, epoch, progress)
+        if val is not None:
+            record.update(validate(method, model, val, opts.seed, progress, epoch))
+        record["epoch_time_s"] = time.perf_counter() - epoch_start
+        state.history.append(record)
+        improved = _better(record, state.best)
+        if improved:
+            state.best = {k: v for k, v in record.items() if k != "step_losses"}
+        session["wall_s"] = time.perf_counter() - start
+        session["last_epoch"] = epoch
+        _save_epoch(out, epoch, improved, method, model, optimizer, scheduler, identity, state, opts, data, val)
+        report.write(out, state.history, state.sessions, facts, state.best)
+        progress.epoch_end(record)
+    wall = sum(s["wall_s"] for s in state.sessions)
+    return TrainResult(out, state.history, state.best["epoch"] if state.best else None, state.best, wall)
+
+
+@dataclass
+class _State:
+    """What a training run carries from epoch to epoch (and from its checkpoint into a resumed session)."""
+
+    history: list[dict[str, Any]] = field(default_factory=list)
+    best: dict[str, Any] | None = None
+    sessions: list[dict[str, Any]] = field(default_factory=list)
+    first_epoch: int = 1
+
+
+def _pair_sources(opts: TrainOptions) -> tuple[PairSource, PairSource | None]:
     data = PairSource(opts.split, opts.split_overrides, opts.limit, tuple(opts.augment), opts.data_root)
     val = (PairSource(opts.val_split, opts.split_overrides, opts.val_limit, (), opts.data_root, "validation")
            if opts.val_split else None)
-    out = Path(opts.out) if opts.out else default_out(opts, method)
+    return data, val
+
+
+def _identity(opts: TrainOptions, method, data: PairSource, val: PairSource | None) -> dict[str, Any]:
+    """What a resumed run must share with the checkpoint it continues (the device may change)."""
     identity = {
         "method": opts.method, "method_config": cfg.as_dict(method.config), "seed": opts.seed,
         "train_data": data.fingerprint(), "val_data": val.fingerprint() if val else None,
@@ -216,110 +271,104 @@ def train(opts: TrainOptions, progress: TrainProgress | None = None) -> TrainRes
         "scheduler": {"name": "step", "step_epochs": opts.lr_step_epochs, "gamma": opts.lr_gamma},
     }
     identity["method_config"] = {k: v for k, v in identity["method_config"].items() if k != "device"}
-    existing = epoch_files(out)
-    if existing and not opts.resume:
-        raise RegbenchError(f"{out} already holds a training run (epochs 1..{max(existing)}); "
-                            f"pass --resume to continue it or choose another --out")
+    return identity
 
-    torch.set_num_threads(opts.threads)
-    device = torch.device(getattr(method.config, "device", "cpu"))
+
+def _model_and_optimiser(method, opts: TrainOptions, device):
+    import torch
+
     model = method.build_model().to(device)
     model.train()
     optimizer = torch.optim.Adam(model.parameters(), lr=opts.lr, weight_decay=opts.weight_decay)
     scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=opts.lr_step_epochs, gamma=opts.lr_gamma)
-    history: list[dict[str, Any]] = []
-    best: dict[str, Any] | None = None
-    sessions: list[dict[str, Any]] = []
-    first_epoch = 1
-    if opts.resume and existing:
-        last = existing[max(existing)]
-        state = torch.load(last, map_location="cpu", weights_only=True)
-        trainer = state.get("trainer", {}) if isinstance(state, dict) else {}
-        if trainer.get("format") != TRAINER_FORMAT:
-            raise RegbenchError(f"{last} is not a regbench training checkpoint")
-        diffs = [k for k in identity if trainer["identity"].get(k) != identity[k]]
-        if diffs:
-            raise RegbenchError(f"cannot resume {out}: it was trained with other {', '.join(diffs)} "
-                                f"(same method options, split, augmentation, seed and optimiser needed)")
-        method.load_state(model, state, str(last))
-        optimizer.load_state_dict(trainer["optimizer"])
-        scheduler.load_state_dict(trainer["scheduler"])
-        history, best, sessions = list(trainer["history"]), trainer.get("best"), list(trainer.get("sessions", []))
-        first_epoch = int(trainer["epoch"]) + 1
-    elif opts.resume:
-        raise RegbenchError(f"nothing to resume: {out} holds no epoch-NNN.pt checkpoint")
-    out.mkdir(parents=True, exist_ok=True)
+    return model, optimizer, scheduler
 
-    session = {"command": list(opts.command), "started": time.time(), "first_epoch": first_epoch, "wall_s": 0.0}
-    sessions.append(session)
-    start = time.perf_counter()
-    facts = {"options": _options_dict(opts), "identity": identity, "train_data": data.describe(),
-             "val_data": val.describe() if val else None, "device": str(device)}
-    progress.start(opts.epochs, first_epoch, len(data), len(val) if val else 0)
-    for epoch in range(first_epoch, opts.epochs + 1):
-        progress.epoch_start(epoch)
-        epoch_start = time.perf_counter()
-        terms: dict[str, list[float]] = {}
-        step_losses, skipped, errors = [], 0, []
-        for done, index in enumerate(data.epoch_order(opts.seed, epoch), 1):
-            pair, torch_seed = data.training_pair(index, opts.seed, epoch)
-            torch.manual_seed(torch_seed)
-            optimizer.zero_grad(set_to_none=True)
-            try:
-                losses = method.training_losses(model, pair.source, pair.target, pair.T_gt)
-            except RegbenchError as exc:  # e.g. a degenerate pair: reported, the epoch goes on
-                skipped += 1
-                errors.append(f"{pair.pair_id}: {exc}")
-                continue
-            loss = losses["loss"]
-            if not torch.isfinite(loss):
-                skipped += 1
-                errors.append(f"{pair.pair_id}: non-finite loss")
-                continue
-            loss.backward()
-            optimizer.step()
-            value = float(loss.detach())
-            step_losses.append(value)
-            for key, term in losses.items():
-                terms.setdefault(key, []).append(float(term.detach()))
-            progress.step(epoch, done, float(np.mean(step_losses)))
-        if skipped > len(data) // 2:
-            raise RegbenchError(f"epoch {epoch}: {skipped} of {len(data)} training pairs failed, e.g. {errors[0]}")
-        lr = optimizer.param_groups[0]["lr"]
-        scheduler.step()
-        record: dict[str, Any] = {
-            "epoch": epoch, "lr": lr, "train_loss": float(np.mean(step_losses)) if step_losses else float("nan"),
-            **{f"train_{k}": float(np.mean(v)) for k, v in terms.items() if k != "loss"},
-            "skipped": skipped, "train_time_s": time.perf_counter() - epoch_start, "step_losses": step_losses,
-        }
-        if val is not None:
-            record.update(validate(method, model, val, opts.seed, progress, epoch))
-        record["epoch_time_s"] = time.perf_counter() - epoch_start
-        history.append(record)
-        improved = _better(record, best)
-        if improved:
-            best = {k: v for k, v in record.items() if k != "step_losses"}
-        session["wall_s"] = time.perf_counter() - start
-        session["last_epoch"] = epoch
-        trainer_state = {"format": TRAINER_FORMAT, "epoch": epoch, "identity": identity,
-                         "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
-                         "history": history, "best": best, "sessions": sessions}
-        weights = method.checkpoint_state(model)
-        # best.pt / weights.pt before the epoch's checkpoint: a resume starts from the last epoch-NNN.pt, whose
-        # record of the best must never name an epoch whose best.pt a crash kept from being written.
-        if improved:
-            atomic_save({**weights, "trainer": {**trainer_state, "optimizer": {}, "scheduler": {}}}, out / "best.pt")
-            extra = dict(weights.get("extra", {}))
-            extra.update({"trained_by": "regbench train", "epoch": epoch, "seed": opts.seed,
-                          "train_data": data.fingerprint(), "train_split": data.split.name,
-                          "val_split": val.split.name if val else None, "augment": list(opts.augment),
-                          "validation": {k: v for k, v in best.items() if k.startswith("val_")}})
-            atomic_save({**weights, "extra": extra}, out / "weights.pt")
-        atomic_save({**weights, "trainer": trainer_state}, out / f"epoch-{epoch:03d}.pt")
-        report.write(out, history, sessions, facts, best)
-        progress.epoch_end(record)
-    wall = sum(s["wall_s"] for s in sessions)
-    return TrainResult(out, history, best["epoch"] if best else None, best, wall)
+
+def _resume(opts: TrainOptions, out: Path, existing: dict[int, Path], identity: dict[str, Any], method, model,
+            optimizer, scheduler) -> _State:
+    """A fresh state, or the last epoch checkpoint's (weights, optimiser and scheduler loaded) with --resume."""
+    import torch
+
+    if not opts.resume:
+        return _State()
+    if not existing:
+        raise RegbenchError(f"nothing to resume: {out} holds no epoch-NNN.pt checkpoint")
+    last = existing[max(existing)]
+    state = torch.load(last, map_location="cpu", weights_only=True)
+    trainer = state.get("trainer", {}) if isinstance(state, dict) else {}
+    if trainer.get("format") != TRAINER_FORMAT:
+        raise RegbenchError(f"{last} is not a regbench training checkpoint")
+    diffs = [k for k in identity if trainer["identity"].get(k) != identity[k]]
+    if diffs:
+        raise RegbenchError(f"cannot resume {out}: it was trained with other {', '.join(diffs)} "
+                            f"(same method options, split, augmentation, seed and optimiser needed)")
+    method.load_state(model, state, str(last))
+    optimizer.load_state_dict(trainer["optimizer"])
+    scheduler.load_state_dict(trainer["scheduler"])
+    return _State(list(trainer["history"]), trainer.get("best"), list(trainer.get("sessions", [])),
+                  int(trainer["epoch"]) + 1)
+
+
+def _train_epoch(method, model, optimizer, scheduler, data: PairSource, seed: int, epoch: int,
+                 progress: TrainProgress) -> dict[str, Any]:
+    """One pass over the training pairs in the epoch's seeded order; the epoch's record (before validation)."""
+    import torch
+
+    epoch_start = time.perf_counter()
+    terms: dict[str, list[float]] = {}
+    step_losses, skipped, errors = [], 0, []
+    for done, index in enumerate(data.epoch_order(seed, epoch), 1):
+        pair, torch_seed = data.training_pair(index, seed, epoch)
+        torch.manual_seed(torch_seed)
+        optimizer.zero_grad(set_to_none=True)
+        try:
+            losses = method.training_losses(model, pair.source, pair.target, pair.T_gt)
+        except RegbenchError as exc:  # e.g. a degenerate pair: reported, the epoch goes on
+            skipped += 1
+            errors.append(f"{pair.pair_id}: {exc}")
+            continue
+        loss = losses["loss"]
+        if not torch.isfinite(loss):
+            skipped += 1
+            errors.append(f"{pair.pair_id}: non-finite loss")
+            continue
+        loss.backward()
+        optimizer.step()
+        value = float(loss.detach())
+        step_losses.append(value)
+        for key, term in losses.items():
+            terms.setdefault(key, []).append(float(term.detach()))
+        progress.step(epoch, done, float(np.mean(step_losses)))
+    if skipped > len(data) // 2:
+        raise RegbenchError(f"epoch {epoch}: {skipped} of {len(data)} training pairs failed, e.g. {errors[0]}")
+    lr = optimizer.param_groups[0]["lr"]
+    scheduler.step()
+    return {
+        "epoch": epoch, "lr": lr, "train_loss": float(np.mean(step_losses)) if step_losses else float("nan"),
+        **{f"train_{k}": float(np.mean(v)) for k, v in terms.items() if k != "loss"},
+        "skipped": skipped, "train_time_s": time.perf_counter() - epoch_start, "step_losses": step_losses,
+    }
+
+
+def _save_epoch(out: Path, epoch: int, improved: bool, method, model, optimizer, scheduler,
+                identity: dict[str, Any], state: _State, opts: TrainOptions, data: PairSource,
+                val: PairSource | None) -> None:
+    """best.pt / weights.pt (when the epoch improved), then epoch-NNN.pt."""
+    trainer_state = {"format": TRAINER_FORMAT, "epoch": epoch, "identity": identity,
+                     "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+                     "history": state.history, "best": state.best, "sessions": state.sessions}
+    weights = method.checkpoint_state(model)
+    # best.pt / weights.pt before the epoch's checkpoint: a resume starts from the last epoch-NNN.pt, whose
+    # record of the best must never name an epoch whose best.pt a crash kept from being written.
+    if improved:
+        atomic_save({**weights, "trainer": {**trainer_state, "optimizer": {}, "scheduler": {}}}, out / "best.pt")
+        extra = dict(weights.get("extra", {}))
+        extra.update({"trained_by": "regbench train", "epoch": epoch, "seed": opts.seed,
+                      "train_data": data.fingerprint(), "train_split": data.split.name,
+                      "val_split": val.split.name if val else None, "augment": list(opts.augment),
+                      "validation": {k: v for k, v in state.best.items() if k.startswith("val_")}})
+        atomic_save({**weights, "extra": extra}, out / "weights.pt")
+    atomic_save({**weights, "trainer": trainer_state}, out / f"epoch-{epoch:03d}.pt")
 
 
 def _options_dict(opts: TrainOptions) -> dict[str, Any]:
