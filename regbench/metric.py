@@ -118,78 +118,70 @@ class Metric:
         return {}
 
 
-class Isotropic(Metric):
-    name = "isotropic"
-    description = "RTE = |t error| (m), RRE = geodesic angle (deg); MAE, RMSE, median over all pairs"
-    columns = ISOTROPIC_COLUMNS
+class _Section(Metric):
+    """A built-in metric whose summary is one section of :func:`regbench.metrics.summarize` (``section``) and
+    whose report numbers are that section's values in report units: ``units`` maps a table column key to
+    (the section's key, scale)."""
+
+    section: ClassVar[str] = ""
+    units: ClassVar[dict[str, tuple[str, float]]] = {}
     per_preset = always_reported = True
-    tables = (TableSpec("isotropic", "Accuracy, isotropic convention (GeoTransformer)",
-                        "RTE = length of the translation error in cm, RRE = geodesic rotation angle in degrees, all "
-                        "pairs counted. Lower is better.",
-                        (Column("iso_rte_mae_cm", "RTE (cm)", "MAE", 2, "lower"),
-                         Column("iso_rte_rmse_cm", "RTE (cm)", "RMSE", 2, "lower"),
-                         Column("iso_rte_median_cm", "RTE (cm)", "median", 2, "lower"),
-                         Column("iso_rre_mae_deg", "RRE (deg)", "MAE", 3, "lower"),
-                         Column("iso_rre_rmse_deg", "RRE (deg)", "RMSE", 3, "lower"),
-                         Column("iso_rre_median_deg", "RRE (deg)", "median", 3, "lower"))),)
 
     def score(self, pair: ScoredPair) -> dict[str, float | None]:
+        if not self.columns:
+            return {}
         errors = pair_errors(pair.T_est, pair.T_gt)
         return {k: float(errors[k]) for k in self.columns}
 
     def summarize(self, run: RunColumns, thresholds: Thresholds) -> dict[str, Any]:
-        return {"isotropic": run.summary(thresholds)["isotropic"]}
+        return {self.section: run.summary(thresholds)[self.section]}
 
     def report(self, run: RunColumns, thresholds: Thresholds) -> dict[str, float]:
-        iso = run.summary(thresholds)["isotropic"]
-        return {"iso_rte_mae_cm": 100 * iso["rte_mae_m"], "iso_rte_rmse_cm": 100 * iso["rte_rmse_m"],
-                "iso_rte_median_cm": 100 * iso["rte_median_m"], "iso_rre_mae_deg": iso["rre_mae_deg"],
-                "iso_rre_rmse_deg": iso["rre_rmse_deg"], "iso_rre_median_deg": iso["rre_median_deg"]}
+        part = run.summary(thresholds)[self.section]
+        return {key: scale * part[source] for key, (source, scale) in self.units.items()}
 
 
-class Paper(Metric):
-    name = "paper"
-    description = "per-axis Euler 'zyx' / translation differences, MAE and RMSE pooled over pairs x 3 axes"
-    columns = PAPER_COLUMNS
-    per_preset = always_reported = True
-    tables = (TableSpec("paper", "Accuracy, paper convention (DCP / VCR-Net)",
-                        "RTE in cm, RRE in degrees; Euler 'zyx' per-axis differences, MAE / RMSE pooled over pairs x "
-                        "3 axes, all pairs counted. Lower is better.",
-                        (Column("paper_rte_mae_cm", "RTE (cm)", "MAE", 2, "lower"),
-                         Column("paper_rte_rmse_cm", "RTE (cm)", "RMSE", 2, "lower"),
-                         Column("paper_rre_mae_deg", "RRE (deg)", "MAE", 3, "lower"),
-                         Column("paper_rre_rmse_deg", "RRE (deg)", "RMSE", 3, "lower"))),)
-
-    def score(self, pair: ScoredPair) -> dict[str, float | None]:
-        errors = pair_errors(pair.T_est, pair.T_gt)
-        return {k: float(errors[k]) for k in self.columns}
-
-    def summarize(self, run: RunColumns, thresholds: Thresholds) -> dict[str, Any]:
-        return {"paper": run.summary(thresholds)["paper"]}
-
-    def report(self, run: RunColumns, thresholds: Thresholds) -> dict[str, float]:
-        paper = run.summary(thresholds)["paper"]
-        return {"paper_rte_mae_cm": 100 * paper["rte_mae_m"], "paper_rte_rmse_cm": 100 * paper["rte_rmse_m"],
-                "paper_rre_mae_deg": paper["rre_mae_deg"], "paper_rre_rmse_deg": paper["rre_rmse_deg"]}
+_STAT_LABELS = {"mae": "MAE", "rmse": "RMSE", "median": "median"}
 
 
-class Recall(Metric):
-    name = "recall"
+def _accuracy(name: str, prefix: str, stats: tuple[str, ...], columns: tuple[str, ...], description: str,
+              title: str, note: str) -> type[_Section]:
+    """An accuracy metric (paper or isotropic convention): its per-pair error columns, and a table of RTE (cm)
+    and RRE (deg) statistics read from its summary section (metres and degrees)."""
+    table, units = [], {}
+    for error, family, unit, source_unit, scale, decimals in (("rte", "RTE (cm)", "cm", "m", 100, 2),
+                                                                ("rre", "RRE (deg)", "deg", "deg", 1, 3)):
+        for stat in stats:
+            key = f"{prefix}_{error}_{stat}_{unit}"
+            table.append(Column(key, family, _STAT_LABELS[stat], decimals, "lower"))
+            units[key] = (f"{error}_{stat}_{source_unit}", scale)
+    return type(name.capitalize(), (_Section,), {
+        "__module__": __name__, "__doc__": description, "name": name, "section": name, "description": description,
+        "columns": columns, "units": units, "tables": (TableSpec(name, title, note, tuple(table)),)})
+
+
+Paper = _accuracy("paper", "paper", ("mae", "rmse"), PAPER_COLUMNS,
+                  "per-axis Euler 'zyx' / translation differences, MAE and RMSE pooled over pairs x 3 axes",
+                  "Accuracy, paper convention (DCP / VCR-Net)",
+                  "RTE in cm, RRE in degrees; Euler 'zyx' per-axis differences, MAE / RMSE pooled over pairs x 3 "
+                  "axes, all pairs counted. Lower is better.")
+Isotropic = _accuracy("isotropic", "iso", ("mae", "rmse", "median"), ISOTROPIC_COLUMNS,
+                      "RTE = |t error| (m), RRE = geodesic angle (deg); MAE, RMSE, median over all pairs",
+                      "Accuracy, isotropic convention (GeoTransformer)",
+                      "RTE = length of the translation error in cm, RRE = geodesic rotation angle in degrees, all "
+                      "pairs counted. Lower is better.")
+
+
+class Recall(_Section):
+    name = section = "recall"
     description = "registration recall: RRE and RTE under the preset's thresholds; TE / RE of the successes"
-    per_preset = always_reported = True
     tables = (TableSpec("recall", "Registration recall",
                         "Success: {thresholds}. RR over all pairs (higher is better); TE / RE averaged over the "
                         "successful pairs (lower is better).",
                         (Column("rr_pct", "RR (%)", "", 1, "higher"),
                          Column("te_cm", "TE (cm)", "", 2, "lower"),
                          Column("re_deg", "RE (deg)", "", 3, "lower"))),)
-
-    def summarize(self, run: RunColumns, thresholds: Thresholds) -> dict[str, Any]:
-        return {"recall": run.summary(thresholds)["recall"]}
-
-    def report(self, run: RunColumns, thresholds: Thresholds) -> dict[str, float]:
-        recall = run.summary(thresholds)["recall"]
-        return {"rr_pct": 100 * recall["rr"], "te_cm": 100 * recall["te_m"], "re_deg": recall["re_deg"]}
+    units = {"rr_pct": ("rr", 100), "te_cm": ("te_m", 100), "re_deg": ("re_deg", 1)}
 
 
 class Compute(Metric):
