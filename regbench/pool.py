@@ -16,7 +16,6 @@ import warnings
 from collections import deque
 from collections.abc import Iterable, Iterator
 from multiprocessing.connection import wait
-from typing import Any
 
 import numpy as np
 

@@ -334,3 +334,26 @@ def test_method_facts_that_are_not_json_are_stored_as_text(tiny_kitti, tmp_path)
     assert df["status"].iloc[0] == "ok"
     info = json.loads(df["info"].iloc[0])
     assert info["array"] == [0, 1, 2] and info["obj"].startswith("<object")
+
+
+def test_the_recipe_hash_is_the_run_identity_and_a_label_leaves_it_alone(tiny_kitti, tmp_path):
+    """The fingerprint is the hash run folders have always carried (method, resolved method config, resolved split,
+    seed), so existing runs still resume; a label names a variant without changing it."""
+    import hashlib
+    import json
+
+    from regbench import config as cfg
+
+    root, split, _ = tiny_kitti
+    plain = Recipe("icp", {"max_iterations": "7"}, str(split), {"stride": "1"}, 3, data_root=str(root))
+    method, resolved = plain.build_method(), plain.build_split()
+    expected = hashlib.sha256(json.dumps({"method": "icp", "method_config": cfg.as_dict(method.config),
+                                          "split": resolved.resolved(), "seed": 3}, sort_keys=True).encode())
+    assert plain.fingerprint(method, resolved)[0] == expected.hexdigest()[:12]
+    assert plain.with_(label="tuned").fingerprint(method, resolved) == plain.fingerprint(method, resolved)
+    assert plain.with_(seed=4).fingerprint(method, resolved)[0] != expected.hexdigest()[:12]
+    result = run(RunOptions(plain.with_(method="identity", method_overrides={}, label="baseline"), limit=1,
+                            out=tmp_path / "labelled"))
+    assert result.summary["meta"]["label"] == "baseline"
+    assert "label" not in run(RunOptions(plain.with_(method="identity", method_overrides={}), limit=1,
+                                         out=tmp_path / "plain")).summary["meta"]

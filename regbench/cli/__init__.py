@@ -8,7 +8,6 @@ Every :class:`~regbench.errors.RegbenchError` becomes a one-line ``error: ...`` 
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 import click
 

@@ -29,7 +29,8 @@ def method_overrides_option(f):
                         help="Override a method config value.")(f)
 
 
-def plugin_option(help: str = "A Python file defining extra methods (Method subclasses); repeatable."):
+def plugin_option(help: str = "A Python file defining extra methods, datasets, perturbations or metrics "
+                                "(subclasses with a `name`); repeatable."):
     return click.option("--plugin", "plugins", multiple=True, type=click.Path(dir_okay=False), help=help)
 
 

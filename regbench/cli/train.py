@@ -13,11 +13,13 @@ from typing import Any
 import click
 
 from ..errors import RegbenchError
+from .options import (data_root_option, method_overrides_option, plugin_option, split_option,
+                      split_overrides_option)
 
 
 @click.command()
 @click.option("--method", "-m", required=True, help="A learned method (see `regbench list methods`).")
-@click.option("--split", required=True, help="Training split name or .toml path (e.g. sim-train).")
+@split_option("Training split name or .toml path (e.g. sim-train).")
 @click.option("--preset", default=None, help="The method's preset (posdiffnet: mini, reference, paper).")
 @click.option("--epochs", type=int, default=50, show_default=True, help="Epochs in all (a resumed run included).")
 @click.option("--device", default=None, help="cpu or cuda[:N] [default: the method's].")
@@ -25,9 +27,8 @@ from ..errors import RegbenchError
               help="Run folder [default: runs/train-METHOD-SPLIT-PRESET-seedS].")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last complete epoch.")
 @click.option("--seed", type=int, default=1234, show_default=True, help="Seed of data order, augmentation, torch.")
-@click.option("-o", "method_opts", multiple=True, metavar="KEY=VALUE", help="Override a method config value.")
-@click.option("-s", "split_opts", multiple=True, metavar="KEY=VALUE",
-              help="Override a split parameter (training and validation split).")
+@method_overrides_option
+@split_overrides_option("Override a split parameter (training and validation split).")
 @click.option("--limit", type=int, default=None, help="Train on the first N pairs of the split.")
 @click.option("--val-split", default=None, help="Validation split (e.g. sim-val); best.pt follows its recall.")
 @click.option("--val-limit", type=int, default=None, help="Validate on the first N pairs of --val-split.")
@@ -41,9 +42,8 @@ from ..errors import RegbenchError
               help="StepLR: epochs between learning-rate decays.")
 @click.option("--lr-gamma", type=float, default=0.95, show_default=True, help="StepLR decay factor.")
 @click.option("--threads", type=int, default=None, help="CPU threads [default: all cores].")
-@click.option("--data-root", type=click.Path(file_okay=False), default=None, help="Root folder of a real dataset.")
-@click.option("--plugin", "plugins", multiple=True, type=click.Path(dir_okay=False),
-              help="A Python file defining extra methods; repeatable.")
+@data_root_option()
+@plugin_option("A Python file defining extra methods; repeatable.")
 def train(method, split, preset, epochs, device, out, resume, seed, method_opts, split_opts, limit, val_split,
           val_limit, augment, augment_with, lr, weight_decay, lr_step_epochs, lr_gamma, threads, data_root,
           plugins) -> None:

@@ -13,7 +13,6 @@ import hashlib
 import json
 import zlib
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
