@@ -21,8 +21,9 @@ from .report_data import split_config, synthetic_pairs, synthetic_run, write_run
 from .test_reports import md_table
 
 
-def _run(root, split, out, **kw):
-    return run(RunOptions(method="identity", split=str(split), data_root=str(root), out=out, threads=1, **kw))
+def _run(root, split, out, label=None, **execution):
+    return run(RunOptions.make("identity", str(split), data_root=str(root), label=label, out=out, threads=1,
+                               **execution))
 
 
 def test_a_label_names_the_run_but_not_its_identity(tiny_kitti, tmp_path):
