@@ -150,7 +150,7 @@ def test_builtin_real_splits_resolve(tmp_path):
         split = Split(name, data_root=roots[dataset])
         assert split.resolved()["name"] == name and split.description
     assert Split("kitti-10m", data_root=roots["kitti"]).gt.refine == "icp"
-    assert Split("kitti-10m", data_root=roots["kitti"]).protocol.exclude == ("08/000015-000058",)
+    assert Split("kitti-10m", data_root=roots["kitti"]).protocol.exclude == ("08/000058-000015",)
     assert Path(str(Split("kitti", data_root=roots["kitti"]).dataset.root)) == roots["kitti"]
 
 

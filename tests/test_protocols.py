@@ -102,8 +102,8 @@ def test_kitti_walk_uses_camera_positions(tmp_path):
     got = [(s.target_frame, s.source_frame) for s in split.pairs()]
     frames = list(range(60))
     lidar = se3.inv(Tr)[None] @ cam @ Tr[None]
-    assert got == distance(frames, cam, DistanceParams())
-    assert got != distance(frames, lidar, DistanceParams())
+    assert got == [(j, i) for i, j in distance(frames, cam, DistanceParams())]  # the later frame is the target
+    assert got != [(j, i) for i, j in distance(frames, lidar, DistanceParams())]
     # and the ground truth is still the LiDAR-frame relative pose
     T = split.pairs()[0].T_gt
     i, j = got[0]
@@ -133,7 +133,7 @@ def test_exclude_overrides_and_protocol_switch(tiny_kitti, tmp_path):
     assert len(Split(str(path), {"stride": "2"}, data_root=root).pairs()) == 4  # (0, 2) .. (3, 5)
     split = Split(str(path), {"protocol": "distance", "min_dist_m": "1.2"}, data_root=root)
     assert split.protocol_name == "distance" and split.protocol.exclude == ("00/000001-000002",)
-    assert [(s.target_frame, s.source_frame) for s in split.pairs()] == [(0, 2)]  # 0.5 m per frame
+    assert [(s.target_frame, s.source_frame) for s in split.pairs()] == [(2, 0)]  # 0.5 m per frame
     assert Split(str(path), {"gt_refine": "icp"}, data_root=root).gt.refine == "icp"
     assert Split(str(path), {"gt.icp_iterations": "5"}, data_root=root).gt.icp_iterations == 5
     assert Split(str(path), {"voxel_m": "0.5"}, data_root=root).scans.voxel_m == 0.5
@@ -210,13 +210,13 @@ def test_kitti_10m_protocol_on_the_real_poses(shared_kitti, tmp_path):
     test = Split("kitti-10m", overrides, data_root=root, poses_only=True).pairs()
     assert len(test) == 555
     ids = {s.pair_id for s in test}
-    assert "08/000015-000058" not in ids and "08/000000-000014" in ids and "08/000059-000078" in ids
-    assert "10/000000-000029" in ids
+    assert "08/000058-000015" not in ids and "08/000014-000000" in ids and "08/000078-000059" in ids
+    assert "10/000029-000000" in ids
     train = Split("kitti-10m", {**overrides, "sequences": "00,01,02,03,04,05"}, data_root=root, poses_only=True)
     val = Split("kitti-10m", {**overrides, "sequences": "06,07"}, data_root=root, poses_only=True)
     assert (len(train.pairs()), len(val.pairs())) == (1358, 180)
     # every pair's camera positions are at most 10 m apart, and the next frame would be more than 10 m
     P = kitti.read_poses(shared_kitti / "poses" / "10.txt")
     for s in (s for s in test if s.seq == "10"):
-        i, j = s.target_frame, s.source_frame
+        i, j = s.source_frame, s.target_frame
         assert np.linalg.norm(P[j, :3, 3] - P[i, :3, 3]) <= 10 < np.linalg.norm(P[j + 1, :3, 3] - P[i, :3, 3])

@@ -139,10 +139,22 @@ def distance(frames: list[int], poses: np.ndarray, p: DistanceParams,
     return out
 
 
-# name -> (params class, index-pair function or None for the protocols that carry their own ground truth, blurb)
+def distance_pairs(frames: list[int], poses: np.ndarray, p: DistanceParams,
+                   positions: np.ndarray | None = None) -> list[tuple[int, int]]:
+    """The 10 m walk's pairs as (target, source) index pairs in the published direction: the earlier frame is
+    the source, registered into the later one (FCGF's ``KITTINMPairDataset`` returns ``xyz0`` = the earlier scan
+    with ``trans`` mapping it into the later; GeoTransformer's ``metadata/test.pkl`` has ``frame0`` < ``frame1``
+    with ``src_points`` = ``frame0``). The direction changes RTE (not RRE) by the rotation acting on the pair's
+    translation: up to about 4 cm per pair at the published rotation errors."""
+    return [(j, i) for i, j in distance(frames, poses, p, positions)]
+
+
+# name -> (params class, (target, source) index-pair function, or None for the protocols that carry their own
+# ground truth, blurb)
 PROTOCOLS = {
     "consecutive": (ConsecutiveParams, consecutive, "frames (i, i + stride)"),
-    "distance": (DistanceParams, distance, "pairs at least min_dist_m apart (the 10 m protocol)"),
+    "distance": (DistanceParams, distance_pairs,
+                 "pairs at least min_dist_m apart, the earlier frame registered into the later (the 10 m protocol)"),
     "listed": (ListedParams, None, "the pairs the dataset lists (3DMatch gt.log, a generic pairs.txt)"),
     "pair-list": (PairListParams, None, "pairs frozen in a pair-list file"),
 }
