@@ -2,7 +2,8 @@
 
 Built-in splits live in ``regbench/datasets/splits/*.toml``; a path to any ``.toml`` file works as a split name.
 Sections: ``[dataset]`` (name + the dataset's parameters), ``[protocol]`` (name + its parameters), ``[gt]``
-(ground-truth refinement, refine.py), ``[scans]`` (voxel grid / crop, cached, scan_cache.py) and ``[[perturb]]``.
+(ground-truth refinement, refine.py), ``[scans]`` (voxel grid / crop, cached, scan_cache.py), ``[input]`` (points per
+cloud every method is given, input.py) and ``[[perturb]]``.
 ``-s key=value`` overrides any of their parameters (``-s sequences=08,09``, ``-s stride=2``, ``-s voxel_m=0.3``),
 a perturbation's (``-s gaussian.sigma=0.5``), or the protocol itself (``-s protocol=distance``);
 ``SECTION.KEY`` disambiguates, and ``-s gt_refine=icp`` is short for ``-s gt.refine=icp``.
@@ -22,7 +23,9 @@ import numpy as np
 from .. import config as cfg
 from ..core import Pair
 from ..errors import ConfigError, UnknownNameError
+from . import input as method_input
 from . import pairlist
+from .input import InputParams
 from .pairlist import PairEntry
 from .protocols import PROTOCOLS, pair_id, relative, track_of
 from .refine import GtParams, provenance, refine_entries
@@ -92,6 +95,7 @@ class Split:
         dataset_raw = dict(raw.get("dataset", {}))
         protocol_raw = dict(raw.get("protocol", {"name": "consecutive"}))
         gt_raw, scans_raw = dict(raw.get("gt", {})), dict(raw.get("scans", {}))
+        input_raw = dict(raw.get("input", {}))
         perturb_raw = [dict(p) for p in raw.get("perturb", [])]
         for spec in extra_perturb or []:
             pname, params = parse_spec(spec)
@@ -114,7 +118,7 @@ class Split:
 
         perturb_names = [p.get("name", "") for p in perturb_raw]
         sections = {"dataset": (dataset_raw, dataset_cls.Params), "protocol": (protocol_raw, protocol_cls),
-                    "gt": (gt_raw, GtParams), "scans": (scans_raw, ScanParams)}
+                    "gt": (gt_raw, GtParams), "scans": (scans_raw, ScanParams), "input": (input_raw, InputParams)}
         _apply_overrides(overrides, sections, perturb_raw, perturb_names)
 
         self.dataset = dataset_cls(cfg.build(dataset_cls.Params, dataset_raw, what=f"{dataset_cls.name} parameter"),
@@ -123,7 +127,9 @@ class Split:
         self.protocol = cfg.build(protocol_cls, protocol_raw, what=f"{protocol_name} protocol parameter")
         self.gt = cfg.build(GtParams, gt_raw, what="gt parameter")
         self.scans = cfg.build(ScanParams, scans_raw, what="scans parameter")
+        self.input = cfg.build(InputParams, input_raw, what="input parameter")
         self.perturbations = [build_perturbation(p.pop("name"), p) for p in perturb_raw]
+        self._input_at = method_input.position(self.perturbations)
         base = self.dataset.gt_provenance
         self.gt_provenance = provenance(self.gt, base) if self.gt.refine == "icp" else base
         self._scan_cache: ScanCache | None = None
@@ -139,6 +145,8 @@ class Split:
             "gt": cfg.as_dict(self.gt),
             "scans": cfg.as_dict(self.scans),
             "perturb": [{"name": p.name, **cfg.as_dict(p.params)} for p in self.perturbations],
+            # only when set: a full-scan split keeps the identity (and the stored runs) it had before [input]
+            **({"input": cfg.as_dict(self.input)} if self.input.active else {}),
         }
 
     def entries(self, progress=None, limit: int | None = None) -> list[PairEntry]:
@@ -185,8 +193,12 @@ class Split:
         source = load_prepared(self.dataset, spec.seq, spec.source_frame, self.scans, self._scan_cache)
         pair = Pair(spec.pair_id, source, target, np.array(spec.T_gt),
                     gt_provenance=spec.gt_provenance or self.dataset.gt_provenance)
-        for perturbation in self.perturbations:
+        for k, perturbation in enumerate(self.perturbations):
+            if k == self._input_at:
+                pair = method_input.apply(pair, self.input, rng)
             pair = perturbation.apply(pair, rng)
+        if self._input_at == len(self.perturbations):
+            pair = method_input.apply(pair, self.input, rng)
         return pair
 
 

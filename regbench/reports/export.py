@@ -39,6 +39,13 @@ def conventions(thresholds: Thresholds) -> list[str]:
     ]
 
 
+def input_by_split(runs: list[Run]) -> dict[str, str]:
+    """What every method of each split was given (``full scans`` or the ``[input]`` setting), from the runs."""
+    from ..datasets.input import describe
+
+    return {run.split: describe((run.meta.get("split_config") or {}).get("input")) for run in runs}
+
+
 def _run_notes(runs: list[Run]) -> list[str]:
     notes = []
     for run in runs:
@@ -85,11 +92,12 @@ def _md_table(header: list[str], rows: list[list[str]], numeric: bool = True) ->
 def _md_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
     lines = ["# regbench report", "", "## Conventions", ""]
     lines += [f"- {sentence}" for sentence in conventions(thresholds)]
-    lines += ["", f"Recall thresholds: {thresholds.label()}.", "", "## Ground truth per split", ""]
+    lines += ["", f"Recall thresholds: {thresholds.label()}.", "", "## Ground truth and input per split", ""]
     descriptions = {run.split: run.meta.get("split_description") for run in runs}
+    inputs = input_by_split(runs)
     for split, provenance in provenance_by_split(runs).items():
         description = f" — {descriptions[split]}" if descriptions.get(split) else ""
-        lines.append(f"- `{split}`: {provenance}{description}")
+        lines.append(f"- `{split}`: {provenance}; input: {inputs[split]}{description}")
     lines += ["", f"## Runs ({len(runs)})", ""]
     rows = [[_md_escape(run.run_id), _md_escape(run.method), _md_escape(run.split),
              str(run.meta.get("seed", "")), str(run.meta.get("created", "")), _md_escape(run.meta.get("device", "")),
@@ -170,8 +178,9 @@ def _latex_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
     lines = ["% regbench report (needs \\usepackage{booktabs})", "% Conventions:"]
     lines += [f"% - {sentence}" for sentence in conventions(thresholds)]
     lines.append(f"% Recall thresholds: {thresholds.label()}")
-    lines.append("% Ground truth per split:")
-    lines += [f"% - {split}: {provenance}" for split, provenance in provenance_by_split(runs).items()]
+    lines.append("% Ground truth and input per split:")
+    inputs = input_by_split(runs)
+    lines += [f"% - {split}: {provenance}; input: {inputs[split]}" for split, provenance in provenance_by_split(runs).items()]
     lines.append("% Runs:")
     lines += [f"% - {run.run_id}: {run.method} on {run.split} (seed {run.meta.get('seed', '?')}, "
               f"device {run.meta.get('device', '?')}, created {run.meta.get('created', '?')})" for run in runs]
