@@ -110,8 +110,9 @@ def _plugin_option(f):
 @click.option("--data-root", type=click.Path(file_okay=False), default=None, help="Root folder of a real dataset.")
 @click.option("--checkpoint", type=click.Path(dir_okay=False), default=None,
               help="Weights for a learned method (short for -o checkpoint=PATH) [default: the shipped ones].")
-@click.option("--gt-refine", type=click.Choice(["none", "icp"]), default=None,
-              help="Ground truth: the dataset's own, or refined by ICP (cached) [default: the split's].")
+@click.option("--gt-refine", type=click.Choice(["none", "icp", "fcgf"]), default=None,
+              help="Ground truth: the dataset's own, refined by accurate ICP, or by FCGF's exact recipe (both "
+                   "cached) [default: the split's].")
 @click.option("--resume", is_flag=True, help="Continue an interrupted run in the same folder.")
 @_plugin_option
 def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opts, split_opts, perturb, data_root,

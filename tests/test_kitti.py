@@ -97,16 +97,23 @@ def test_real_registration_lands_on_the_refined_reference(shared_kitti, tmp_path
 
 
 def test_real_icp_refinement_moves_the_official_pose_to_the_reference(shared_kitti, tmp_path):
+    """The default recipe lands within 1 cm of the shared reference (which GICP, VGICP and point-to-plane ICP
+    agree on); FCGF's recipe is another transform (benchmarks/bench_gt_refine.py measures both on all pairs)."""
     ds = _shared_dataset(shared_kitti)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DataWarning)
         official = se3.inv(ds.poses("00")[0]) @ ds.poses("00")[1]
     cache = RefineCache(tmp_path / "gt", ScanCache(tmp_path / "scans"))
-    [refined] = refine.refine_entries(ds, [PairEntry("00", 0, 1, official)], GtParams(refine="icp"), cache=cache)
+    entry = PairEntry("00", 0, 1, official)
+    [refined] = refine.refine_entries(ds, [entry], GtParams(refine="icp"), cache=cache)
     target = _reference(shared_kitti)[(0, 1)]
     assert np.linalg.norm(official[:3, 3] - target[:3, 3]) > 0.15
-    assert np.linalg.norm(refined.T[:3, 3] - target[:3, 3]) < 0.07
-    assert refined.provenance.startswith("icp-refined (cached; open3d point-to-point, max_dist 0.2 m, 200 iter")
+    assert np.linalg.norm(refined.T[:3, 3] - target[:3, 3]) < 0.01
+    assert refined.provenance.startswith("icp-refined (cached; open3d point-to-plane, voxels 0.5/0.25/0.1 m")
+    assert refined.info["converged"] and 0 < refined.info["median_residual_m"] < 0.05
+    [fcgf] = refine.refine_entries(ds, [entry], GtParams(refine="fcgf"), cache=cache)
+    assert np.linalg.norm(fcgf.T[:3, 3] - target[:3, 3]) < 0.1 and not np.allclose(fcgf.T, refined.T, atol=1e-4)
+    assert fcgf.provenance.startswith("icp-refined (cached; FCGF recipe: open3d point-to-point, 5 cm cells")
 
 
 # ---------------------------------------------------------------- ICP refinement
@@ -118,18 +125,32 @@ def _moved_pair(rng, T_true):
 
 def test_icp_refinement_composes_the_correction_on_the_correct_side(tmp_path):
     """The official pose is off by a small rotation + shift. D @ T_init recovers the truth; FCGF's T_init @ D
-    is visibly wrong once T_init carries a real translation (here 8 m)."""
+    (kept in the ``fcgf`` recipe) is visibly wrong once T_init carries a real translation (here 8 m)."""
     rng = np.random.default_rng(0)
     T_true = se3.make_T(se3.rot_z(np.radians(4.0)), [8.0, 1.0, 0.1])
     target, source = _moved_pair(rng, T_true)
     delta = se3.make_T(se3.rot_z(np.radians(1.0)), [0.08, -0.05, 0.0])
     T_init = delta @ T_true
-    p = GtParams(refine="icp", icp_voxel_m=0.0)
-    T_ref, info = refine.icp_refine(source, target, T_init, p)
-    assert np.linalg.norm(T_ref[:3, 3] - T_true[:3, 3]) < 0.01 and info["fitness"] > 0.9
-    correction = T_ref @ se3.inv(T_init)
-    wrong = T_init @ correction
-    assert np.linalg.norm(wrong[:3, 3] - T_true[:3, 3]) > 0.1
+    T_ref, info = refine.icp_refine(source, target, T_init, GtParams(refine="icp"))
+    assert np.linalg.norm(T_ref[:3, 3] - T_true[:3, 3]) < 0.01 and info["fitness"] > 0.9 and info["converged"]
+    T_fcgf, _ = refine.fcgf_refine(source, target, T_init)
+    correction = se3.inv(T_init) @ T_fcgf  # FCGF's D: T_fcgf = T_init @ D
+    np.testing.assert_allclose(correction @ T_init, T_true, atol=0.05)  # D is the right correction ...
+    assert np.linalg.norm(T_fcgf[:3, 3] - T_true[:3, 3]) > 0.1  # ... composed on the wrong side
+
+
+def test_fcgf_recipe_is_fcgfs():
+    """5 cm cells of (xyz - min) / 0.05 (one point each), FCGF's fixed calibration for the initial pose."""
+    points = np.array([[0.0, 0, 0], [0.04, 0.01, 0.0], [0.06, 0, 0], [0.0, 0.049, 0.0], [0.0, 0.051, 0.0]])
+    np.testing.assert_array_equal(refine.fcgf_cells(points), points[[0, 2, 4]])
+    assert (refine.FCGF_QUANTIZATION_M, refine.FCGF_MAX_DIST_M, refine.FCGF_ITERATIONS) == (0.05, 0.2, 200)
+    assert se3.rigidity_error(refine.FCGF_VELO2CAM) < 1e-5
+    Tr = se3.make_T(se3.rot_z(0.3), [0.1, 0.2, 0.3])
+    cam = se3.make_T(se3.rot_y(0.1), [0.0, 0.0, 10.0])  # camera-frame relative pose, inv(P_t) P_s
+    T = se3.inv(Tr) @ cam @ Tr
+    M = refine.fcgf_initial(T, Tr)
+    np.testing.assert_allclose(M, se3.inv(refine.FCGF_VELO2CAM) @ cam @ refine.FCGF_VELO2CAM, atol=1e-12)
+    np.testing.assert_array_equal(refine.fcgf_initial(T, None), T)
 
 
 class _ArrayDataset:
@@ -161,17 +182,22 @@ def test_refinement_is_cached_with_its_provenance(tmp_path, monkeypatch):
     p = GtParams(refine="icp")
     [first] = refine.refine_entries(ds, [entry], p, cache=cache)
     assert ds.loads == 2 and np.linalg.norm(first.T[:3, 3] - T_true[:3, 3]) < 0.05
-    assert first.provenance == ("icp-refined (cached; open3d point-to-point, max_dist 0.2 m, 200 iterations, "
-                                "voxel 0.3 m; init official)")
+    assert first.provenance == ("icp-refined (cached; open3d point-to-plane, voxels 0.5/0.25/0.1 m, max_dist "
+                                "1.5/0.6/0.25 m, 100 iterations per level; init official)")
+    assert first.info["refine"] == "icp" and first.info["converged"] is True
     monkeypatch.setattr(refine, "icp_refine", lambda *a: pytest.fail("refined twice"))
     [again] = refine.refine_entries(ds, [entry], p, cache=cache)
     assert ds.loads == 2 and np.array_equal(again.T, first.T) and again.provenance == first.provenance
+    assert again.info == first.info  # the recipe's facts come back from the cache
     [kept] = refine.refine_entries(ds, [first], p, cache=cache)  # already refined: left alone
     assert kept is first
     monkeypatch.undo()
-    [other] = refine.refine_entries(ds, [entry], GtParams(refine="icp", icp_iterations=3), cache=cache)
-    assert "3 iterations" in other.provenance and not np.array_equal(other.T, first.T)
-    assert ds.loads == 2  # new ICP, but the voxelised scans come from the scan cache
+    [other] = refine.refine_entries(ds, [entry], GtParams(refine="icp", icp_iterations=1), cache=cache)
+    assert "1 iterations per level" in other.provenance and not np.array_equal(other.T, first.T)
+    [fcgf] = refine.refine_entries(ds, [entry], GtParams(refine="fcgf"), cache=cache)
+    assert "FCGF recipe" in fcgf.provenance and ds.loads == 6  # other recipes: other entries
+    [fcgf_again] = refine.refine_entries(ds, [entry], GtParams(refine="fcgf", icp_iterations=7), cache=cache)
+    assert ds.loads == 6 and np.array_equal(fcgf_again.T, fcgf.T)  # icp_* do not apply to the fcgf recipe
 
 
 def test_split_refines_with_the_limit_applied_first(tiny_kitti, tmp_path):

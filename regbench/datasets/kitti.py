@@ -165,6 +165,10 @@ class KittiDataset(SequenceDataset[KittiSequence]):
         if not (self.root / "sequences").is_dir():
             raise DataError(f"{self.label} data root {self.root} has no 'sequences' folder\n{LAYOUT}")
 
+    def velo_to_cam(self, seq: str) -> np.ndarray:
+        """The sequence's velodyne -> cam0 calibration (its ``Tr``), e.g. for FCGF's ground-truth recipe."""
+        return self._seq(seq, require_scans=False).Tr
+
     def open_sequence(self, seq: str) -> KittiSequence:
         # scans are checked by the accessors that need them, so a poses-only sequence still gives a track
         return KittiSequence(self.root, seq, require_scans=False)

@@ -29,13 +29,15 @@ COLUMNS = "# columns: sequence target source T(12 numbers, 3x4 row-major, maps s
 
 @dataclass(frozen=True)
 class PairEntry:
-    """One pair with its ground truth: ``T`` maps scan ``source`` into the frame of scan ``target``."""
+    """One pair with its ground truth: ``T`` maps scan ``source`` into the frame of scan ``target``; ``info``
+    holds facts about a refined ground truth (its recipe, median residual, convergence), not written to files."""
 
     seq: str
     target: int
     source: int
     T: np.ndarray = field(compare=False)
     provenance: str = "official"
+    info: dict = field(default_factory=dict, compare=False)
 
 
 def write(path: Path, entries: Iterable[PairEntry], header: Iterable[str] = ()) -> int:

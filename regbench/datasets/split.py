@@ -72,6 +72,7 @@ class PairSpec:
     source_frame: int
     T_gt: np.ndarray = field(compare=False)
     gt_provenance: str = ""
+    gt_info: dict = field(default_factory=dict, compare=False)  # a refined ground truth's facts (refine.py)
 
 
 class Split:
@@ -131,7 +132,7 @@ class Split:
         self.perturbations = [build_perturbation(p.pop("name"), p) for p in perturb_raw]
         self._input_at = method_input.position(self.perturbations)
         base = self.dataset.gt_provenance
-        self.gt_provenance = provenance(self.gt, base) if self.gt.refine == "icp" else base
+        self.gt_provenance = provenance(self.gt, base) if self.gt.active else base
         self._scan_cache: ScanCache | None = None
 
     def resolved(self) -> dict[str, Any]:
@@ -151,12 +152,12 @@ class Split:
 
     def entries(self, progress=None, limit: int | None = None) -> list[PairEntry]:
         """The split's pairs (the first ``limit``) with their ground truth and its provenance, excluded pairs
-        dropped, refined when ``gt.refine = "icp"`` (which reads the scans of the pairs not refined before;
+        dropped, refined when ``gt.refine`` is ``icp`` or ``fcgf`` (which reads the scans of the pairs not refined before;
         ``progress(done, total)``)."""
         excluded = set(self.protocol.exclude)
         entries = [e for e in self._select() if pair_id(e.seq, e.target, e.source) not in excluded]
         entries = entries[:limit] if limit else entries
-        if self.gt.refine == "icp":
+        if self.gt.active:
             entries = refine_entries(self.dataset, entries, self.gt, progress)
         kinds = sorted({e.provenance for e in entries})
         if kinds:
@@ -165,7 +166,7 @@ class Split:
 
     def pairs(self, progress=None, limit: int | None = None) -> list[PairSpec]:
         """The pairs of the split (the first ``limit``); from poses alone unless the ground truth is refined."""
-        return [PairSpec(k, pair_id(e.seq, e.target, e.source), e.seq, e.target, e.source, e.T, e.provenance)
+        return [PairSpec(k, pair_id(e.seq, e.target, e.source), e.seq, e.target, e.source, e.T, e.provenance, e.info)
                 for k, e in enumerate(self.entries(progress, limit))]
 
     def _select(self) -> list[PairEntry]:
@@ -193,6 +194,8 @@ class Split:
         source = load_prepared(self.dataset, spec.seq, spec.source_frame, self.scans, self._scan_cache)
         pair = Pair(spec.pair_id, source, target, np.array(spec.T_gt),
                     gt_provenance=spec.gt_provenance or self.dataset.gt_provenance)
+        if spec.gt_info:
+            pair.meta["gt"] = dict(spec.gt_info)
         for k, perturbation in enumerate(self.perturbations):
             if k == self._input_at:
                 pair = method_input.apply(pair, self.input, rng)
