@@ -118,9 +118,9 @@ def test_paper_input_setting():
     for name in ("kitti-paper", "sim-paper", "sim-noise-paper", "boreas-sunny-paper"):
         assert read_split_file(name)[1]["input"] == {"points": 1024, "sampling": "random", "pad": True}, name
     # padding repeats point n // 6, as the released loader's supply_idx
-    cloud = method_input.Cloud(np.arange(36, dtype=np.float32).reshape(12, 3))
-    padded = method_input.sample_cloud(cloud, method_input.InputParams(points=14), np.random.default_rng(0))
-    np.testing.assert_array_equal(padded.points[12:], cloud.points[[2, 2]])
+    cloud = method_input.Cloud(np.arange(90, dtype=np.float32).reshape(30, 3))
+    padded = method_input.sample_cloud(cloud, method_input.InputParams(points=32), np.random.default_rng(0))
+    np.testing.assert_array_equal(padded.points[30:], cloud.points[[5, 5]])
 
 
 def test_perturbation_constants():
