@@ -3,6 +3,7 @@ metadata (../shared/data/kitti/reference), the ICP-refined ground truth against 
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -47,3 +48,28 @@ def test_kitti_10m_pairs_run_the_published_way_round(shared_kitti, tmp_path):
     reversed_gap = np.array([np.linalg.norm(se3.inv(ours[k])[:3, 3] - published[k][:3, 3]) for k in published])
     assert np.median(gap) < 0.15 and np.percentile(gap, 95) < 0.5 and gap.max() < 3.0
     assert (reversed_gap > 5 * gap).all() and reversed_gap.min() > 10.0
+
+
+def test_tables_print_with_the_papers_precision():
+    """RTE / RRE two decimals; three on a split whose ground truth is synthetic; ranks follow the printed value."""
+    import pandas as pd
+
+    from regbench.reports.export import _grid
+    from regbench.reports.tables import SUMMARY_KEYS, TABLES, build_table
+
+    rows = []
+    for split, provenance in (("real", "official"), ("moved", "synthetic")):
+        for method, value in (("a", 1.23456), ("b", 1.23789), ("c", 2.0)):
+            rows.append({"method": method, "split": split, "run_id": f"{method}-{split}", "gt_provenance": provenance,
+                         **{key: value for key in SUMMARY_KEYS}, "rr_thresholds": ""})
+    summary = pd.DataFrame(rows)
+    for spec in TABLES[:3]:  # paper, isotropic, recall
+        table = build_table(summary, spec)
+        grid = [[re.sub(r"\*\*|</?u>", "", cell) for cell in row] for row in _grid(table, "md")]
+        accuracy = [k for k, c in enumerate(spec.columns) if c.better == "lower"]
+        k = accuracy[-1]
+        real, moved = k, len(spec.columns) + k
+        assert [row[real] for row in grid] == ["1.23", "1.24", "2.00"], spec.name
+        assert [row[moved] for row in grid] == ["1.235", "1.238", "2.000"], spec.name
+        marks = table.values[(table.values["column"] == spec.columns[k].key)].set_index(["method", "split"])["mark"]
+        assert marks[("a", "real")] == "best" and marks[("a", "moved")] == "best"

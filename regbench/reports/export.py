@@ -32,6 +32,8 @@ def conventions(thresholds: Thresholds) -> list[str]:
         "registration success.",
         f"Registration recall: a pair succeeds when {thresholds.label()}; RR is the share of all pairs, "
         "TE / RE are averaged over the successful pairs.",
+        "Numbers print with the paper's precision: RTE and RRE (and TE / RE) with two decimals, three on splits "
+        "whose ground truth is synthetic (the paper's SE(3) tables).",
         "Per split and column, the best value is in bold and the second best (exactly one value better) underlined, "
         "compared as printed; ties share a mark, and a second best is marked only when at least three methods "
         "have a value. Blank cells: no run of that method on that split; a dash: "
@@ -70,7 +72,8 @@ def _grid(table: Table, fmt: str) -> list[list[str]]:
         for split in table.splits:
             for column in table.spec.columns:
                 found = cells.get((method, split, column.key))
-                row.append("" if found is None else _cell_text(found[0], column.decimals, found[1], fmt))
+                row.append("" if found is None else
+                           _cell_text(found[0], table.decimals(column, split), found[1], fmt))
         rows.append(row)
     return rows
 

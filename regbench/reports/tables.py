@@ -63,6 +63,11 @@ class Column:
     stat: str  # second header level: "MAE"; "" when the family has a single number
     decimals: int
     better: str | None = None  # "lower", "higher", or None for numbers that are not ranked
+    synthetic_decimals: int | None = None  # on splits with synthetic ground truth (the paper's SE(3) tables)
+
+    def shown_decimals(self, synthetic: bool) -> int:
+        """The paper's precision: RTE / RRE with two decimals, three in the synthetic tables."""
+        return self.synthetic_decimals if synthetic and self.synthetic_decimals is not None else self.decimals
 
 
 @dataclass(frozen=True)
@@ -79,25 +84,25 @@ TABLES: tuple[TableSpec, ...] = (
     TableSpec("paper", "Accuracy, paper convention (DCP / VCR-Net)",
               "RTE in cm, RRE in degrees; Euler 'zyx' per-axis differences, MAE / RMSE pooled over pairs x 3 axes, "
               "all pairs counted. Lower is better.",
-              (Column("paper_rte_mae_cm", "RTE (cm)", "MAE", 2, "lower"),
-               Column("paper_rte_rmse_cm", "RTE (cm)", "RMSE", 2, "lower"),
-               Column("paper_rre_mae_deg", "RRE (deg)", "MAE", 3, "lower"),
-               Column("paper_rre_rmse_deg", "RRE (deg)", "RMSE", 3, "lower"))),
+              (Column("paper_rte_mae_cm", "RTE (cm)", "MAE", 2, "lower", 3),
+               Column("paper_rte_rmse_cm", "RTE (cm)", "RMSE", 2, "lower", 3),
+               Column("paper_rre_mae_deg", "RRE (deg)", "MAE", 2, "lower", 3),
+               Column("paper_rre_rmse_deg", "RRE (deg)", "RMSE", 2, "lower", 3))),
     TableSpec("isotropic", "Accuracy, isotropic convention (GeoTransformer)",
               "RTE = length of the translation error in cm, RRE = geodesic rotation angle in degrees, all pairs "
               "counted. Lower is better.",
-              (Column("iso_rte_mae_cm", "RTE (cm)", "MAE", 2, "lower"),
-               Column("iso_rte_rmse_cm", "RTE (cm)", "RMSE", 2, "lower"),
-               Column("iso_rte_median_cm", "RTE (cm)", "median", 2, "lower"),
-               Column("iso_rre_mae_deg", "RRE (deg)", "MAE", 3, "lower"),
-               Column("iso_rre_rmse_deg", "RRE (deg)", "RMSE", 3, "lower"),
-               Column("iso_rre_median_deg", "RRE (deg)", "median", 3, "lower"))),
+              (Column("iso_rte_mae_cm", "RTE (cm)", "MAE", 2, "lower", 3),
+               Column("iso_rte_rmse_cm", "RTE (cm)", "RMSE", 2, "lower", 3),
+               Column("iso_rte_median_cm", "RTE (cm)", "median", 2, "lower", 3),
+               Column("iso_rre_mae_deg", "RRE (deg)", "MAE", 2, "lower", 3),
+               Column("iso_rre_rmse_deg", "RRE (deg)", "RMSE", 2, "lower", 3),
+               Column("iso_rre_median_deg", "RRE (deg)", "median", 2, "lower", 3))),
     TableSpec("recall", "Registration recall",
               "Success: {thresholds}. RR over all pairs (higher is better); TE / RE averaged over the successful "
               "pairs (lower is better).",
               (Column("rr_pct", "RR (%)", "", 1, "higher"),
-               Column("te_cm", "TE (cm)", "", 2, "lower"),
-               Column("re_deg", "RE (deg)", "", 3, "lower"))),
+               Column("te_cm", "TE (cm)", "", 2, "lower", 3),
+               Column("re_deg", "RE (deg)", "", 2, "lower", 3))),
     TableSpec("compute", "Compute",
               "Wall time and peak memory per pair over the successful pairs, as the runner recorded them "
               "(see the device of each run above). Not ranked.",
@@ -130,6 +135,10 @@ class Table:
     values: pd.DataFrame
     methods: list[str]
     splits: list[str]
+    synthetic: frozenset[str] = frozenset()  # splits whose ground truth is synthetic (printed with more decimals)
+
+    def decimals(self, column: Column, split: str) -> int:
+        return column.shown_decimals(split in self.synthetic)
 
 
 def unique_runs(runs: Iterable[Run]) -> list[Run]:
@@ -206,7 +215,7 @@ def summary_frame(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESET
     return pd.DataFrame(rows, columns=["method", "split", "run_id", "gt_provenance", *SUMMARY_KEYS, "rr_thresholds"])
 
 
-def _marks(values: pd.Series, column: Column) -> tuple[pd.Series, pd.Series]:
+def _marks(values: pd.Series, column: Column, decimals: int | None = None) -> tuple[pd.Series, pd.Series]:
     """Competition ranks (1, 1, 3, ...) of the printed values of one split and column, and the marks they earn.
 
     Ranking the rounded values makes equal-looking numbers share a mark; with competition ranks a value is
@@ -215,7 +224,7 @@ def _marks(values: pd.Series, column: Column) -> tuple[pd.Series, pd.Series]:
     """
     if column.better is None:
         return pd.Series(np.nan, index=values.index), pd.Series("", index=values.index)
-    shown = values.astype(np.float64).round(column.decimals)
+    shown = values.astype(np.float64).round(column.decimals if decimals is None else decimals)
     rank = shown.rank(method="min", ascending=column.better == "lower")
     valid = int(shown.notna().sum())
     distinct = int(shown.nunique(dropna=True))
@@ -234,12 +243,15 @@ def build_table(summary: pd.DataFrame, spec: TableSpec) -> Table:
     long["value"] = long["value"].astype(np.float64)
     long["rank"] = np.nan
     long["mark"] = ""
+    provenance = summary.get("gt_provenance", pd.Series("", index=summary.index)).astype(str)
+    synthetic = frozenset(summary.loc[provenance.str.contains("synthetic"), "split"])
     for column in spec.columns:
-        for _, index in long[long["column"] == column.key].groupby("split").groups.items():
-            rank, mark = _marks(long.loc[index, "value"], column)
+        for split, index in long[long["column"] == column.key].groupby("split").groups.items():
+            rank, mark = _marks(long.loc[index, "value"], column, column.shown_decimals(split in synthetic))
             long.loc[index, "rank"] = rank
             long.loc[index, "mark"] = mark
-    return Table(spec, long, list(dict.fromkeys(summary["method"])), list(dict.fromkeys(summary["split"])))
+    return Table(spec, long, list(dict.fromkeys(summary["method"])), list(dict.fromkeys(summary["split"])),
+                 synthetic)
 
 
 def build_tables(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"]) -> list[Table]:
