@@ -134,6 +134,9 @@ class PairEvaluator:
         does wrong (raises, returns a non-finite or non-rigid T) becomes a failed pair."""
         from .datasets.split import pair_seed
 
+        missing = getattr(spec, "info", {}).get("missing")
+        if missing:  # a listed pair whose scans are absent: a miss over the published denominator, never read
+            return _missing_row(spec, missing)
         seq = pair_seed(self.init.seed, spec.pair_id)
         data_seq, method_seq = seq.spawn(2)
         pair = self.split.load_pair(spec, np.random.default_rng(data_seq))
@@ -205,6 +208,13 @@ def score_failure(started: dict[str, Any], error: str) -> dict[str, Any]:
     errors = pair_errors(T_init, T_gt)
     return {**started, "status": "failed", "error": error, "time_s": float("nan"), "mem_mb": float("nan"),
             "info": {}, "finished_at": time.time(), **{k: float(v) for k, v in errors.items()}}
+
+
+def _missing_row(spec, why: str) -> dict[str, Any]:
+    """The failed row of a pair that cannot be read, scored at the identity (its initial guess)."""
+    started = {"pair_id": spec.pair_id, "idx": spec.index, "gt_provenance": spec.gt_provenance,
+               "meta": {"missing": why}, **_flat(spec.T_gt, "gt"), **_flat(np.eye(4), "est")}
+    return {**score_failure(started, f"not evaluated: {why}"), "indoor_err_m2": None}
 
 
 def _flat(T: np.ndarray, prefix: str) -> dict[str, float]:

@@ -110,7 +110,7 @@ def test_real_icp_refinement_moves_the_official_pose_to_the_reference(shared_kit
     assert np.linalg.norm(official[:3, 3] - target[:3, 3]) > 0.15
     assert np.linalg.norm(refined.T[:3, 3] - target[:3, 3]) < 0.01
     assert refined.provenance.startswith("icp-refined (cached; open3d point-to-plane, voxels 0.5/0.25/0.1 m")
-    assert refined.info["converged"] and 0 < refined.info["median_residual_m"] < 0.05
+    assert refined.info["gt"]["converged"] and 0 < refined.info["gt"]["median_residual_m"] < 0.05
     [fcgf] = refine.refine_entries(ds, [entry], GtParams(refine="fcgf"), cache=cache)
     assert np.linalg.norm(fcgf.T[:3, 3] - target[:3, 3]) < 0.1 and not np.allclose(fcgf.T, refined.T, atol=1e-4)
     assert fcgf.provenance.startswith("icp-refined (cached; FCGF recipe: open3d point-to-point, 5 cm cells")
@@ -184,7 +184,7 @@ def test_refinement_is_cached_with_its_provenance(tmp_path, monkeypatch):
     assert ds.loads == 2 and np.linalg.norm(first.T[:3, 3] - T_true[:3, 3]) < 0.05
     assert first.provenance == ("icp-refined (cached; open3d point-to-plane, voxels 0.5/0.25/0.1 m, max_dist "
                                 "1.5/0.6/0.25 m, 100 iterations per level; init official)")
-    assert first.info["refine"] == "icp" and first.info["converged"] is True
+    assert first.info["gt"]["refine"] == "icp" and first.info["gt"]["converged"] is True
     monkeypatch.setattr(refine, "icp_refine", lambda *a: pytest.fail("refined twice"))
     [again] = refine.refine_entries(ds, [entry], p, cache=cache)
     assert ds.loads == 2 and np.array_equal(again.T, first.T) and again.provenance == first.provenance

@@ -11,7 +11,7 @@ import pytest
 from regbench import se3
 from regbench.datasets.split import Split
 from regbench.datasets.threedmatch import ThreeDMatchDataset, read_gt_info, read_gt_log, write_gt
-from regbench.errors import ConfigError, DataError
+from regbench.errors import ConfigError, DataError, DataWarning
 from regbench.metrics_indoor import IndoorPair, covariance_error, registration_recall
 
 SCENE = "7-scenes-redkitchen"
@@ -193,3 +193,40 @@ def test_an_outdoor_report_has_no_indoor_table(tiny_kitti, tmp_path):
     result = run(RunOptions(method="identity", split=str(split), data_root=str(root), out=tmp_path / "r", threads=1))
     assert "indoor" not in result.summary["metrics"]
     assert "3DMatch convention" not in build_report(load_runs([result.run_dir]))
+
+
+def test_pairs_with_missing_fragments_count_as_misses(tmp_path):
+    """GeoTransformer's denominator: a gt.log pair whose fragment is absent is a miss, unless dropped."""
+    from click.testing import CliRunner
+
+    from regbench.cli import main
+    from regbench.store import read_run
+
+    write_3dmatch(tmp_path / "data")
+    (tmp_path / "data" / SCENE / "cloud_bin_4.ply").unlink()  # pair (2, 4) loses its source
+    with pytest.warns(DataWarning, match="1 gt.log pair.*counted as misses"):
+        specs = Split("3dmatch", data_root=tmp_path / "data").pairs()
+    assert [(s.target_frame, s.source_frame) for s in specs] == [(0, 2), (0, 3), (1, 3), (2, 4)]
+    assert specs[-1].info == {"missing": "fragment cloud_bin_4.ply is missing"}
+    with pytest.warns(DataWarning, match="skipped"):
+        assert len(Split("3dmatch", {"missing_fragments": "drop"}, data_root=tmp_path / "data").pairs()) == 3
+    from regbench.reports.tables import _indoor_rr_pct, load_runs
+
+    rr = {}
+    for rule, pairs in (("miss", 4), ("drop", 3)):
+        out = tmp_path / rule
+        result = CliRunner().invoke(main, ["run", "--method", "icp-p2l", "--split", "3dmatch", "--data-root",
+                                           str(tmp_path / "data"), "-s", f"missing_fragments={rule}",
+                                           "--out", str(out)])
+        assert result.exit_code == 0, result.output
+        meta, df = read_run(out)
+        assert len(df) == pairs
+        if rule == "miss":
+            row = df[df["pair_id"] == f"{SCENE}/000002-000004"].iloc[0]
+            assert row["status"] == "failed" and row["error"].startswith("not evaluated: fragment cloud_bin_4")
+        report = CliRunner().invoke(main, ["report", str(out), "--no-plots"])
+        assert report.exit_code == 0, report.output
+        assert ("count as misses" if rule == "miss" else "were left out") in report.output
+        rr[rule] = _indoor_rr_pct(load_runs([out])[0])
+    # the same registered pairs over the published 4 pairs, or over the 3 present
+    assert rr["drop"] > 0 and 4 * rr["miss"] == pytest.approx(3 * rr["drop"])

@@ -30,7 +30,8 @@ COLUMNS = "# columns: sequence target source T(12 numbers, 3x4 row-major, maps s
 @dataclass(frozen=True)
 class PairEntry:
     """One pair with its ground truth: ``T`` maps scan ``source`` into the frame of scan ``target``; ``info``
-    holds facts about a refined ground truth (its recipe, median residual, convergence), not written to files."""
+    holds facts about the pair that are not written to files: ``gt`` (a refined ground truth's recipe, median
+    residual, convergence), ``missing`` (why a listed pair cannot be read: it is scored as a miss)."""
 
     seq: str
     target: int

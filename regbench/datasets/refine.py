@@ -261,7 +261,7 @@ def refine_entries(dataset, entries: list[PairEntry], p: GtParams,
         if info.get("converged") is False:
             unconverged.append(pair_id(entry.seq, entry.target, entry.source))
         out.append(replace(entry, T=T, provenance=provenance(p, entry.provenance, cached=key is not None),
-                           info={"refine": p.refine, **info}))
+                           info={**entry.info, "gt": {"refine": p.refine, **info}}))
         if progress is not None:
             progress(done + 1, len(entries))
     if slipped:

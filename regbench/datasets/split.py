@@ -72,7 +72,9 @@ class PairSpec:
     source_frame: int
     T_gt: np.ndarray = field(compare=False)
     gt_provenance: str = ""
-    gt_info: dict = field(default_factory=dict, compare=False)  # a refined ground truth's facts (refine.py)
+    # facts about the pair that go into its stored meta: ``gt`` (a refined ground truth's residual and
+    # convergence, refine.py), ``missing`` (a listed pair whose scans are absent: scored as a miss, unread)
+    info: dict = field(default_factory=dict, compare=False)
 
 
 class Split:
@@ -194,8 +196,7 @@ class Split:
         source = load_prepared(self.dataset, spec.seq, spec.source_frame, self.scans, self._scan_cache)
         pair = Pair(spec.pair_id, source, target, np.array(spec.T_gt),
                     gt_provenance=spec.gt_provenance or self.dataset.gt_provenance)
-        if spec.gt_info:
-            pair.meta["gt"] = dict(spec.gt_info)
+        pair.meta.update({k: v for k, v in spec.info.items() if k != "missing"})
         for k, perturbation in enumerate(self.perturbations):
             if k == self._input_at:
                 pair = method_input.apply(pair, self.input, rng)

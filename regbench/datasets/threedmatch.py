@@ -23,7 +23,7 @@ import numpy as np
 
 from .. import se3
 from ..core import Cloud
-from ..errors import DataError, DataWarning
+from ..errors import ConfigError, DataError, DataWarning
 from .base import DiskDataset
 from .generic import read_point_file
 from .pairlist import PairEntry
@@ -88,11 +88,18 @@ def write_gt(path: Path, blocks: list[tuple[int, int, int, np.ndarray]]) -> None
 @dataclass(frozen=True)
 class ThreeDMatchParams:
     """benchmark: which ground truth (3DMatch, or the low-overlap 3DLoMatch); scenes: empty = every scene with
-    ground truth; skip_consecutive: drop pairs j - i <= 1, which the benchmark does not evaluate."""
+    ground truth; skip_consecutive: drop pairs j - i <= 1, which the benchmark does not evaluate;
+    missing_fragments: a gt.log pair whose fragment file is absent is ``miss`` (kept, not read, scored as a
+    failure: the recall keeps the published denominator, as GeoTransformer counts it) or ``drop`` (left out)."""
 
     benchmark: Literal["3DMatch", "3DLoMatch"] = "3DMatch"
     scenes: tuple[str, ...] = ()
     skip_consecutive: bool = True
+    missing_fragments: Literal["miss", "drop"] = "miss"
+
+    def __post_init__(self) -> None:
+        if self.missing_fragments not in ("miss", "drop"):
+            raise ConfigError(f"3dmatch: missing_fragments must be 'miss' or 'drop', got {self.missing_fragments!r}")
 
 
 class ThreeDMatchDataset(DiskDataset):
@@ -160,12 +167,19 @@ class ThreeDMatchDataset(DiskDataset):
         for i, j, _, T in log:
             if self.params.skip_consecutive and j - i <= 1:
                 continue
-            if i not in present or j not in present:
+            absent = [k for k in (i, j) if k not in present]
+            if absent:
                 missing += 1
+                if self.params.missing_fragments == "drop":
+                    continue
+                info = {"missing": f"fragment {' and '.join(f'cloud_bin_{k}.ply' for k in absent)} is missing"}
+                out.append(PairEntry(seq, i, j, T, self.gt_provenance, info))
                 continue
             out.append(PairEntry(seq, i, j, T, self.gt_provenance))
         if missing:
-            warnings.warn(f"scene {seq}: {missing} gt.log pair(s) name fragments that are missing; skipped",
+            how = ("skipped (-s missing_fragments=drop)" if self.params.missing_fragments == "drop"
+                   else "counted as misses")
+            warnings.warn(f"scene {seq}: {missing} gt.log pair(s) name fragments that are missing; {how}",
                           DataWarning, stacklevel=2)
         return out
 

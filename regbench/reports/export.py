@@ -54,6 +54,16 @@ def _run_notes(runs: list[Run]) -> list[str]:
         missing = int(run.pairs[list(PAIR_COLUMNS)].isna().any(axis=1).sum())
         if missing:
             notes.append(f"run {run.run_id}: {missing} pair(s) have no stored errors, so its accuracy numbers are NaN")
+        rule = ((run.meta.get("split_config") or {}).get("dataset") or {}).get("missing_fragments")
+        if rule == "miss":
+            absent = int(run.pairs["error"].astype(str).str.startswith("not evaluated:").sum()) \
+                if "error" in run.pairs else 0
+            notes.append(f"run {run.run_id}: gt.log pairs whose fragments are missing count as misses, so the "
+                         f"recall is over the published pairs ({absent} such pair(s))")
+        elif rule == "drop":
+            notes.append(f"run {run.run_id}: gt.log pairs whose fragments are missing were left out "
+                         f"(-s missing_fragments=drop), so the recall is over the pairs present, not the published "
+                         f"denominator")
     return notes
 
 
