@@ -1,7 +1,9 @@
 """What a worker process does with one pair: read it, perturb it, register it, score it.
 
 Everything here runs inside the pool's child processes (and in-process for tests). Only the registration call
-is timed and measured; reading and perturbing the scans are not part of a method's cost.
+is timed and measured, in two parts: the method's per-pair preprocessing (``Method.prepare``, stored as
+``info.prep_s``) and its forward pass (``time_s``, the paper's compute figure); reading and perturbing the scans
+are not part of a method's cost.
 """
 
 from __future__ import annotations
@@ -83,6 +85,13 @@ class _PeakMemory:
             self.mb = max(0.0, (_status_kb("VmHWM") - self.before) / 1024.0) if self.supported else float("nan")
 
 
+def _synchronize(device: str) -> None:
+    if device.startswith("cuda"):
+        import torch
+
+        torch.cuda.synchronize()
+
+
 def _reset_peak() -> bool:
     try:
         with open("/proc/self/clear_refs", "w") as f:
@@ -116,6 +125,7 @@ class PairEvaluator:
         self.init = init
         self.method = build_method(init.method, init.method_overrides, init.threads)
         self.method.warm_up()
+        self.model_facts = _json_safe(self.method.model_facts())
         self.split = Split(init.split, init.split_overrides, Path(init.data_root) if init.data_root else None,
                            init.perturb)
         self._torch_threads(init.threads)
@@ -156,12 +166,15 @@ class PairEvaluator:
         elapsed = mem = float("nan")
         try:
             with _PeakMemory(self.device) as peak:
+                begin = time.perf_counter()
+                prepared = self.method.prepare(source, pair.target.points)
+                _synchronize(self.device)
                 start = time.perf_counter()
-                estimate = self.method.register(source, pair.target.points)
-            elapsed = time.perf_counter() - start  # after the block: CUDA work is synchronised by then
+                estimate = self.method.register_prepared(source, pair.target.points, prepared)
+            elapsed = time.perf_counter() - start  # the forward pass; CUDA work is synchronised by then
             mem = peak.mb
             T = se3.check_rigid(estimate.T) @ pair.T_init
-            info = _json_safe(estimate.info)
+            info = {**_json_safe(estimate.info), "prep_s": start - begin, **self.model_facts}
         except Exception as exc:  # noqa: BLE001 - a method's failure is data for the report
             status, error = "failed", f"{type(exc).__name__}: {exc}"[:2000]
             T = pair.T_init

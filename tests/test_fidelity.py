@@ -73,3 +73,77 @@ def test_tables_print_with_the_papers_precision():
         assert [row[moved] for row in grid] == ["1.235", "1.238", "2.000"], spec.name
         marks = table.values[(table.values["column"] == spec.columns[k].key)].set_index(["method", "split"])["mark"]
         assert marks[("a", "real")] == "best" and marks[("a", "moved")] == "best"
+
+
+def test_preprocessing_and_forward_pass_are_timed_apart(tiny_kitti, monkeypatch):
+    """``time_s`` is the forward pass alone; ``info.prep_s`` the method's own preprocessing."""
+    from regbench import worker
+    from regbench.core import Estimate
+    from regbench.methods.base import Method
+
+    clock = [0.0]
+
+    class Staged(Method):
+        name = "staged"
+
+        def prepare(self, source, target):
+            clock[0] += 10.0
+            return len(source)
+
+        def register_prepared(self, source, target, prepared):
+            clock[0] += 1.0
+            assert prepared == len(source)
+            return Estimate(np.eye(4), {})
+
+        def model_facts(self):
+            return {"parameters": 1234, "checkpoint_mb": 0.5}
+
+    root, split, _ = tiny_kitti
+    evaluator = worker.PairEvaluator(worker.WorkerInit("identity", {}, str(split), {}, seed=0,
+                                                       data_root=str(root)))
+    evaluator.method = Staged()
+    evaluator.model_facts = evaluator.method.model_facts()
+    monkeypatch.setattr(worker.time, "perf_counter", lambda: clock[0])
+    row = evaluator.evaluate(evaluator.split.pairs()[0])
+    assert row["status"] == "ok" and row["time_s"] == 1.0
+    assert row["info"] == {"prep_s": 10.0, "parameters": 1234, "checkpoint_mb": 0.5}
+
+
+def test_posdiffnet_times_its_pyramids_apart_whatever_the_pair_order():
+    """PosDiffNet's voxel pyramids are its preprocessing, built afresh for every pair (never from the cache
+    that the training loop uses), so a pair's two times do not depend on the pairs before it."""
+    from regbench.methods.posdiffnet.method import PosDiffNetNoDiff
+
+    rng = np.random.default_rng(0)
+    cloud = (rng.normal(size=(600, 3)) * [10, 10, 1]).astype(np.float32)
+    method = PosDiffNetNoDiff()
+    method.warm_up()
+    first = method.prepare(cloud, cloud)
+    again = method.prepare(cloud, cloud)
+    assert method._cache.hits == 0 and first[0] is not again[0]
+    np.testing.assert_allclose(method.register_prepared(cloud, cloud, again).T, method.register(cloud, cloud).T,
+                               atol=1e-6)
+    facts = method.model_facts()
+    assert facts["parameters"] == sum(p.numel() for p in method.model.parameters()) > 0
+    assert facts["checkpoint_mb"] == method._weights_path.stat().st_size / 2**20 > 0
+
+
+def test_compute_table_shows_the_forward_pass_preprocessing_and_model_size(tiny_kitti, tmp_path):
+    from click.testing import CliRunner
+
+    from regbench.cli import main
+    from regbench.reports.tables import load_runs, run_summary
+
+    root, split, _ = tiny_kitti
+    runs = []
+    for method in ("posdiffnet-nodiff", "icp"):
+        out = tmp_path / method
+        result = CliRunner().invoke(main, ["run", "--method", method, "--split", str(split), "--data-root", str(root),
+                                           "--limit", "2", "--out", str(out)])
+        assert result.exit_code == 0, result.output
+        runs.append(out)
+    learned, icp = (run_summary(run) for run in load_runs(runs))
+    assert learned["params_m"] > 0 and learned["checkpoint_mb"] > 0 and learned["prep_mean_s"] > 0
+    assert np.isnan(icp["params_m"]) and np.isnan(icp["checkpoint_mb"]) and icp["prep_mean_s"] < 1e-3
+    report = CliRunner().invoke(main, ["report", *map(str, runs), "--no-plots"])
+    assert report.exit_code == 0 and "Forward (s) mean" in report.output and "Params (M)" in report.output

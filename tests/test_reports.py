@@ -125,8 +125,8 @@ def test_paper_and_isotropic_numbers_match_numpy(runs, runs_and_truth):
         assert row["iso_rre_rmse_deg"] == pytest.approx(np.sqrt(np.mean(rre**2)), rel=1e-5)
         ok = np.ones(N, bool)
         ok[known["failed"]] = False
-        assert row["time_mean_ms"] == pytest.approx(1000 * known["time_s"][ok].mean())
-        assert row["mem_peak_mb"] == pytest.approx(known["mem_mb"][ok].max())
+        assert row["time_mean_s"] == pytest.approx(known["time_s"][ok].mean())
+        assert row["mem_peak_gb"] == pytest.approx(known["mem_mb"][ok].max() / 1024)
     # and the Markdown prints them, in cm
     report = build_report(runs, "md")
     table = md_table(report, TABLES[0].title)

@@ -50,6 +50,23 @@ class Method:
         """Return the transform mapping ``source`` (N, 3) into the frame of ``target`` (M, 3)."""
         raise NotImplementedError
 
+    # The compute table times a pair's preprocessing and its forward pass apart (the paper's figure is the
+    # forward pass). A method with per-pair preprocessing (a learned method's voxel pyramid) overrides both.
+
+    def prepare(self, source: np.ndarray, target: np.ndarray) -> Any:
+        """Per-pair preprocessing, timed apart from the forward pass; it must not depend on earlier pairs (no
+        cache across pairs), so that its time and the forward time are the pair's own. Default: none."""
+        return None
+
+    def register_prepared(self, source: np.ndarray, target: np.ndarray, prepared: Any) -> Estimate:
+        """The forward pass on :meth:`prepare`'s output. Default: :meth:`register`."""
+        return self.register(source, target)
+
+    def model_facts(self) -> dict[str, Any]:
+        """Facts of a learned method's model for the compute table: ``parameters`` (count) and
+        ``checkpoint_mb`` (size of the weights file). Called after :meth:`warm_up`. Default: none."""
+        return {}
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.config!r})"
 

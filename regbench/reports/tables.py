@@ -104,11 +104,17 @@ TABLES: tuple[TableSpec, ...] = (
                Column("te_cm", "TE (cm)", "", 2, "lower", 3),
                Column("re_deg", "RE (deg)", "", 2, "lower", 3))),
     TableSpec("compute", "Compute",
-              "Wall time and peak memory per pair over the successful pairs, as the runner recorded them "
-              "(see the device of each run above). Not ranked.",
-              (Column("time_mean_ms", "Time (ms)", "mean", 1),
-               Column("time_median_ms", "Time (ms)", "median", 1),
-               Column("mem_peak_mb", "Memory (MB)", "peak", 1),
+              "Per pair over the successful pairs, as the runner recorded them (see the device of each run above): "
+              "the forward pass in seconds (the paper's figure: synchronised on GPU, data loading excluded), the "
+              "method's own preprocessing (e.g. PosDiffNet's voxel pyramids) apart, each independent of pair "
+              "order; peak memory in GB (GPU: peak allocated by torch; CPU: resident-set growth); parameters (M) "
+              "and checkpoint size (MB) of learned methods. Not ranked.",
+              (Column("time_mean_s", "Forward (s)", "mean", 3),
+               Column("time_median_s", "Forward (s)", "median", 3),
+               Column("prep_mean_s", "Prep (s)", "mean", 3),
+               Column("mem_peak_gb", "Memory (GB)", "peak", 2),
+               Column("params_m", "Params (M)", "", 2),
+               Column("checkpoint_mb", "Checkpoint (MB)", "", 1),
                Column("pairs", "Pairs", "total", 0),
                Column("failed", "Pairs", "failed", 0))),
     TableSpec("indoor", "Registration recall, 3DMatch convention",
@@ -192,11 +198,27 @@ def run_summary(run: Run, thresholds: Thresholds = THRESHOLD_PRESETS["geotransfo
         "iso_rre_rmse_deg": iso["rre_rmse_deg"], "iso_rre_median_deg": iso["rre_median_deg"],
         "rr_pct": 100 * recall["rr"], "te_cm": 100 * recall["te_m"], "re_deg": recall["re_deg"],
         "rr_thresholds": thresholds.label(),
-        "time_mean_ms": 1000 * s["time"]["mean_s"], "time_median_ms": 1000 * s["time"]["median_s"],
-        "mem_peak_mb": s["memory"]["peak_mb"],
+        "time_mean_s": s["time"]["mean_s"], "time_median_s": s["time"]["median_s"],
+        "mem_peak_gb": s["memory"]["peak_mb"] / 1024, **_method_facts(pairs, ok),
         "pairs": s["pairs"], "failed": s["failed"],
         "indoor_rr_pct": _indoor_rr_pct(run),
     }
+
+
+def _method_facts(pairs: pd.DataFrame, ok: np.ndarray) -> dict[str, float]:
+    """Mean preprocessing time (``info.prep_s``) over the successful pairs, and the model facts a learned
+    method reports with every pair (``info.parameters``, ``info.checkpoint_mb``); NaN where absent."""
+    import json
+
+    infos = [json.loads(text) if isinstance(text, str) and text else {}
+             for text in (pairs["info"] if "info" in pairs else [])]
+    infos = [info for info, good in zip(infos, ok) if good] if len(infos) == len(ok) else []
+
+    def mean(key: str, scale: float = 1.0) -> float:
+        values = [float(i[key]) for i in infos if isinstance(i.get(key), (int, float))]
+        return scale * float(np.mean(values)) if values else float("nan")
+
+    return {"prep_mean_s": mean("prep_s"), "params_m": mean("parameters", 1e-6), "checkpoint_mb": mean("checkpoint_mb")}
 
 
 def _indoor_rr_pct(run: Run) -> float:

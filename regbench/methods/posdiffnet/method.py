@@ -25,7 +25,7 @@ from ...core import Estimate
 from ...errors import ConfigError
 from ..base import Method
 from .config import PosDiffNetConfig
-from .preprocess import PyramidCache, PyramidParams, frame_origin
+from .preprocess import PyramidCache, PyramidParams, build_pyramid, frame_origin
 
 UNTRAINED = "random (untrained)"
 RANDOM_CHECKPOINTS = ("random", "none")  # -o checkpoint=random: the seeded random initialisation, on purpose
@@ -88,6 +88,7 @@ class PosDiffNet(Method):
         self._note = ""
         self._cache = PyramidCache()
         self._params = PyramidParams.from_config(self.config)
+        self._weights_path: Path | None = None
 
     @property
     def model(self):
@@ -103,11 +104,13 @@ class PosDiffNet(Method):
             elif checkpoint:
                 load_checkpoint(checkpoint, model, self.config)
                 self._weights = f"checkpoint {checkpoint}"
+                self._weights_path = Path(checkpoint)
             else:
                 path, self._note = shipped_weights(self.config)
                 if path is not None:
                     load_checkpoint(path, model, self.config)
                     self._weights = f"shipped {path.name}"
+                    self._weights_path = path
             self._model = model.to(resolve_device(self.config.device)).eval()
         return self._model
 
@@ -117,13 +120,26 @@ class PosDiffNet(Method):
         _ = self.model  # the property builds the network and loads the checkpoint
 
     def register(self, source: np.ndarray, target: np.ndarray) -> Estimate:
+        return self.register_prepared(source, target, None)
+
+    def prepare(self, source: np.ndarray, target: np.ndarray):
+        """Both voxel pyramids, built afresh (not from the cache), so that the time is the pair's own."""
+        return self._prepare(source, target, cached=False)
+
+    def register_prepared(self, source: np.ndarray, target: np.ndarray, prepared) -> Estimate:
         import torch
 
         torch.set_num_threads(self.threads)
-        estimate = self.estimate(self.model, source, target)
+        estimate = self.estimate(self.model, source, target, prepared)
         if self._note:
             estimate.info["weights_note"] = self._note
         return estimate
+
+    def model_facts(self) -> dict[str, Any]:
+        """The network's parameter count and the size of the weights file it loaded (0 when none was)."""
+        path = self._weights_path
+        return {"parameters": int(sum(p.numel() for p in self.model.parameters())),
+                "checkpoint_mb": path.stat().st_size / 2**20 if path is not None and path.is_file() else 0.0}
 
     # The training protocol (regbench.train): build, losses of one pair, estimate with a given network, state.
 
@@ -137,10 +153,11 @@ class PosDiffNet(Method):
             torch.manual_seed(self.config.seed)
             return PosDiffNetModel(self.config)
 
-    def _prepare(self, source: np.ndarray, target: np.ndarray):
+    def _prepare(self, source: np.ndarray, target: np.ndarray, cached: bool = True):
         o_s, o_t = (frame_origin(p, self.config.position_origin) for p in (source, target))
-        src = self._cache.get(np.asarray(source, dtype=np.float64) - o_s, self._params)
-        tgt = self._cache.get(np.asarray(target, dtype=np.float64) - o_t, self._params)
+        pyramid = self._cache.get if cached else build_pyramid
+        src = pyramid(np.asarray(source, dtype=np.float64) - o_s, self._params)
+        tgt = pyramid(np.asarray(target, dtype=np.float64) - o_t, self._params)
         return src, tgt, o_s, o_t
 
     def training_losses(self, model, source: np.ndarray, target: np.ndarray, T_gt: np.ndarray) -> dict:
@@ -152,13 +169,14 @@ class PosDiffNet(Method):
         device = next(model.parameters()).device
         return model.losses(make_batch(src, tgt, self.config, device, T_gt=T_local))
 
-    def estimate(self, model, source: np.ndarray, target: np.ndarray) -> Estimate:
-        """Register with ``model`` (any network of this configuration, e.g. one being trained)."""
+    def estimate(self, model, source: np.ndarray, target: np.ndarray, prepared=None) -> Estimate:
+        """Register with ``model`` (any network of this configuration, e.g. one being trained), from
+        :meth:`prepare`'s pyramids when given."""
         import torch
 
         from .batch import make_batch
 
-        src, tgt, o_s, o_t = self._prepare(source, target)
+        src, tgt, o_s, o_t = prepared if prepared is not None else self._prepare(source, target)
         device = next(model.parameters()).device
         with torch.inference_mode():
             T_local, facts = model(make_batch(src, tgt, self.config, device))
