@@ -7,6 +7,7 @@ import re
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from regbench import se3
 from regbench.datasets.split import Split
@@ -147,3 +148,17 @@ def test_compute_table_shows_the_forward_pass_preprocessing_and_model_size(tiny_
     assert np.isnan(icp["params_m"]) and np.isnan(icp["checkpoint_mb"]) and icp["prep_mean_s"] < 1e-3
     report = CliRunner().invoke(main, ["report", *map(str, runs), "--no-plots"])
     assert report.exit_code == 0 and "Forward (s) mean" in report.output and "Params (M)" in report.output
+
+
+def test_about_n_pairs_thins_adjacent_frames_evenly():
+    """``about = N``: adjacent frames of a sequence thinned to every k-th, k = round((F - 1) / N)."""
+    from regbench.datasets.protocols import ConsecutiveParams, consecutive
+    from regbench.errors import ConfigError
+
+    frames = list(range(9000))  # a 15-minute Boreas drive at 10 Hz
+    pairs = consecutive(frames, np.zeros((9000, 4, 4)), ConsecutiveParams(about=1500))
+    assert len(pairs) == 1499 and pairs[:2] == [(0, 6), (6, 12)]
+    assert consecutive(list(range(100)), None, ConsecutiveParams(about=3)) == [(0, 33), (33, 66), (66, 99)]
+    assert len(consecutive(list(range(10)), None, ConsecutiveParams(about=50))) == 9  # never below adjacent
+    with pytest.raises(ConfigError, match="about"):
+        ConsecutiveParams(about=10, stride=2)

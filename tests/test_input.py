@@ -51,8 +51,12 @@ def test_the_paper_setting_is_the_released_codes(tmp_path):
         assert split.input == InputParams(points=1024, sampling="random", pad=True), name
         assert split.resolved()["input"] == {"points": 1024, "sampling": "random", "pad": True}
         # the same recipe as the full-scan split, but for [input]
-        strip = {k: v for k, v in split.resolved().items() if k not in ("name", "description", "input")}
-        assert strip == {k: v for k, v in base.resolved().items() if k not in ("name", "description")}, name
+        # (the Boreas ones also thin the pairs to about 1500 per sequence, as the paper has them)
+        skip = ("name", "description", "input") + (("protocol",) if name.startswith("boreas") else ())
+        strip = {k: v for k, v in split.resolved().items() if k not in skip}
+        assert strip == {k: v for k, v in base.resolved().items() if k not in skip}, name
+        if name.startswith("boreas"):
+            assert split.protocol.about == 1500 and base.protocol.about == 0
         assert "input" not in base.resolved()
 
 

@@ -55,18 +55,25 @@ class ProtocolParams:
 @dataclass(frozen=True)
 class ConsecutiveParams(ProtocolParams):
     """stride: frames between source and target (1 = adjacent, the PosDiffNet protocol);
-    every: step between consecutive pairs' first frames; start / stop: frame index range (stop -1 = to the end)."""
+    every: step between consecutive pairs' first frames; start / stop: frame index range (stop -1 = to the end);
+    about: if > 0, about this many pairs per sequence: adjacent frames of the sequence thinned to every k-th,
+    k = round((frames - 1) / about), i.e. stride = every = k (the paper's ~1500 Boreas pairs per sequence come from an
+    unreleased sampling of this kind; an approximation)."""
 
     stride: int = 1
     every: int = 1
     start: int = 0
     stop: int = -1
+    about: int = 0
 
     def __post_init__(self) -> None:
         if self.stride < 1 or self.every < 1:
             raise ConfigError(f"consecutive protocol: stride and every must be >= 1, got {self.stride}, {self.every}")
         if self.start < 0:
             raise ConfigError(f"consecutive protocol: start must be >= 0, got {self.start}")
+        if self.about < 0 or (self.about and (self.stride, self.every) != (1, 1)):
+            raise ConfigError(f"consecutive protocol: about (>= 0) sets stride and every itself; got about="
+                              f"{self.about} with stride={self.stride}, every={self.every}")
 
 
 @dataclass(frozen=True)
@@ -105,6 +112,9 @@ def consecutive(frames: list[int], poses: np.ndarray, p: ConsecutiveParams,
                 positions: np.ndarray | None = None) -> list[tuple[int, int]]:
     """Index pairs (i, j) into ``frames``: j = i + stride where the frame numbers are also stride apart."""
     stop = len(frames) if p.stop < 0 else min(p.stop, len(frames))
+    if p.about:
+        k = max(1, round((stop - p.start - 1) / p.about))
+        p = ConsecutiveParams(stride=k, every=k, start=p.start, stop=p.stop)
     index = {f: k for k, f in enumerate(frames)}
     out = []
     for a in range(p.start, stop, p.every):
