@@ -12,16 +12,7 @@ import pytest
 from regbench import se3
 from regbench.datasets.split import Split
 
-
-def _poses_only_root(shared_kitti: Path, tmp_path: Path, seqs=("08", "09", "10")) -> Path:
-    """Poses of ``seqs`` with sequence 00's calibration (the only one shared): the walk needs poses alone."""
-    root = tmp_path / "kitti-poses"
-    (root / "poses").mkdir(parents=True)
-    for seq in seqs:
-        (root / "poses" / f"{seq}.txt").symlink_to(shared_kitti / "poses" / f"{seq}.txt")
-        (root / "sequences" / seq).mkdir(parents=True)
-        (root / "sequences" / seq / "calib.txt").symlink_to(shared_kitti / "sequences" / "00" / "calib.txt")
-    return root
+from .test_protocols import _poses_only_kitti
 
 
 def _published_10m(shared_kitti: Path) -> dict[tuple[str, int, int], np.ndarray]:
@@ -40,7 +31,7 @@ def test_kitti_10m_pairs_run_the_published_way_round(shared_kitti, tmp_path):
     moves a transform by centimetres, rarely more; a reversed pair would be off by its whole length (> 14 m)."""
     published = _published_10m(shared_kitti)
     assert len(published) == 555
-    root = _poses_only_root(shared_kitti, tmp_path)
+    root = _poses_only_kitti(shared_kitti, tmp_path)
     pairs = Split("kitti-10m", {"gt.refine": "none"}, data_root=root, poses_only=True).pairs()
     ours = {(p.seq, p.source_frame, p.target_frame): p.T_gt for p in pairs}
     assert list(ours) == list(published)  # the same pairs, in the same order, each in the same direction
