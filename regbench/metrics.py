@@ -4,8 +4,8 @@
    are each converted to Euler angles (scipy's ``'zyx'``, degrees) and the three per-axis differences are
    taken; MAE and RMSE pool pairs x 3 axes. Translation likewise on the three components of t. Unlike the
    released code we wrap angle differences into (-180, 180]; reports say so.
-2. Isotropic (GeoTransformer, MAC, Predator): RRE = arccos((trace(R_est^T R_gt) - 1) / 2) in degrees,
-   RTE = ||t_est - t_gt|| in metres.
+2. Isotropic (GeoTransformer, MAC, Predator): RRE = arccos((trace(R_est^T R_gt) - 1) / 2) in degrees (computed
+   as the equivalent atan2, which has no precision floor: see :func:`rre_deg`), RTE = ||t_est - t_gt|| in metres.
 3. Registration recall: a pair succeeds when RRE < rot_deg and RTE < trans_m; TE / RE over successful pairs.
 
 All test pairs count. A failed pair (the method raised, crashed, timed out or returned a non-rigid T) is
@@ -58,10 +58,18 @@ def euler_deg(R: np.ndarray) -> np.ndarray:
 
 
 def rre_deg(R_est: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
-    """Isotropic rotation error in degrees, batched over leading axes."""
+    """Isotropic rotation error in degrees, batched over leading axes: the angle of ``R_est^T R_gt``.
+
+    The angle is ``atan2(sin, cos)`` with ``cos = (trace - 1) / 2`` (the published formula's argument) and
+    ``sin`` from the antisymmetric part, which equals ``arccos(clip(cos))`` for exact rotations but has no floor
+    where a matrix is a rotation only to ~1e-7: KITTI's official relative poses are (their calibration and poses
+    are printed to 10 digits), and ``arccos`` then gives 0.05 deg for a perfect estimate.
+    """
     R_est, R_gt = np.asarray(R_est, dtype=np.float64), np.asarray(R_gt, dtype=np.float64)
-    trace = np.einsum("...ji,...ji->...", R_est, R_gt)  # trace(R_est^T R_gt)
-    return np.degrees(np.arccos(np.clip((trace - 1.0) / 2.0, -1.0, 1.0)))
+    E = np.swapaxes(R_est, -1, -2) @ R_gt
+    cos = (np.trace(E, axis1=-2, axis2=-1) - 1.0) / 2.0
+    axial = np.stack([E[..., 2, 1] - E[..., 1, 2], E[..., 0, 2] - E[..., 2, 0], E[..., 1, 0] - E[..., 0, 1]], -1)
+    return np.degrees(np.arctan2(np.linalg.norm(axial, axis=-1) / 2.0, cos))
 
 
 def pair_errors(T_est: np.ndarray, T_gt: np.ndarray) -> dict[str, np.ndarray]:

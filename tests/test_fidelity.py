@@ -153,3 +153,34 @@ def test_about_n_pairs_thins_adjacent_frames_evenly():
     assert len(consecutive(list(range(10)), None, ConsecutiveParams(about=50))) == 9  # never below adjacent
     with pytest.raises(ConfigError, match="about"):
         ConsecutiveParams(about=10, stride=2)
+
+
+def test_rre_has_no_floor_on_kittis_nearly_orthonormal_ground_truth(shared_kitti):
+    """KITTI's official relative poses are rotations only to ~1e-6 (printed digits); arccos of the trace gave a
+    perfect estimate 0.05 deg of RRE, larger than the paper's precision. The angle has no such floor now, and it
+    is still the published arccos formula on exact rotations."""
+    import warnings
+
+    from regbench.datasets.kitti import KittiDataset, KittiParams
+    from regbench.errors import DataWarning
+    from regbench.metrics import rre_deg
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWarning)
+        poses = KittiDataset(KittiParams(sequences=("00",)), data_root=shared_kitti).poses("00")
+    T = se3.inv(poses[0]) @ poses[1]
+    assert se3.rigidity_error(T) > 1e-7  # the data's own rounding
+    trace = np.trace(T[:3, :3].T @ T[:3, :3])
+    assert np.degrees(np.arccos(np.clip((trace - 1) / 2, -1, 1))) > 0.04  # what the formula alone gives
+    assert rre_deg(T[:3, :3], T[:3, :3]) < 1e-4
+    rng = np.random.default_rng(0)
+    for angle in (1e-3, 0.5, 30.0, 179.0):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        from scipy.spatial.transform import Rotation
+
+        R = Rotation.from_rotvec(np.radians(angle) * axis).as_matrix()
+        R0 = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+        assert rre_deg(R0 @ R, R0) == pytest.approx(angle, rel=1e-6, abs=1e-9)
+        exact = np.degrees(np.arccos(np.clip((np.trace((R0 @ R).T @ R0) - 1) / 2, -1, 1)))
+        assert rre_deg(R0 @ R, R0) == pytest.approx(exact, abs=1e-5)
