@@ -117,6 +117,7 @@ class PairEvaluator:
 
     def __init__(self, init: WorkerInit):
         from .datasets.split import Split
+        from .methods.base import Method
         from .registry import load_plugin_file
 
         limit_threads(init.threads)
@@ -126,6 +127,7 @@ class PairEvaluator:
         self.method = build_method(init.method, init.method_overrides, init.threads)
         self.method.warm_up()
         self.model_facts = _json_safe(self.method.model_facts())
+        self.prepares = type(self.method).prepare is not Method.prepare  # only those report a prep time
         self.split = Split(init.split, init.split_overrides, Path(init.data_root) if init.data_root else None,
                            init.perturb)
         self._torch_threads(init.threads)
@@ -174,7 +176,8 @@ class PairEvaluator:
             elapsed = time.perf_counter() - start  # the forward pass; CUDA work is synchronised by then
             mem = peak.mb
             T = se3.check_rigid(estimate.T) @ pair.T_init
-            info = {**_json_safe(estimate.info), "prep_s": start - begin, **self.model_facts}
+            info = {**_json_safe(estimate.info), **({"prep_s": start - begin} if self.prepares else {}),
+                    **self.model_facts}
         except Exception as exc:  # noqa: BLE001 - a method's failure is data for the report
             status, error = "failed", f"{type(exc).__name__}: {exc}"[:2000]
             T = pair.T_init

@@ -94,7 +94,7 @@ def test_preprocessing_and_forward_pass_are_timed_apart(tiny_kitti, monkeypatch)
     evaluator = worker.PairEvaluator(worker.WorkerInit("identity", {}, str(split), {}, seed=0,
                                                        data_root=str(root)))
     evaluator.method = Staged()
-    evaluator.model_facts = evaluator.method.model_facts()
+    evaluator.model_facts, evaluator.prepares = evaluator.method.model_facts(), True
     monkeypatch.setattr(worker.time, "perf_counter", lambda: clock[0])
     row = evaluator.evaluate(evaluator.split.pairs()[0])
     assert row["status"] == "ok" and row["time_s"] == 1.0
@@ -136,7 +136,7 @@ def test_compute_table_shows_the_forward_pass_preprocessing_and_model_size(tiny_
         runs.append(out)
     learned, icp = (run_summary(run) for run in load_runs(runs))
     assert learned["params_m"] > 0 and learned["checkpoint_mb"] > 0 and learned["prep_mean_s"] > 0
-    assert np.isnan(icp["params_m"]) and np.isnan(icp["checkpoint_mb"]) and icp["prep_mean_s"] < 1e-3
+    assert np.isnan(icp["params_m"]) and np.isnan(icp["checkpoint_mb"]) and np.isnan(icp["prep_mean_s"])
     report = CliRunner().invoke(main, ["report", *map(str, runs), "--no-plots"])
     assert report.exit_code == 0 and "Forward (s) mean" in report.output and "Params (M)" in report.output
 
