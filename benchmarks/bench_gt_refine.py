@@ -40,7 +40,7 @@ from regbench.datasets.kitti import KittiDataset, KittiParams  # noqa: E402
 from regbench.datasets.pairlist import PairEntry  # noqa: E402
 from regbench.datasets.refine import GtParams, RefineCache  # noqa: E402
 from regbench.datasets.scan_cache import ScanCache  # noqa: E402
-from regbench.datasets.split import Split  # noqa: E402
+from regbench.split import Split  # noqa: E402
 from regbench.errors import DataWarning  # noqa: E402
 
 

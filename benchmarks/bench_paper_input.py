@@ -63,8 +63,8 @@ def main() -> None:
                 rows = []
                 for seed in seeds:
                     out = Path(tmp) / f"{method}-{split}-{seed}"
-                    run(RunOptions(method=method, split=split, seed=seed, split_overrides=overrides,
-                                   data_root=str(args.kitti), out=out))
+                    run(RunOptions.make(method, split, seed=seed, split_overrides=overrides, data_root=str(args.kitti),
+                                        out=out))
                     rows.append(run_summary(load_runs([out])[0]))
                 avg = {k: float(np.mean([r[k] for r in rows])) for k in
                        ("iso_rte_mae_cm", "iso_rte_median_cm", "iso_rre_mae_deg", "iso_rre_median_deg",

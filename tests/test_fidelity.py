@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from regbench import se3
-from regbench.datasets.split import Split
+from regbench.split import Split
 
 from .test_protocols import _poses_only_kitti
 
@@ -71,6 +71,7 @@ def test_preprocessing_and_forward_pass_are_timed_apart(tiny_kitti, monkeypatch)
     """``time_s`` is the forward pass alone; ``info.prep_s`` the method's own preprocessing."""
     from regbench import worker
     from regbench.core import Estimate
+    from regbench.recipe import Recipe
     from regbench.methods.base import Method
 
     clock = [0.0]
@@ -91,14 +92,14 @@ def test_preprocessing_and_forward_pass_are_timed_apart(tiny_kitti, monkeypatch)
             return {"parameters": 1234, "checkpoint_mb": 0.5}
 
     root, split, _ = tiny_kitti
-    evaluator = worker.PairEvaluator(worker.WorkerInit("identity", {}, str(split), {}, seed=0,
-                                                       data_root=str(root)))
+    evaluator = worker.PairEvaluator(Recipe("identity", {}, str(split), {}, 0, data_root=str(root)))
     evaluator.method = Staged()
     evaluator.model_facts, evaluator.prepares = evaluator.method.model_facts(), True
     monkeypatch.setattr(worker.time, "perf_counter", lambda: clock[0])
-    row = evaluator.evaluate(evaluator.split.pairs()[0])
-    assert row["status"] == "ok" and row["time_s"] == 1.0
-    assert row["info"] == {"prep_s": 10.0, "parameters": 1234, "checkpoint_mb": 0.5}
+    result = evaluator.evaluate(evaluator.split.pairs()[0])
+    assert result.status == "ok" and result.info == {}
+    assert {k: result.scores[k] for k in ("time_s", "prep_s", "parameters", "checkpoint_mb")} == \
+        {"time_s": 1.0, "prep_s": 10.0, "parameters": 1234, "checkpoint_mb": 0.5}
 
 
 def test_posdiffnet_times_its_pyramids_apart_whatever_the_pair_order():

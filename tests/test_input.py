@@ -10,7 +10,7 @@ from regbench.cli import main
 from regbench.core import Cloud
 from regbench.datasets import input as method_input
 from regbench.datasets.input import PAPER_POINTS, InputParams, sample_cloud
-from regbench.datasets.split import Split, builtin_splits, pair_seed
+from regbench.split import Split, builtin_splits, pair_seed
 from regbench.errors import ConfigError
 
 from .conftest import write_split

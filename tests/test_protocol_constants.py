@@ -14,7 +14,7 @@ import pytest
 from regbench import metrics, metrics_indoor, se3
 from regbench.datasets import input as method_input
 from regbench.datasets import protocols, refine
-from regbench.datasets.split import Split, read_split_file
+from regbench.split import Split, read_split_file
 from regbench.metrics import THRESHOLD_PRESETS, Thresholds, pair_errors, summarize
 
 
@@ -71,8 +71,7 @@ def test_indoor_recall_threshold():
     """3DMatch: xi^T Sigma xi / Sigma[0,0] < 0.2^2; consecutive fragments never count."""
     import inspect
 
-    for fn in (metrics_indoor.registration_recall, metrics_indoor.summarize_stored):
-        assert inspect.signature(fn).parameters["threshold_m"].default == 0.2
+    assert inspect.signature(metrics_indoor.summarize_stored).parameters["threshold_m"].default == 0.2
     ok = metrics_indoor.summarize_stored(["s/000000-000002", "s/000000-000001"], np.array([0.2 ** 2 * 0.999, 0.0]),
                                          np.array([False, False]))
     assert ok["rr"] == 1.0 and ok["pairs"] == 1
