@@ -31,8 +31,9 @@ from .options import (at_least, data_root_option, method_overrides_option, pertu
 @data_root_option()
 @click.option("--checkpoint", type=click.Path(dir_okay=False), default=None,
               help="Weights for a learned method (short for -o checkpoint=PATH) [default: the shipped ones].")
-@click.option("--gt-refine", type=click.Choice(["none", "icp"]), default=None,
-              help="Ground truth: the dataset's own, or refined by ICP (cached) [default: the split's].")
+@click.option("--gt-refine", type=click.Choice(["none", "icp", "fcgf"]), default=None,
+              help="Ground truth: the dataset's own, refined by accurate ICP, or by FCGF's exact recipe (both "
+                   "cached) [default: the split's].")
 @click.option("--resume", is_flag=True, help="Continue an interrupted run in the same folder.")
 @click.option("--label", default=None, metavar="NAME",
               help="The run's row name in reports (tells apart runs of one method on one split); not part of the "

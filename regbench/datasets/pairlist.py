@@ -29,13 +29,16 @@ COLUMNS = "# columns: sequence target source T(12 numbers, 3x4 row-major, maps s
 
 @dataclass(frozen=True)
 class PairEntry:
-    """One pair with its ground truth: ``T`` maps scan ``source`` into the frame of scan ``target``."""
+    """One pair with its ground truth: ``T`` maps scan ``source`` into the frame of scan ``target``; ``info``
+    holds facts about the pair that are not written to files: ``gt`` (a refined ground truth's recipe, median
+    residual, convergence), ``missing`` (why a listed pair cannot be read: it is scored as a miss)."""
 
     seq: str
     target: int
     source: int
     T: np.ndarray = field(compare=False)
     provenance: str = "official"
+    info: dict = field(default_factory=dict, compare=False)
 
 
 def write(path: Path, entries: Iterable[PairEntry], header: Iterable[str] = ()) -> int:

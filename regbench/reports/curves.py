@@ -233,18 +233,23 @@ class PlainTable:
     rows: tuple[tuple[str, ...], ...]
 
 
-def _decimals(key: str) -> int:
+def _decimals(key: str, synthetic: bool) -> int:
+    """The precision of the result tables' column of that number (more on synthetic ground truth)."""
     from .tables import TABLES
 
-    return next(c.decimals for spec in TABLES for c in spec.columns if c.key == key)
+    return next(c.shown_decimals(synthetic) for spec in TABLES for c in spec.columns if c.key == key)
 
 
-def _numbers(record) -> list[str]:
+def _numbers(record, synthetic: bool = False) -> list[str]:
     out = []
     for key, _ in CURVE_NUMBERS:
         value = float(record[key])
-        out.append("–" if not np.isfinite(value) else f"{value:.{_decimals(key)}f}")
+        out.append("–" if not np.isfinite(value) else f"{value:.{_decimals(key, synthetic)}f}")
     return out
+
+
+def _synthetic(runs: Iterable[Run]) -> bool:
+    return any("synthetic" in run.gt_provenance for run in runs)
 
 
 _NUMBER_HEADER = tuple(label for _, label in CURVE_NUMBERS)
@@ -263,8 +268,9 @@ def extra_sections(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESE
     figs: list[tuple[str, object]] = []
     for series in robustness_series(runs):
         frame = robustness_frame(series, thresholds)
-        rows = tuple((r["row"], _x_text(r["x"]) + (" (clean)" if r["clean"] else ""), r["split"], *_numbers(r),
-                      str(r["pairs"])) for r in frame.to_dict("records"))
+        synthetic = _synthetic(run for _, run in series.points)
+        rows = tuple((r["row"], _x_text(r["x"]) + (" (clean)" if r["clean"] else ""), r["split"],
+                      *_numbers(r, synthetic), str(r["pairs"])) for r in frame.to_dict("records"))
         tables.append(PlainTable(f"robustness_{series.parameter}_{series.base}", series.title,
                                  f"One line per row; the clean split ({series.base}) is the first point, at 0. "
                                  f"Success: {thresholds.label()}; medians over all pairs, isotropic convention.",
@@ -276,7 +282,7 @@ def extra_sections(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESE
         frame = distance_frame(members, thresholds)
         if frame.empty:
             continue
-        rows = tuple((r["row"], f"{r['lo_m']:.1f}–{r['hi_m']:.1f}", str(r["pairs"]), *_numbers(r))
+        rows = tuple((r["row"], f"{r['lo_m']:.1f}–{r['hi_m']:.1f}", str(r["pairs"]), *_numbers(r, _synthetic(members)))
                      for r in frame.to_dict("records"))
         tables.append(PlainTable(f"distance_{group}", f"Error against pair distance, split {group}",
                                  "Pairs binned by the length of their ground-truth translation (bin edges at the "
@@ -288,7 +294,8 @@ def extra_sections(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESE
         frame = sequence_frame(members, thresholds)
         if frame.empty:
             continue
-        rows = tuple((r["row"], str(r["sequence"]), str(r["pairs"]), *_numbers(r)) for r in frame.to_dict("records"))
+        rows = tuple((r["row"], str(r["sequence"]), str(r["pairs"]), *_numbers(r, _synthetic(members)))
+                     for r in frame.to_dict("records"))
         tables.append(PlainTable(f"sequences_{group}", f"Per sequence, split {group}",
                                  f"Success: {thresholds.label()}; medians over each sequence's pairs.",
                                  ("Row", "Sequence", "Pairs", *_NUMBER_HEADER), rows))

@@ -34,6 +34,8 @@ def conventions(thresholds: Thresholds) -> list[str]:
         "registration success.",
         f"Registration recall: a pair succeeds when {thresholds.label()}; RR is the share of all pairs, "
         "TE / RE are averaged over the successful pairs.",
+        "Numbers print with the paper's precision: RTE and RRE (and TE / RE) with two decimals, three on splits "
+        "whose ground truth is synthetic (the paper's SE(3) tables).",
         "Rows are runs, named by their label or, unlabelled, their method. Per split and column, the best value is "
         "in bold and the second best (exactly one value better) underlined, compared as printed; ties share a "
         "mark, and a second best is marked only when at least three rows have a value. Published rows (marked "
@@ -42,12 +44,29 @@ def conventions(thresholds: Thresholds) -> list[str]:
     ]
 
 
+def input_by_split(runs: list[Run]) -> dict[str, str]:
+    """What every method of each split was given (``full scans`` or the ``[input]`` setting), from the runs."""
+    from ..datasets.input import describe
+
+    return {run.split_group: describe((run.meta.get("split_config") or {}).get("input")) for run in runs}
+
+
 def _run_notes(runs: list[Run]) -> list[str]:
     notes = []
     for run in runs:
         missing = int(run.pairs[list(PAIR_COLUMNS)].isna().any(axis=1).sum())
         if missing:
             notes.append(f"run {run.run_id}: {missing} pair(s) have no stored errors, so its accuracy numbers are NaN")
+        rule = ((run.meta.get("split_config") or {}).get("dataset") or {}).get("missing_fragments")
+        if rule == "miss":
+            absent = int(run.pairs["error"].astype(str).str.startswith("not evaluated:").sum()) \
+                if "error" in run.pairs else 0
+            notes.append(f"run {run.run_id}: gt.log pairs whose fragments are missing count as misses, so the "
+                         f"recall is over the published pairs ({absent} such pair(s))")
+        elif rule == "drop":
+            notes.append(f"run {run.run_id}: gt.log pairs whose fragments are missing were left out "
+                         f"(-s missing_fragments=drop), so the recall is over the pairs present, not the published "
+                         f"denominator")
     return notes
 
 
@@ -67,7 +86,8 @@ def _grid(table: Table, fmt: str) -> list[tuple[str, list[str]]]:
         for split in table.splits:
             for column in table.spec.columns:
                 found = cells.get((name, split, column.key))
-                row.append("" if found is None else _cell_text(found[0], column.decimals, found[1], fmt))
+                row.append("" if found is None else
+                           _cell_text(found[0], table.decimals(column, split), found[1], fmt))
         rows.append((name, row))
     for published in table.published:
         row = []
@@ -102,11 +122,12 @@ def _md_table(header: list[str], rows: list[list[str]], numeric: bool = True) ->
 def _md_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
     lines = ["# regbench report", "", "## Conventions", ""]
     lines += [f"- {sentence}" for sentence in conventions(thresholds)]
-    lines += ["", f"Recall thresholds: {thresholds.label()}.", "", "## Ground truth per split", ""]
+    lines += ["", f"Recall thresholds: {thresholds.label()}.", "", "## Ground truth and input per split", ""]
     descriptions = {run.split_group: run.meta.get("split_description") for run in runs}
+    inputs = input_by_split(runs)
     for split, provenance in provenance_by_split(runs).items():
         description = f" — {descriptions[split]}" if descriptions.get(split) else ""
-        lines.append(f"- `{split}`: {provenance}{description}")
+        lines.append(f"- `{split}`: {provenance}; input: {inputs[split]}{description}")
     lines += ["", f"## Runs ({len(runs)})", ""]
     rows = [[_md_escape(run.run_id), _md_escape(run.label or ""), _md_escape(run.method), _md_escape(run.split_group),
              str(run.meta.get("seed", "")), str(run.meta.get("created", "")), _md_escape(run.meta.get("device", "")),
@@ -215,8 +236,9 @@ def _latex_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
     lines = ["% regbench report (needs \\usepackage{booktabs})", "% Conventions:"]
     lines += [f"% - {sentence}" for sentence in conventions(thresholds)]
     lines.append(f"% Recall thresholds: {thresholds.label()}")
-    lines.append("% Ground truth per split:")
-    lines += [f"% - {split}: {provenance}" for split, provenance in provenance_by_split(runs).items()]
+    lines.append("% Ground truth and input per split:")
+    inputs = input_by_split(runs)
+    lines += [f"% - {split}: {provenance}; input: {inputs[split]}" for split, provenance in provenance_by_split(runs).items()]
     lines.append("% Runs:")
     lines += [f"% - {run.run_id}: {run.row} ({run.method}) on {run.split_group} (seed {run.meta.get('seed', '?')}, "
               f"device {run.meta.get('device', '?')}, created {run.meta.get('created', '?')})" for run in runs]

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..metrics import Thresholds
 from .curves import PlainTable, extra_sections
-from .export import conventions, published_notes
+from .export import conventions, input_by_split, published_notes
 from .plots import ecdf_figures, svg_markup
 from .tables import Run, Table, build_tables, provenance_by_split
 
@@ -260,7 +260,7 @@ def build_html(runs: list[Run], thresholds: Thresholds, published: list | None =
     notes = published_notes(runs, thresholds, published)
     toc = [(f"table-{t.spec.name}", t.spec.title) for t in tables]
     toc += [(f"extra-{i}", t.title) for i, t in enumerate(extra)]
-    toc += [("figures", "Figures"), ("conventions", "Conventions and ground truth"),
+    toc += [("figures", "Figures"), ("conventions", "Conventions, ground truth and input"),
             ("runs", "Runs: provenance and worst pairs")]
     parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
              '<meta name="viewport" content="width=device-width, initial-scale=1">',
@@ -278,12 +278,14 @@ def build_html(runs: list[Run], thresholds: Thresholds, published: list | None =
     parts += [_figure(fig, caption, i) for i, (fig, caption) in enumerate(figures)]
     parts.append('<div class="figures">')
     parts += [_figure(fig, fig.axes[0].get_title(), len(figures) + i) for i, (_, fig) in enumerate(ecdf)]
-    parts += ['</div><h2 id="conventions">Conventions and ground truth</h2><ul>',
+    parts += ['</div><h2 id="conventions">Conventions, ground truth and input</h2><ul>',
               *(f"<li>{_code(sentence)}</li>" for sentence in conventions(thresholds)), "</ul><ul>"]
     descriptions = {run.split_group: run.meta.get("split_description") for run in runs}
+    inputs = input_by_split(runs)
     for split, provenance in provenance_by_split(runs).items():
         description = f" — {descriptions[split]}" if descriptions.get(split) else ""
-        parts.append(f"<li><code>{_e(split)}</code>: {_e(provenance)}{_e(description)}</li>")
+        parts.append(f"<li><code>{_e(split)}</code>: {_e(provenance)}; input: {_e(inputs[split])}"
+                     f"{_e(description)}</li>")
     parts.append('</ul><h2 id="runs">Runs: provenance and worst pairs</h2>')
     parts += [_run_section(run, thresholds) for run in runs]
     parts.append(f"<script>{_JS}</script></body></html>")

@@ -108,7 +108,11 @@ class Table:
     values: pd.DataFrame
     rows: list[str]
     splits: list[str]
+    synthetic: frozenset[str] = frozenset()  # splits whose ground truth is synthetic (printed with more decimals)
     published: tuple = ()  # PublishedRow objects (regbench.reports.published), printed after the measured rows
+
+    def decimals(self, column: Column, split: str) -> int:
+        return column.shown_decimals(split in self.synthetic)
 
     def footnotes(self) -> list[str]:
         """One footnote per published table whose rows this table shows."""
@@ -167,7 +171,7 @@ def summary_frame(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESET
                                        "rr_thresholds"])
 
 
-def _marks(values: pd.Series, column: Column) -> tuple[pd.Series, pd.Series]:
+def _marks(values: pd.Series, column: Column, decimals: int | None = None) -> tuple[pd.Series, pd.Series]:
     """Competition ranks (1, 1, 3, ...) of the printed values of one split and column, and the marks they earn.
 
     Ranking the rounded values makes equal-looking numbers share a mark; with competition ranks a value is
@@ -176,7 +180,7 @@ def _marks(values: pd.Series, column: Column) -> tuple[pd.Series, pd.Series]:
     """
     if column.better is None:
         return pd.Series(np.nan, index=values.index), pd.Series("", index=values.index)
-    shown = values.astype(np.float64).round(column.decimals)
+    shown = values.astype(np.float64).round(column.decimals if decimals is None else decimals)
     rank = shown.rank(method="min", ascending=column.better == "lower")
     valid = int(shown.notna().sum())
     distinct = int(shown.nunique(dropna=True))
@@ -197,12 +201,15 @@ def build_table(summary: pd.DataFrame, spec: TableSpec) -> Table:
     long["value"] = long["value"].astype(np.float64)
     long["rank"] = np.nan
     long["mark"] = ""
+    provenance = summary.get("gt_provenance", pd.Series("", index=summary.index)).astype(str)
+    synthetic = frozenset(summary.loc[provenance.str.contains("synthetic"), "split"])
     for column in spec.columns:
-        for _, index in long[long["column"] == column.key].groupby("split").groups.items():
-            rank, mark = _marks(long.loc[index, "value"], column)
+        for split, index in long[long["column"] == column.key].groupby("split").groups.items():
+            rank, mark = _marks(long.loc[index, "value"], column, column.shown_decimals(split in synthetic))
             long.loc[index, "rank"] = rank
             long.loc[index, "mark"] = mark
-    return Table(spec, long, list(dict.fromkeys(summary["row"])), list(dict.fromkeys(summary["split"])))
+    return Table(spec, long, list(dict.fromkeys(summary["row"])), list(dict.fromkeys(summary["split"])),
+                 synthetic)
 
 
 def build_tables(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
