@@ -57,13 +57,13 @@ def test_tables_print_with_the_papers_precision():
     summary = pd.DataFrame(rows)
     for spec in TABLES[:3]:  # paper, isotropic, recall
         table = build_table(summary, spec)
-        grid = [[re.sub(r"\*\*|</?u>", "", cell) for cell in row] for row in _grid(table, "md")]
+        grid = [[re.sub(r"\*\*|</?u>", "", cell) for cell in cells] for _, cells in _grid(table, "md")]
         accuracy = [k for k, c in enumerate(spec.columns) if c.better == "lower"]
         k = accuracy[-1]
         real, moved = k, len(spec.columns) + k
         assert [row[real] for row in grid] == ["1.23", "1.24", "2.00"], spec.name
         assert [row[moved] for row in grid] == ["1.235", "1.238", "2.000"], spec.name
-        marks = table.values[(table.values["column"] == spec.columns[k].key)].set_index(["method", "split"])["mark"]
+        marks = table.values[(table.values["column"] == spec.columns[k].key)].set_index(["row", "split"])["mark"]
         assert marks[("a", "real")] == "best" and marks[("a", "moved")] == "best"
 
 
