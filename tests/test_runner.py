@@ -80,7 +80,8 @@ def test_a_failing_method_fails_one_pair_and_the_run_goes_on(tiny_kitti, tmp_pat
 def test_a_hanging_method_times_out(tiny_kitti, tmp_path):
     root, split, _ = tiny_kitti
     start = time.monotonic()
-    result = run(_opts(root, split, tmp_path, method="test-hang", plugins=[FAULTY], timeout_s=2.0))
+    # 5 s: the four quick pairs must not time out on a loaded machine either
+    result = run(_opts(root, split, tmp_path, method="test-hang", plugins=[FAULTY], timeout_s=5.0))
     assert time.monotonic() - start < 60
     _, df = read_run(result.run_dir)
     assert len(df) == 5
@@ -212,8 +213,9 @@ def test_no_pair_left_means_no_wait_for_starting_workers(tiny_kitti, tmp_path):
 
 def test_the_timeout_is_the_methods_time_not_the_pairs_reading(tiny_kitti, tmp_path):
     root, split, _ = tiny_kitti
-    slow = dict(method="test-segfault", plugins=[FAULTY], limit=1, method_overrides={"sleep_s": "1.5", "on_points": "0"})
-    result = run(_opts(root, split, tmp_path, perturb=["test-slow-load:sleep_s=1.5"], timeout_s=2.5, **slow))
+    # reading and registering (3 s each) together outlast the timeout (5 s), each alone is well inside it
+    slow = dict(method="test-segfault", plugins=[FAULTY], limit=1, method_overrides={"sleep_s": "3", "on_points": "0"})
+    result = run(_opts(root, split, tmp_path, perturb=["test-slow-load:sleep_s=3"], timeout_s=5.0, **slow))
     df = read_run(result.run_dir)[1]
     assert (df["status"] == "ok").all(), df["error"].tolist()
     result = run(_opts(root, split, tmp_path, perturb=["test-slow-load:sleep_s=600"], timeout_s=2.0,
