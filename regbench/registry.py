@@ -100,6 +100,13 @@ methods = Registry(
         "posdiffnet-attnknn": "regbench.methods.posdiffnet.method:PosDiffNetAttnKNN",
         "posdiffnet-pointpn": "regbench.methods.posdiffnet.method:PosDiffNetPointPN",
         "posdiffnet-featrewire": "regbench.methods.posdiffnet.method:PosDiffNetFeatRewire",
+        "posdiffnet-nowindow": "regbench.methods.posdiffnet.method:PosDiffNetNoWindow",
+        "posdiffnet-nobeltrami": "regbench.methods.posdiffnet.method:PosDiffNetNoBeltrami",
+        "posdiffnet-notransformer": "regbench.methods.posdiffnet.method:PosDiffNetNoTransformer",
+        "posdiffnet-geotransformer": "regbench.methods.posdiffnet.method:PosDiffNetGeoTransformer",
+        "posdiffnet-nobeltramiemb": "regbench.methods.posdiffnet.method:PosDiffNetNoBeltramiEmb",
+        "posdiffnet-noode": "regbench.methods.posdiffnet.method:PosDiffNetNoODE",
+        "posdiffnet-geoemb": "regbench.methods.posdiffnet.method:PosDiffNetGeoEmb",
     },
     "regbench.methods.base:Method",
 )

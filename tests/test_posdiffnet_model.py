@@ -24,9 +24,7 @@ from .conftest import structured_scene  # noqa: E402
 TINY = {"init_dim": "8", "fine_dim": "16", "patch_dim": "16", "window_width": "8", "edge_hidden": "16",
         "transformer_hidden": "16", "ffn_hidden": "32", "max_points": "800", "knn_k": "6", "patch_topk": "64",
         "patch_points": "12"}
-ABLATION_METHODS = {"full": "posdiffnet", "nodiff": "posdiffnet-nodiff", "gat": "posdiffnet-gat",
-                    "attnknn": "posdiffnet-attnknn", "pointpn": "posdiffnet-pointpn",
-                    "featrewire": "posdiffnet-featrewire"}
+ABLATION_METHODS = {key: "posdiffnet" if key == "full" else f"posdiffnet-{key}" for key in ABLATIONS}
 T_PAIR = se3.make_T(se3.rot_z(0.04), [0.6, -0.3, 0.05])
 
 
@@ -49,7 +47,7 @@ def build(config: PosDiffNetConfig, seed: int = 0) -> PosDiffNetModel:
 
 
 def test_ablation_table_matches_the_registry() -> None:
-    assert set(ABLATIONS) == set(ABLATION_METHODS)
+    assert {n for n in methods.names() if n.startswith("posdiffnet")} == set(ABLATION_METHODS.values())
     for key, name in ABLATION_METHODS.items():
         cls = methods.get(name)
         assert cls.Config.ablation == key and cls.Config().ablation == key
@@ -59,13 +57,14 @@ def test_ablation_table_matches_the_registry() -> None:
 
 @pytest.mark.parametrize("ablation", list(ABLATION_METHODS))
 def test_every_parameter_gets_a_gradient(ablation: str) -> None:
-    """A backward pass of the full training loss reaches every trainable parameter: nothing is dead (the released
-    code's discarded cross-attention would leave its weights without gradient)."""
+    """A backward pass of the full training loss reaches every trainable parameter: nothing is dead (a discarded
+    cross-attention output would leave its weights without gradient)."""
     config = tiny_config(ABLATION_METHODS[ablation])
     model = build(config)
     batch = pair_batch(config)
     terms = model.losses(batch)
-    assert set(terms) == {"patch", "point", "window", "loss"} and all(torch.isfinite(v) for v in terms.values())
+    expected = {"patch", "point", "loss"} | ({"window"} if config.use_windows else set())
+    assert set(terms) == expected and all(torch.isfinite(v) for v in terms.values())
     terms["loss"].backward()
     dead = [n for n, p in model.named_parameters() if p.requires_grad and (p.grad is None or not p.grad.abs().sum())]
     assert not dead, dead
@@ -101,7 +100,7 @@ def test_the_papers_adaptive_solver_runs_forward_and_backward() -> None:
 
 
 def test_the_point_level_loss_carries_gradient() -> None:
-    """The released code computed the point-level loss from detached tensors; here it trains the point features."""
+    """The point-level NLL trains the point features, the backbone and the Sinkhorn (as in the released code)."""
     config = tiny_config()
     model = build(config)
     terms = model.losses(pair_batch(config))

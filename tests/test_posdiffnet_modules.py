@@ -215,7 +215,8 @@ def test_beltrami_rewires_on_the_position_half_at_every_evaluation(monkeypatch) 
     diffusion = beltrami_mod.BeltramiDiffusion(8, c)
     seen: list[torch.Tensor] = []
     real_knn = beltrami_mod.knn_graph
-    monkeypatch.setattr(beltrami_mod, "knn_graph", lambda pos, k: seen.append(pos.detach().clone()) or real_knn(pos, k))
+    monkeypatch.setattr(beltrami_mod, "knn_graph",
+                        lambda pos, k, include_self=True: seen.append(pos.detach().clone()) or real_knn(pos, k, include_self))
     points = torch.randn(30, 3) * 5
     f, e = diffusion(torch.randn(30, 8), points)
     assert f.shape == e.shape == (30, 8)

@@ -20,6 +20,7 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 
 # Every command lives in a module of its own, imported only when invoked (or listed by --help).
 _LAZY_COMMANDS = {
+    "analyze": "regbench.cli.analyze:analyze",
     "data": "regbench.cli.data:data",
     "label": "regbench.cli.label:label",
     "list": "regbench.cli.listing:list_",

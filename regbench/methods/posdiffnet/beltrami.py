@@ -30,16 +30,16 @@ class BeltramiFunc(nn.Module):
     ``evaluations`` and ``graph_builds`` count the calls, so a test (or a profile) can see the rewiring happen.
     """
 
-    def __init__(self, dim: int, learner: nn.Module, k: int):
+    def __init__(self, dim: int, learner: nn.Module, k: int, include_self: bool = True):
         super().__init__()
-        self.dim, self.k, self.learner = dim, k, learner
+        self.dim, self.k, self.learner, self.include_self = dim, k, learner, include_self
         self.evaluations = 0
         self.graph_builds = 0
 
     def forward(self, t: torch.Tensor, state: State) -> State:
         (z,) = state
         positions = z[:, self.dim:]
-        graph = knn_graph(positions, self.k)
+        graph = knn_graph(positions, self.k, self.include_self)
         self.graph_builds += 1
         self.evaluations += 1
         return (self.learner(z, graph, positions),)
@@ -53,7 +53,8 @@ class BeltramiDiffusion(nn.Module):
         self.dim, self.scale, self.t_end = dim, config.position_scale, config.beltrami_time
         self.settings = ODESettings.from_config(config)
         self.position_encoder = nn.Linear(dim, dim) if config.rewiring == "feature" else None
-        self.func = BeltramiFunc(dim, make_learner(config.graph_learner, 2 * dim, config.edge_hidden), config.knn_k)
+        self.func = BeltramiFunc(dim, make_learner(config.graph_learner, 2 * dim, config.edge_hidden), config.knn_k,
+                                 config.knn_self)
 
     def initial_positions(self, features: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
         """I(0): (N, d) from the coordinates (positional rewiring) or from the features (original rewiring)."""

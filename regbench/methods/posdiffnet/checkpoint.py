@@ -55,7 +55,9 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
 
 def arch_differences(data: dict[str, Any], config) -> list[str]:
     """The architecture fields on which checkpoint ``data`` and ``config`` disagree (empty: it fits)."""
-    saved, wanted = data["arch"], config.arch()
+    from .config import LEGACY_ARCH
+
+    saved, wanted = {**LEGACY_ARCH, **data["arch"]}, config.arch()  # older checkpoints lack the newer fields
     return [f"{k}={saved.get(k)!r} (this run: {v!r})" for k, v in wanted.items() if saved.get(k) != v]
 
 

@@ -5,11 +5,14 @@ all the fields that are not given. The three presets:
 
 - ``paper``: the dimensions the paper states (d = 256, k = 15, EdgeConv [1024, 512] and [1536, 512], four heads of
   128, dopri5 with rtol = atol = 0.01 over [0, 1] and [0, 2]); what it leaves open follows the released code.
-- ``reference``: the released code (1024 points, fixed-step Euler with step 1, transformer width 128).
+- ``reference``: the released network as released (1024 points, no windows, the released f_BND, the patch
+  diffusion on the 2048-d backbone features, fixed-step Euler with step 1, transformer width 128, ...).
 - ``mini``: small enough to train on two CPU cores in well under an hour; the default, and what ships with weights.
 
-The ablations are the same fields (``beltrami``, ``transformer_ode``, ``graph_learner``, ``rewiring``); the
-registry's ablation classes only change their defaults (see :data:`ABLATIONS`).
+The ablations are the same fields (``beltrami``, ``transformer_ode``, ``graph_learner``, ``rewiring``,
+``use_windows``, ``transformer_kind``, ``position_embedding``); the registry's ablation classes, generated from
+:data:`VARIANTS`, only change their defaults. The presets are :class:`PosDiffNetConfig` instances (:data:`PAPER`,
+and :data:`REFERENCE` / :data:`MINI` derived from it with ``dataclasses.replace``).
 """
 
 from __future__ import annotations
@@ -23,58 +26,31 @@ from .._common import check_fraction, check_non_negative, check_positive
 
 Preset = Literal["paper", "reference", "mini"]
 
-_COMMON: dict[str, Any] = {
-    "kpconv_radius": 4.25, "kpconv_sigma": 2.0, "kernel_points": 15, "fine_stage": 2,
-    "window_k": 20, "window_heads": 4,
-    "beltrami": True, "graph_learner": "edgeconv", "rewiring": "position", "beltrami_time": 1.0,
-    "transformer_ode": True, "transformer_time": 2.0, "heads": 4, "transformer_layers": 2, "ode_max_steps": 64,
-    "use_windows": True, "window_outlier_min_neighbors": 1, "sinkhorn_temperature": 0.1,
-    "point_topk": 3, "point_threshold": 0.05, "lgr_min_correspondences": 3,
-    "circle_pos_margin": 0.1, "circle_neg_margin": 1.4, "circle_log_scale": 24.0, "circle_pos_overlap": 0.1,
-    "window_loss": True, "position_origin": "sensor",
+# The variants of the paper's ablation tables: registry name "posdiffnet-KEY" (the full model: "posdiffnet"), the
+# defaults it changes (on top of the preset, for fields the user does not set), and the paper's row. The registry's
+# classes are generated from this table (method.py).
+VARIANTS: dict[str, tuple[dict[str, Any], str]] = {
+    "full": ({}, "full model (with all modules)"),
+    "nodiff": ({"beltrami": False, "transformer_ode": False}, "w/o neural ODE & Beltrami"),
+    "gat": ({"graph_learner": "gat"}, "GAT + Beltrami diffusion"),
+    "attnknn": ({"graph_learner": "attnknn"}, "Self Attention & KNN + Beltrami diffusion"),
+    "pointpn": ({"graph_learner": "pointpn"}, "Point-PN + Beltrami diffusion"),
+    "featrewire": ({"rewiring": "feature"}, "original Beltrami rewiring"),
+    "nowindow": ({"use_windows": False}, "w/o window"),
+    "nobeltrami": ({"beltrami": False}, "w/o Beltrami diffusion"),
+    "notransformer": ({"transformer_kind": "none"}, "w/o diffusion-based Transformer"),
+    "geotransformer": ({"transformer_kind": "geometric"}, "w/ Geometric Transformer"),
+    "nobeltramiemb": ({"position_embedding": "coordinates"}, "w/o Beltrami embedding"),
+    "noode": ({"transformer_ode": False}, "w/o neural ODE"),
+    "geoemb": ({"position_embedding": "geometric"}, "w/ Geometric (positional) embedding"),
 }
+ABLATIONS: dict[str, dict[str, Any]] = {key: changes for key, (changes, _) in VARIANTS.items()}
 
-PRESETS: dict[str, dict[str, Any]] = {
-    "paper": {
-        **_COMMON, "voxel_size": 0.3, "num_stages": 5, "max_points": 30000, "max_neighbors": 36, "init_dim": 64,
-        "fine_dim": 256, "patch_dim": 256, "window_voxel": 9.6, "window_width": 64, "knn_k": 15,
-        "edge_hidden": 512, "position_scale": 1.0, "ode_method": "dopri5", "ode_step": 0.25, "ode_rtol": 0.01,
-        "ode_atol": 0.01, "transformer_hidden": 512, "ffn_hidden": 512, "window_topk": 64,
-        "window_outlier_radius": 24.0, "patch_topk": 786, "patch_radius": 7.2, "patch_points": 20,
-        "sinkhorn_iters": 100, "lgr_acceptance_radius": 3.0, "lgr_refine_steps": 5, "overlap_radius": 0.6,
-        "point_pos_radius": 0.6, "train_patch_pairs": 128,
-    },
-    "reference": {
-        **_COMMON, "voxel_size": 0.3, "num_stages": 5, "max_points": 1024, "max_neighbors": 36, "init_dim": 64,
-        "fine_dim": 256, "patch_dim": 256, "window_voxel": 9.6, "window_width": 64, "knn_k": 15,
-        "edge_hidden": 512, "position_scale": 1.0, "ode_method": "euler", "ode_step": 1.0, "ode_rtol": 0.01,
-        "ode_atol": 0.01, "transformer_hidden": 128, "ffn_hidden": 256, "window_topk": 64,
-        "window_outlier_radius": 24.0, "patch_topk": 786, "patch_radius": 7.2, "patch_points": 20,
-        "sinkhorn_iters": 100, "lgr_acceptance_radius": 3.0, "lgr_refine_steps": 5, "overlap_radius": 0.6,
-        "point_pos_radius": 0.1, "train_patch_pairs": 128,
-    },
-    "mini": {
-        **_COMMON, "voxel_size": 0.5, "num_stages": 4, "max_points": 4096, "max_neighbors": 20, "init_dim": 16,
-        "fine_dim": 32, "patch_dim": 64, "window_voxel": 12.0, "window_width": 16, "knn_k": 10,
-        "edge_hidden": 64, "position_scale": 0.1, "ode_method": "euler", "ode_step": 0.5, "ode_rtol": 0.01,
-        "ode_atol": 0.01, "transformer_hidden": 64, "ffn_hidden": 128, "window_topk": 32,
-        "window_outlier_radius": 30.0, "patch_topk": 128, "patch_radius": 6.0, "patch_points": 16,
-        "sinkhorn_iters": 20, "lgr_acceptance_radius": 2.0, "lgr_refine_steps": 5, "overlap_radius": 1.0,
-        "point_pos_radius": 0.6, "train_patch_pairs": 64,
-    },
-}
+# The value each architecture field added after the first shipped weights had before it existed: a checkpoint
+# without the field was made with this value.
+LEGACY_ARCH = {"knn_self": True, "diffusion_width": "patch", "transformer_width": 0, "position_norm": True,
+               "position_dynamics": "ffn", "position_embedding": "beltrami", "transformer_kind": "fp"}
 
-# What each registry name changes (on top of the preset, for fields the user does not set).
-ABLATIONS: dict[str, dict[str, Any]] = {
-    "full": {},
-    "nodiff": {"beltrami": False, "transformer_ode": False},
-    "gat": {"graph_learner": "gat"},
-    "attnknn": {"graph_learner": "attnknn"},
-    "pointpn": {"graph_learner": "pointpn"},
-    "featrewire": {"rewiring": "feature"},
-}
-
-# torchdiffeq's solvers, by kind (the adaptive ones take rtol / atol, the fixed-grid ones a step).
 ADAPTIVE_SOLVERS = ("dopri8", "dopri5", "bosh3", "fehlberg2", "adaptive_heun")
 FIXED_SOLVERS = ("euler", "midpoint", "heun2", "heun3", "rk4", "explicit_adams", "implicit_adams")
 
@@ -84,7 +60,8 @@ ARCH_FIELDS = (
     "fine_stage", "fine_dim", "patch_dim", "window_voxel", "window_width", "window_k", "window_heads", "beltrami",
     "graph_learner", "rewiring", "knn_k", "edge_hidden", "position_scale", "transformer_ode", "heads",
     "transformer_hidden", "ffn_hidden", "transformer_layers", "use_windows", "position_origin", "patch_radius",
-    "patch_points",
+    "patch_points", "knn_self", "diffusion_width", "transformer_width", "position_norm", "position_dynamics",
+    "position_embedding", "transformer_kind",
 )
 
 
@@ -156,6 +133,26 @@ class PosDiffNetConfig:
         train_patch_pairs: patch pairs (largest ground-truth overlap first) whose points enter the NLL loss.
         position_origin: ``sensor``: positions in the sensor frame, as given; ``centroid``: each cloud's positions
             relative to its own centroid (translation-equivariant end to end).
+        knn_self: the diffusion's kNN graph counts the node itself among its k (off: k other nodes, as released).
+        diffusion_width: ``patch``: the patch diffusion runs on the coarse features projected to d (state 2d);
+            ``backbone``: on the backbone's coarse features as they are (released: 2048, a 4096-wide state), the
+            projection to d comes after the transformer.
+        transformer_width: residual width of the transformer between an input and an output projection (released:
+            128); 0: no projections, the transformer runs at the width of its input.
+        position_norm: layer-normalise the position embedding E before the attention (off: E as it is, released).
+        position_dynamics: the transformer ODE's dE/dt: ``ffn`` = f_fc(E) (the paper's FC network) or
+            ``identity``: dE/dt = E (released: the ODE function returns its position input as the derivative).
+        position_embedding: what the transformer's position term sees: ``beltrami``: E from the diffusion (the
+            paper); ``coordinates``: the undiffused coordinate embedding ("w/o Beltrami embedding");
+            ``geometric``: GeoTransformer's geometric structure embedding of pairwise distances and angles
+            ("w/ geometric (positional) embedding").
+        transformer_kind: ``fp``: the feature-position transformer; ``geometric``: GeoTransformer's geometric
+            self-attention + cross-attention in its place ("w/ geometric transformer", ``transformer_layers``
+            self / cross pairs); ``none``: no transformer ("w/o diffusion-based Transformer").
+        train_patch_sampling: training patch pairs of the NLL: ``top``: the ``train_patch_pairs`` largest overlaps;
+            ``random``: that many drawn at random among those overlapping > ``circle_pos_overlap`` (released).
+        loss_balance: ``learned`` exp(-w) L + w weights (the paper's text) or ``fixed`` at w = 0 (released: a plain
+            sum).
     """
 
     preset: Preset = "mini"
@@ -178,7 +175,7 @@ class PosDiffNetConfig:
     window_k: int | None = None
     window_heads: int | None = None
     beltrami: bool | None = None
-    graph_learner: Literal["edgeconv", "gat", "attnknn", "pointpn"] | None = None
+    graph_learner: Literal["edgeconv", "dgcnn", "gat", "attnknn", "pointpn"] | None = None
     rewiring: Literal["position", "feature"] | None = None
     knn_k: int | None = None
     edge_hidden: int | None = None
@@ -218,16 +215,26 @@ class PosDiffNetConfig:
     point_pos_radius: float | None = None
     train_patch_pairs: int | None = None
     position_origin: Literal["sensor", "centroid"] | None = None
+    knn_self: bool | None = None
+    diffusion_width: Literal["patch", "backbone"] | None = None
+    transformer_width: int | None = None
+    position_norm: bool | None = None
+    position_dynamics: Literal["ffn", "identity"] | None = None
+    position_embedding: Literal["beltrami", "coordinates", "geometric"] | None = None
+    transformer_kind: Literal["fp", "geometric", "none"] | None = None
+    train_patch_sampling: Literal["top", "random"] | None = None
+    loss_balance: Literal["learned", "fixed"] | None = None
 
     ablation: ClassVar[str] = "full"
 
     def __post_init__(self) -> None:
-        if self.preset not in PRESETS:
-            raise ConfigError(f"unknown preset {self.preset!r}; choose one of {', '.join(PRESETS)}")
-        defaults = {**PRESETS[self.preset], **ABLATIONS[self.ablation]}
-        for f in dataclasses.fields(self):
-            if getattr(self, f.name) is None:
-                object.__setattr__(self, f.name, defaults[f.name])
+        unset = [f.name for f in dataclasses.fields(self) if getattr(self, f.name) is None]
+        if unset:  # a preset itself is built with every field given, so it needs no PRESETS yet
+            if self.preset not in PRESETS:
+                raise ConfigError(f"unknown preset {self.preset!r}; choose one of {', '.join(PRESETS)}")
+            base, changes = PRESETS[self.preset], ABLATIONS[self.ablation]
+            for name in unset:
+                object.__setattr__(self, name, changes[name] if name in changes else getattr(base, name))
         self._validate()
 
     def _validate(self) -> None:
@@ -269,3 +276,52 @@ class PosDiffNetConfig:
     def arch(self) -> dict[str, Any]:
         """The fields a checkpoint must agree on (see :data:`ARCH_FIELDS`)."""
         return {name: getattr(self, name) for name in ARCH_FIELDS}
+
+
+# The presets: complete configurations; a run's unset fields come from the one it names (then its ablation).
+PAPER = PosDiffNetConfig(
+    preset="paper",
+    # what the paper states: d = 256 (the state 2d = 512), k = 15, EdgeConv [1024, 512] and [1536, 512] (the
+    # released f_BND with width 512: see graph_learners.DGCNNLearner), four heads of 128, dopri5 with
+    # rtol = atol = 0.01 over [0, 1] and [0, 2], 1024 points per cloud, windows
+    voxel_size=0.3, num_stages=5, max_points=1024, max_neighbors=36, kpconv_radius=4.25, kpconv_sigma=2.0,
+    kernel_points=15, init_dim=64, fine_stage=2, fine_dim=256, patch_dim=256,
+    window_voxel=9.6, window_width=64, window_k=20, window_heads=4, use_windows=True,
+    beltrami=True, graph_learner="dgcnn", rewiring="position", knn_k=15, knn_self=False, edge_hidden=512,
+    position_scale=1.0, beltrami_time=1.0,
+    transformer_ode=True, transformer_time=2.0, heads=4, transformer_hidden=512, ffn_hidden=512, transformer_layers=2,
+    ode_method="dopri5", ode_step=0.25, ode_rtol=0.01, ode_atol=0.01, ode_max_steps=64,
+    window_topk=64, window_outlier_radius=24.0, window_outlier_min_neighbors=1,
+    # what it leaves open: the released code's values
+    patch_topk=786, patch_radius=7.2, patch_points=20, sinkhorn_iters=100, sinkhorn_temperature=0.1,
+    point_topk=1, point_threshold=0.05, lgr_acceptance_radius=3.0, lgr_refine_steps=5, lgr_min_correspondences=3,
+    circle_pos_margin=0.1, circle_neg_margin=1.4, circle_log_scale=24.0, circle_pos_overlap=0.1,
+    overlap_radius=0.1, point_pos_radius=0.1, train_patch_pairs=128, train_patch_sampling="random",
+    # our choices (docs/posdiffnet.md, "Faithfulness, point by point"), which `reference` reverts
+    window_loss=True, position_origin="sensor", diffusion_width="patch", transformer_width=0, position_norm=True,
+    position_dynamics="ffn", position_embedding="beltrami", transformer_kind="fp", loss_balance="learned",
+)
+
+# The released network as released: no window module; f_BND = one EdgeConv hop + BN + ReLU on the kNN of 15 other
+# nodes; the patch diffusion on the 2048-d backbone features (a 4096-wide state); the transformer at width 128
+# between input / output projections, no normalisation of the position embedding and dE/dt = E; Euler with step
+# 1; mutual top-1 point pairs; ground-truth radii 0.1 m; 128 random training patch pairs; fixed loss weights.
+REFERENCE = dataclasses.replace(
+    PAPER, preset="reference", use_windows=False, window_loss=False, ode_method="euler", ode_step=1.0,
+    transformer_hidden=128, ffn_hidden=256, diffusion_width="backbone", transformer_width=128, position_norm=False,
+    position_dynamics="identity", loss_balance="fixed",
+)
+
+# Small enough to train on two CPU cores; the default and what ships with weights. Our variant of the network
+# (two-hop EdgeConv, kNN with the node itself, top-3 point pairs, 0.6 / 1.0 m ground-truth radii): its weights
+# were trained with exactly these values.
+MINI = dataclasses.replace(
+    PAPER, preset="mini", voxel_size=0.5, num_stages=4, max_points=4096, max_neighbors=20, init_dim=16, fine_dim=32,
+    patch_dim=64, window_voxel=12.0, window_width=16, knn_k=10, knn_self=True, graph_learner="edgeconv",
+    edge_hidden=64, position_scale=0.1, ode_method="euler", ode_step=0.5, transformer_hidden=64, ffn_hidden=128,
+    window_topk=32, window_outlier_radius=30.0, patch_topk=128, patch_radius=6.0, patch_points=16, sinkhorn_iters=20,
+    point_topk=3, lgr_acceptance_radius=2.0, overlap_radius=1.0, point_pos_radius=0.6, train_patch_pairs=64,
+    train_patch_sampling="top",
+)
+
+PRESETS: dict[str, PosDiffNetConfig] = {"paper": PAPER, "reference": REFERENCE, "mini": MINI}

@@ -6,6 +6,9 @@ import torch
 
 # Rows of the distance matrix computed at once: bounds the memory of a kNN search to CHUNK x N floats.
 CHUNK = 2048
+# From this many nodes a kNN whose positions span three dimensions goes to a KD-tree (below it the dense search is
+# as fast).
+KDTREE_MIN_NODES = 256
 
 
 def check_shape(name: str, tensor: torch.Tensor, *dims: int | None) -> None:
@@ -15,25 +18,55 @@ def check_shape(name: str, tensor: torch.Tensor, *dims: int | None) -> None:
         raise ValueError(f"{name} has shape {tuple(tensor.shape)}, expected {want}")
 
 
-def knn_graph(positions: torch.Tensor, k: int) -> torch.Tensor:
-    """The ``k`` nearest nodes of every node (itself included, first) in the L2 metric of ``positions``.
+def knn_graph(positions: torch.Tensor, k: int, include_self: bool = True) -> torch.Tensor:
+    """The ``k`` nearest nodes of every node in the L2 metric of ``positions``.
 
     Args:
         positions: (N, C) node coordinates (any width: 3-D points or a learnt positional half).
-        k: neighbours per node; clipped to N.
+        k: neighbours per node; clipped to N (to N - 1 without the node itself).
+        include_self: the node itself is one of its k (first); off: k *other* nodes (the released code's
+            top-(k + 1) without the first).
 
     Returns:
-        (N, min(k, N)) int64 neighbour indices, nearest first. Not differentiable (indices), by design: the
+        (N, k') int64 neighbour indices, nearest first. Not differentiable (indices), by design: the
         graph is rewired, the features flowing along it carry the gradient.
     """
     check_shape("positions", positions, None, None)
-    k = min(k, positions.shape[0])
+    n = positions.shape[0]
+    skip = 0 if include_self or n == 1 else 1
+    k = min(k + skip, n)
+    if positions.device.type == "cpu" and n >= KDTREE_MIN_NODES and _spans_three_dims(positions):
+        return _kdtree_knn(positions[:, :3], k, skip)
     with torch.no_grad():
         rows = []
-        for start in range(0, positions.shape[0], CHUNK):
+        for start in range(0, n, CHUNK):
             d = torch.cdist(positions[start:start + CHUNK], positions)
-            rows.append(d.topk(k, dim=1, largest=False).indices)
+            if skip:  # the node itself is dropped by index, not by rank, so duplicate positions cannot fool it
+                d[torch.arange(d.shape[0]), torch.arange(start, start + d.shape[0])] = float("inf")
+            rows.append(d.topk(k, dim=1, largest=False).indices[:, :k - skip])
         return torch.cat(rows, dim=0)
+
+
+def _spans_three_dims(positions: torch.Tensor) -> bool:
+    """True when every column past the third is zero: then the kNN is that of the first three columns (the
+    coordinate embedding [alpha x, alpha y, alpha z, 0, ...] at the start of a diffusion, or 3-D points)."""
+    return positions.shape[1] <= 3 or not bool(positions[:, 3:].any())
+
+
+def _kdtree_knn(xyz: torch.Tensor, k: int, skip: int) -> torch.Tensor:
+    """The same kNN as the dense search, by scipy's KD-tree in 3-D (O(N log N) instead of O(N^2) distances)."""
+    from scipy.spatial import cKDTree
+
+    pts = xyz.detach().to(torch.float64).numpy()
+    _, idx = cKDTree(pts).query(pts, k)
+    idx = torch.from_numpy(idx.reshape(len(pts), k)).to(torch.int64)
+    if skip:  # drop the node itself by index (with duplicate points it need not come first)
+        own = idx == torch.arange(len(pts))[:, None]
+        drop = torch.where(own.any(1), own.int().argmax(1), torch.full((len(pts),), k - 1))
+        keep = torch.ones_like(idx, dtype=torch.bool)
+        keep[torch.arange(len(pts)), drop] = False
+        idx = idx[keep].view(len(pts), k - 1)
+    return idx
 
 
 def pad_row(features: torch.Tensor, value: float = 0.0) -> torch.Tensor:

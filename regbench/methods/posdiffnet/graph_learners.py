@@ -1,8 +1,10 @@
 """The graph learner f_BND of the Beltrami diffusion: (N, s) state on a kNN graph -> (N, s) derivative.
 
-``edgeconv`` is the paper's (two EdgeConv layers, [2s -> h] and [2h + s -> s]: with d = 256, s = 2d = 512 and
-h = 512 these are its [1024, 512] and [1536, 512]); ``gat``, ``attnknn`` and ``pointpn`` are the graph learners of
-its ablation table (GAT, self-attention over the kNN, Point-PN). Every learner is two layers, s -> h -> s.
+``dgcnn`` is the released code's (one EdgeConv hop, [2s -> s] and [3s -> s] with BatchNorm + ReLU: with s = 2d =
+512 the paper's [1024, 512] and [1536, 512]); ``edgeconv`` is ours (two EdgeConv hops, [2s -> h] and
+[2h + s -> s], LayerNorm inside, no output activation: the ``mini`` preset and its shipped weights); ``gat``,
+``attnknn`` and ``pointpn`` are the graph learners of its ablation table (GAT, self-attention over the kNN,
+Point-PN), each two layers s -> h -> s.
 """
 
 from __future__ import annotations
@@ -51,6 +53,32 @@ class EdgeConvLearner(nn.Module):
     def forward(self, z: torch.Tensor, graph: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
         h = nn.functional.leaky_relu(self.norm(edge_linear(self.first, z, graph)), 0.2).max(dim=1).values
         return edge_linear(self.second, h, graph, centre_extra=z).max(dim=1).values
+
+
+class DGCNNLearner(nn.Module):
+    """The released f_BND: one EdgeConv hop on cat(z_j, z_i), then a pointwise layer, BatchNorm + ReLU after both.
+
+    With e_ij = [z_j, z_i] (2s): x1_i = max_j ReLU(BN(W1 e_ij)) (s), x0_i = max_j e_ij = [max_j z_j, z_i] (2s),
+    dz_i/dt = ReLU(BN(W2 [x0_i, x1_i])) (3s -> s). With s = 2d = 512 these are the paper's [1024, 512] and
+    [1536, 512]. The derivative is non-negative (the final ReLU), as released. The hidden width is the state width
+    (``hidden`` is ignored, as in the released code). BatchNorm normalises over the edges / nodes of the cloud.
+    """
+
+    def __init__(self, state: int, hidden: int = 0):
+        super().__init__()
+        self.first = nn.Linear(2 * state, state, bias=False)
+        self.norm1 = nn.BatchNorm1d(state)
+        self.second = nn.Linear(3 * state, state, bias=False)
+        self.norm2 = nn.BatchNorm1d(state)
+
+    def forward(self, z: torch.Tensor, graph: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
+        s = z.shape[1]
+        w = self.first.weight  # W1 [z_j, z_i] = W_a z_j + W_b z_i, without building the (N, k, 2s) tensor
+        edges = (z @ w[:, :s].t())[graph] + (z @ w[:, s:].t())[:, None]
+        n, k, _ = edges.shape
+        x1 = torch.relu(self.norm1(edges.reshape(n * k, s))).reshape(n, k, s).max(dim=1).values
+        x0 = torch.cat([z[graph].max(dim=1).values, z], dim=1)
+        return torch.relu(self.norm2(self.second(torch.cat([x0, x1], dim=1))))
 
 
 class GATLayer(nn.Module):
@@ -111,10 +139,11 @@ class AttnKNNLearner(nn.Module):
         return self.second(nn.functional.leaky_relu(self.norm(self.first(z, graph)), 0.2), graph)
 
 
-def trig_encoding(offsets: torch.Tensor, width: int, base: float = 100.0) -> torch.Tensor:
-    """Point-NN's non-parametric trigonometric encoding of 3-D offsets (..., 3) -> (..., width)."""
+def trig_encoding(offsets: torch.Tensor, width: int, alpha: float = 1000.0, beta: float = 100.0) -> torch.Tensor:
+    """Point-NN's non-parametric trigonometric encoding of 3-D offsets (..., 3) -> (..., width):
+    sin / cos(beta * x / alpha^(i / F)), with Point-NN's alpha = 1000 and beta = 100."""
     per_axis = math.ceil(width / 6)
-    freqs = base ** (-torch.arange(per_axis, dtype=offsets.dtype, device=offsets.device) / per_axis)
+    freqs = beta * alpha ** (-torch.arange(per_axis, dtype=offsets.dtype, device=offsets.device) / per_axis)
     angles = offsets[..., None] * freqs  # (..., 3, F)
     return torch.cat([angles.sin(), angles.cos()], dim=-1).flatten(-2)[..., :width]
 
@@ -122,7 +151,8 @@ def trig_encoding(offsets: torch.Tensor, width: int, base: float = 100.0) -> tor
 class PointPNLearner(nn.Module):
     """Point-PN (Zhang et al. 2023): edge features weighted by a trigonometric encoding of the neighbour's offset,
     ``(x + PE) * PE``, max + mean pooled, then a linear layer. The offsets are those of the first three positional
-    channels, the ones seeded with the coordinates."""
+    channels, the ones seeded with the coordinates, normalised by their standard deviation over the cloud's
+    neighbourhoods as Point-NN does. Not replicated: Point-PN's residual blocks (one layer each way here)."""
 
     def __init__(self, state: int, hidden: int):
         super().__init__()
@@ -133,7 +163,8 @@ class PointPNLearner(nn.Module):
 
     def forward(self, z: torch.Tensor, graph: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
         xyz = positions[:, :3]
-        pe = trig_encoding(xyz[graph] - xyz[:, None], self.hidden)
+        offsets = xyz[graph] - xyz[:, None]
+        pe = trig_encoding(offsets / (offsets.std() + 1e-5), self.hidden)
         x = (edge_linear(self.first, z, graph) + pe) * pe
         x = nn.functional.leaky_relu(self.norm(x.max(dim=1).values + x.mean(dim=1)), 0.2)
         return self.second(x)
@@ -141,5 +172,6 @@ class PointPNLearner(nn.Module):
 
 def make_learner(name: str, state: int, hidden: int) -> nn.Module:
     """The graph learner called ``name`` for an (N, state) diffusion state."""
-    learners = {"edgeconv": EdgeConvLearner, "gat": GATLearner, "attnknn": AttnKNNLearner, "pointpn": PointPNLearner}
+    learners = {"edgeconv": EdgeConvLearner, "dgcnn": DGCNNLearner, "gat": GATLearner, "attnknn": AttnKNNLearner,
+                "pointpn": PointPNLearner}
     return learners[name](state, hidden)

@@ -2,7 +2,10 @@
 
 The paper's total is ``L = exp(-w) L_patch + w + exp(-r) L_point + r`` with learnable w, r (Kendall-style
 uncertainty weighting); :class:`BalancedLoss` does that for any set of named terms (the window circle loss is a
-third term here). Every term is computed from non-detached network outputs, so each carries gradient.
+third term here), or keeps the weights fixed at 0 as the released code does. Every term is computed from
+non-detached network outputs, so each carries gradient. The released code adds a third term, an MSE between the
+LGR-transformed point correspondences and their partners, computed under ``no_grad``: it changes no gradient
+(only the logged total), so it is left out.
 """
 
 from __future__ import annotations
@@ -68,11 +71,13 @@ def sinkhorn_nll(log_assign: torch.Tensor, positives: torch.Tensor, src_mask: to
 
 
 class BalancedLoss(nn.Module):
-    """``sum_k exp(-s_k) L_k + s_k`` with a learnable s_k per named term (initialised to 0)."""
+    """``sum_k exp(-s_k) L_k + s_k`` with an s_k per named term (initialised to 0), learnable as in the paper's
+    text or fixed at 0 (``learnable=False``, the released code: a plain sum)."""
 
-    def __init__(self, names: tuple[str, ...]):
+    def __init__(self, names: tuple[str, ...], learnable: bool = True):
         super().__init__()
-        self.weights = nn.ParameterDict({name: nn.Parameter(torch.zeros(())) for name in names})
+        self.weights = nn.ParameterDict({name: nn.Parameter(torch.zeros(()), requires_grad=learnable)
+                                         for name in names})
 
     def forward(self, terms: dict[str, torch.Tensor]) -> torch.Tensor:
         return sum(torch.exp(-self.weights[k]) * terms[k] + self.weights[k] for k in self.weights)

@@ -24,23 +24,39 @@ from ... import se3
 from ...core import Estimate
 from ...errors import ConfigError
 from ..base import Method
-from .config import PosDiffNetConfig
+from .config import VARIANTS, PosDiffNetConfig
 from .preprocess import PyramidCache, PyramidParams, build_pyramid, frame_origin
 
 UNTRAINED = "random (untrained)"
 RANDOM_CHECKPOINTS = ("random", "none")  # -o checkpoint=random: the seeded random initialisation, on purpose
 WEIGHTS_DIR = Path(__file__).parent / "weights"
-# The weights shipped in the package, per ablation; each is for the ``mini`` preset without overrides.
+# The weights shipped in the package, per ablation; each is for the ``mini`` preset without overrides, trained on
+# full scans (the 4096-point budget) or in the paper's setting (1024 points per cloud: ``-o max_points=1024``, or
+# inputs of at most 1024 points, e.g. the *-paper splits).
 SHIPPED_WEIGHTS = {"full": "posdiffnet-mini.pt", "nodiff": "posdiffnet-nodiff-mini.pt"}
+PAPER_SETTING_WEIGHTS = {"full": "posdiffnet-mini-1024.pt", "nodiff": "posdiffnet-nodiff-mini-1024.pt"}
+PAPER_POINTS = 1024
 INFERENCE_FIELDS = ("ode_method", "ode_step", "ode_rtol", "ode_atol", "beltrami_time", "transformer_time",
                     "sinkhorn_temperature", "sinkhorn_iters")
 
 
-def shipped_weights(config: PosDiffNetConfig) -> tuple[Path | None, str]:
-    """(path of the shipped weights that fit ``config``, "") or (None, why there are none)."""
+def paper_setting(config: PosDiffNetConfig, input_points: int | None = None) -> bool:
+    """The paper's input setting: a point budget of at most 1024, or inputs that small."""
+    return config.max_points <= PAPER_POINTS or (input_points is not None and input_points <= PAPER_POINTS)
+
+
+def shipped_weights(config: PosDiffNetConfig, input_points: int | None = None) -> tuple[Path | None, str]:
+    """(path of the shipped weights that fit ``config``, a note or "") or (None, why there are none).
+
+    In the paper's setting (:func:`paper_setting`) the weights trained with 1024 points per cloud, when shipped;
+    otherwise (or when they are not) the full-scan ones.
+    """
     name = SHIPPED_WEIGHTS.get(config.ablation)
     if name is None:
         return None, f"no shipped weights for the {config.ablation!r} variant"
+    paper_name = PAPER_SETTING_WEIGHTS.get(config.ablation)
+    if paper_setting(config, input_points) and paper_name and (WEIGHTS_DIR / paper_name).is_file():
+        name = paper_name
     path = WEIGHTS_DIR / name
     if not path.is_file():
         return None, f"shipped weights {name} are missing from this installation"
@@ -84,6 +100,7 @@ class PosDiffNet(Method):
         if self.config.device != "cpu":
             resolve_device(self.config.device)  # fail at construction, before any pair runs
         self._model = None
+        self._input_points: int | None = None  # the first pair's size, when it chose the shipped weights
         self._weights = UNTRAINED
         self._note = ""
         self._cache = PyramidCache()
@@ -106,7 +123,7 @@ class PosDiffNet(Method):
                 self._weights = f"checkpoint {checkpoint}"
                 self._weights_path = Path(checkpoint)
             else:
-                path, self._note = shipped_weights(self.config)
+                path, self._note = shipped_weights(self.config, self._input_points)
                 if path is not None:
                     load_checkpoint(path, model, self.config)
                     self._weights = f"shipped {path.name}"
@@ -130,6 +147,7 @@ class PosDiffNet(Method):
         import torch
 
         torch.set_num_threads(self.threads)
+        self._choose_setting(max(len(source), len(target)))
         estimate = self.estimate(self.model, source, target, prepared)
         if self._note:
             estimate.info["weights_note"] = self._note
@@ -140,6 +158,17 @@ class PosDiffNet(Method):
         path = self._weights_path
         return {"parameters": int(sum(p.numel() for p in self.model.parameters())),
                 "checkpoint_mb": path.stat().st_size / 2**20 if path is not None and path.is_file() else 0.0}
+
+    def _choose_setting(self, points: int) -> None:
+        """Inputs of the paper's size (<= 1024 points) get the weights trained in that setting: when the network
+        was built (by warm_up) with the full-scan shipped weights, rebuild it once with those."""
+        if self._input_points is not None or self.config.checkpoint or paper_setting(self.config):
+            return
+        self._input_points = points
+        if self._model is not None and points <= PAPER_POINTS and self._weights.startswith("shipped "):
+            path, _ = shipped_weights(self.config, points)
+            if path is not None and f"shipped {path.name}" != self._weights:
+                self._model = None  # the property rebuilds it with the paper-setting weights
 
     # The training protocol (regbench.train): build, losses of one pair, estimate with a given network, state.
 
@@ -204,59 +233,36 @@ class PosDiffNet(Method):
         apply_checkpoint(data, model, self.config, origin)
 
 
-# The ablations: each only changes the defaults of its configuration (config.ABLATIONS[ablation]).
+# The ablations, generated from config.VARIANTS: each only changes the defaults of its configuration. Module-level
+# names (PosDiffNetNoDiff, NoDiffConfig, ...) so that the registry can name them.
+
+VARIANT_CLASSES = {
+    "nodiff": ("NoDiff", "PosDiffNet without Beltrami diffusion or ODE transformer (discrete feature-position "
+                         "layers; no geometric structure embedding)."),
+    "gat": ("GAT", "PosDiffNet with GAT layers as the Beltrami diffusion's graph learner."),
+    "attnknn": ("AttnKNN", "PosDiffNet with kNN self-attention as the Beltrami diffusion's graph learner."),
+    "pointpn": ("PointPN", "PosDiffNet with Point-PN as the Beltrami diffusion's graph learner."),
+    "featrewire": ("FeatRewire", "PosDiffNet with the original Beltrami rewiring (positions learnt from features)."),
+    "nowindow": ("NoWindow", "PosDiffNet without the window module (patch matching over all patches)."),
+    "nobeltrami": ("NoBeltrami", "PosDiffNet without Beltrami diffusion (the ODE transformer kept)."),
+    "notransformer": ("NoTransformer", "PosDiffNet without the feature-position transformer."),
+    "geotransformer": ("GeoTransformer", "PosDiffNet with GeoTransformer's geometric transformer in place of the "
+                                         "feature-position transformer."),
+    "nobeltramiemb": ("NoBeltramiEmb", "PosDiffNet whose transformer sees the undiffused coordinate embedding."),
+    "noode": ("NoODE", "PosDiffNet with discrete transformer layers instead of the ODE (Beltrami diffusion kept)."),
+    "geoemb": ("GeoEmb", "PosDiffNet with GeoTransformer's geometric structure embedding as the transformer's "
+                         "position term."),
+}
 
 
-@dataclass(frozen=True)
-class NoDiffConfig(PosDiffNetConfig):
-    ablation: ClassVar[str] = "nodiff"
+def _make_variant(ablation: str, stem: str, description: str) -> type[PosDiffNet]:
+    config = dataclass(frozen=True)(type(f"{stem}Config", (PosDiffNetConfig,), {
+        "ablation": ablation, "__annotations__": {"ablation": ClassVar[str]}, "__module__": __name__,
+        "__doc__": f"PosDiffNetConfig of the {ablation!r} variant ({VARIANTS[ablation][1]})."}))
+    return type(f"PosDiffNet{stem}", (PosDiffNet,), {
+        "name": f"posdiffnet-{ablation}", "description": description, "Config": config, "__module__": __name__})
 
 
-@dataclass(frozen=True)
-class GATConfig(PosDiffNetConfig):
-    ablation: ClassVar[str] = "gat"
-
-
-@dataclass(frozen=True)
-class AttnKNNConfig(PosDiffNetConfig):
-    ablation: ClassVar[str] = "attnknn"
-
-
-@dataclass(frozen=True)
-class PointPNConfig(PosDiffNetConfig):
-    ablation: ClassVar[str] = "pointpn"
-
-
-@dataclass(frozen=True)
-class FeatRewireConfig(PosDiffNetConfig):
-    ablation: ClassVar[str] = "featrewire"
-
-
-class PosDiffNetNoDiff(PosDiffNet):
-    name = "posdiffnet-nodiff"
-    description = "PosDiffNet without Beltrami diffusion or ODE transformer (the GeoTransformer-like variant)."
-    Config = NoDiffConfig
-
-
-class PosDiffNetGAT(PosDiffNet):
-    name = "posdiffnet-gat"
-    description = "PosDiffNet with GAT layers as the Beltrami diffusion's graph learner."
-    Config = GATConfig
-
-
-class PosDiffNetAttnKNN(PosDiffNet):
-    name = "posdiffnet-attnknn"
-    description = "PosDiffNet with kNN self-attention as the Beltrami diffusion's graph learner."
-    Config = AttnKNNConfig
-
-
-class PosDiffNetPointPN(PosDiffNet):
-    name = "posdiffnet-pointpn"
-    description = "PosDiffNet with Point-PN as the Beltrami diffusion's graph learner."
-    Config = PointPNConfig
-
-
-class PosDiffNetFeatRewire(PosDiffNet):
-    name = "posdiffnet-featrewire"
-    description = "PosDiffNet with the original Beltrami rewiring (positions learnt from the features)."
-    Config = FeatRewireConfig
+for _ablation, (_stem, _description) in VARIANT_CLASSES.items():
+    _cls = _make_variant(_ablation, _stem, _description)
+    globals()[_cls.__name__], globals()[_cls.Config.__name__] = _cls, _cls.Config

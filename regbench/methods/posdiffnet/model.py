@@ -22,6 +22,7 @@ from torch import nn
 from . import matching
 from .batch import CloudTensors, PairBatch
 from .beltrami import BeltramiDiffusion, seed_positions
+from .geometric import GeometricTransformer
 from .graph import pad_row
 from .kpconv import KPConvFPN
 from .losses import BalancedLoss, circle_loss, point_ground_truth, sinkhorn_nll
@@ -61,15 +62,46 @@ class PosDiffNetModel(nn.Module):
         self.config = config
         self.fine = config.fine_stage - 1
         self.backbone = KPConvFPN(config)
-        self.patch_proj = nn.Linear(self.backbone.coarse_dim, config.patch_dim)
+        # diffusion_width=patch: project the coarse features to d first (windows and diffusion see d);
+        # diffusion_width=backbone (released): diffuse the backbone's features, the transformer projects to d
+        project_first = config.diffusion_width == "patch"
+        self.diffusion_dim = config.patch_dim if project_first else self.backbone.coarse_dim
+        self.patch_proj = (nn.Linear(self.backbone.coarse_dim, config.patch_dim)
+                           if project_first or config.use_windows else None)
         self.windows = WindowEncoder(config.patch_dim, config.window_width, config.window_k, config.window_heads,
                                      config.window_voxel) if config.use_windows else None
-        self.patch_diffusion = BeltramiDiffusion(config.patch_dim, config) if config.beltrami else None
+        self.patch_diffusion = BeltramiDiffusion(self.diffusion_dim, config) if config.beltrami else None
         self.point_diffusion = BeltramiDiffusion(config.fine_dim, config) if config.beltrami else None
-        self.transformer = FeaturePositionTransformer(config.patch_dim, config)
+        self.transformer = self._transformer(config)
         self.sinkhorn = matching.Sinkhorn(config.sinkhorn_iters)
         terms = ("patch", "point") + (("window",) if config.use_windows and config.window_loss else ())
-        self.balance = BalancedLoss(terms)
+        self.balance = BalancedLoss(terms, learnable=config.loss_balance == "learned")
+
+    def _transformer(self, config) -> nn.Module | None:
+        """The patch transformer of ``transformer_kind``: the feature-position ODE transformer, GeoTransformer's
+        geometric transformer (behind a projection from the diffusion width) or none (a projection at most)."""
+        if config.transformer_kind == "fp":
+            return FeaturePositionTransformer(config.patch_dim, config, in_dim=self.diffusion_dim)
+        self.transformer_proj = (nn.Linear(self.diffusion_dim, config.patch_dim)
+                                 if self.diffusion_dim != config.patch_dim else None)
+        if config.transformer_kind == "geometric":
+            return GeometricTransformer(config.patch_dim, config.transformer_hidden, config.heads, config.ffn_hidden,
+                                        config.transformer_layers)
+        return None
+
+    def _transform(self, fs, es, ft, et, batch: PairBatch) -> tuple[torch.Tensor, torch.Tensor]:
+        """The transformer stage on the diffused patch embeddings of both clouds: output features (P, d)."""
+        if self.config.position_embedding == "coordinates":  # "w/o Beltrami embedding": undiffused positions
+            es = seed_positions(batch.src.patches, es.shape[1], self.config.position_scale)
+            et = seed_positions(batch.tgt.patches, et.shape[1], self.config.position_scale)
+        if isinstance(self.transformer, FeaturePositionTransformer):
+            fs, _, ft, _ = self.transformer(fs, es, ft, et, batch.src.patches, batch.tgt.patches)
+            return fs, ft
+        if self.transformer_proj is not None:
+            fs, ft = self.transformer_proj(fs), self.transformer_proj(ft)
+        if self.transformer is None:
+            return fs, ft
+        return self.transformer(fs, batch.src.patches, ft, batch.tgt.patches)
 
     def _diffuse(self, diffusion: BeltramiDiffusion | None, features: torch.Tensor,
                  points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -77,17 +109,25 @@ class PosDiffNetModel(nn.Module):
             return features, seed_positions(points, features.shape[1], self.config.position_scale)
         return diffusion(features, points)
 
-    def encode(self, batch: PairBatch) -> Encoded:
-        """All embeddings of the pair."""
+    def encode(self, batch: PairBatch, taps: dict[str, torch.Tensor] | None = None) -> Encoded:
+        """All embeddings of the pair; ``taps``, when given, receives the source cloud's features before and after
+        each module (``patch_in`` / ``patch_diffused`` / ``patch_out``, ``point_in`` / ``point_out``)."""
         src, tgt = batch.src, batch.tgt
         (coarse_s, fine_s), (coarse_t, fine_t) = self.backbone(src), self.backbone(tgt)
-        hs, ht = self.patch_proj(coarse_s), self.patch_proj(coarse_t)
+        if self.patch_proj is not None:
+            hs, ht = self.patch_proj(coarse_s), self.patch_proj(coarse_t)
         ws, wt = self.windows(src, tgt, hs, ht) if self.windows is not None else (None, None)
+        if self.config.diffusion_width == "backbone":
+            hs, ht = coarse_s, coarse_t
         fs, es = self._diffuse(self.patch_diffusion, hs, src.patches)
         ft, et = self._diffuse(self.patch_diffusion, ht, tgt.patches)
-        fs, _, ft, _ = self.transformer(fs, es, ft, et)
+        if taps is not None:
+            taps.update(patch_in=hs, patch_diffused=fs)
+        fs, ft = self._transform(fs, es, ft, et, batch)
         ps, _ = self._diffuse(self.point_diffusion, fine_s, src.points[self.fine])
         pt, _ = self._diffuse(self.point_diffusion, fine_t, tgt.points[self.fine])
+        if taps is not None:
+            taps.update(patch_out=fs, point_in=fine_s, point_out=ps)
         return Encoded(fs, ft, ps, pt, ws, wt)
 
     def match_points(self, enc: Encoded, batch: PairBatch, rows: torch.Tensor, cols: torch.Tensor) -> PointMatches:
@@ -102,7 +142,8 @@ class PosDiffNetModel(nn.Module):
     def ode_evaluations(self) -> dict[str, int]:
         """How often each ODE function has been evaluated so far (both clouds, both levels)."""
         beltrami = sum(d.func.evaluations for d in (self.patch_diffusion, self.point_diffusion) if d is not None)
-        return {"beltrami": beltrami, "transformer": sum(f.evaluations for f in self.transformer.funcs)}
+        funcs = self.transformer.funcs if isinstance(self.transformer, FeaturePositionTransformer) else ()
+        return {"beltrami": beltrami, "transformer": sum(f.evaluations for f in funcs)}
 
     def _has_points(self, cloud: CloudTensors) -> torch.Tensor:
         """(P,) bool: the patch holds at least one fine point."""
@@ -144,6 +185,20 @@ class PosDiffNetModel(nn.Module):
             info["fallback"] = result.fallback
         return result.T, info
 
+    def _training_pairs(self, overlap: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The patch pairs whose points enter the NLL: the ``train_patch_pairs`` largest ground-truth overlaps, or
+        (``train_patch_sampling=random``, released) that many drawn without replacement among the pairs
+        overlapping more than ``circle_pos_overlap`` (torch's generator: the trainer seeds it per step)."""
+        c = self.config
+        if c.train_patch_sampling == "top":
+            rows, cols, _ = matching.topk_pairs(overlap, c.train_patch_pairs, overlap > 0)
+            return rows, cols
+        rows, cols = torch.nonzero(overlap > c.circle_pos_overlap, as_tuple=True)
+        if rows.numel() > c.train_patch_pairs:
+            pick = torch.randperm(rows.numel(), device=rows.device)[:c.train_patch_pairs]
+            rows, cols = rows[pick], cols[pick]
+        return rows, cols
+
     def losses(self, batch: PairBatch) -> dict[str, torch.Tensor]:
         """The training losses of one pair with ground truth; ``["loss"]`` is the balanced total."""
         c, gt = self.config, batch.gt
@@ -155,7 +210,7 @@ class PosDiffNetModel(nn.Module):
         terms = {"patch": circle_loss(enc.patch_src, enc.patch_tgt, gt.patch_overlap, **circle)}
         if "window" in self.balance.weights:
             terms["window"] = circle_loss(enc.window_src, enc.window_tgt, gt.window_overlap, **circle)
-        rows, cols, _ = matching.topk_pairs(gt.patch_overlap, c.train_patch_pairs, gt.patch_overlap > 0)
+        rows, cols = self._training_pairs(gt.patch_overlap)
         if rows.numel() == 0:  # no overlap at all: nothing to match, but keep the term in the graph
             terms["point"] = 0.0 * enc.point_src.sum() + 0.0 * self.sinkhorn.alpha
         else:

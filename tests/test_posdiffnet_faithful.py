@@ -1,0 +1,147 @@
+"""PosDiffNet against the released network: the `reference` layout, the released f_BND, kNN without the node
+itself, fixed loss weights, random training patch pairs, the geometric (GeoTransformer) ablation pieces."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("torchdiffeq")
+
+from regbench.methods.posdiffnet import graph_learners  # noqa: E402
+from regbench.methods.posdiffnet.checkpoint import arch_differences, checkpoint_dict  # noqa: E402
+from regbench.methods.posdiffnet.config import MINI, PAPER, PRESETS, REFERENCE, PosDiffNetConfig  # noqa: E402
+from regbench.methods.posdiffnet.geometric import GeometricStructureEmbedding  # noqa: E402
+from regbench.methods.posdiffnet.graph import knn_graph  # noqa: E402
+from regbench.methods.posdiffnet.losses import BalancedLoss  # noqa: E402
+
+from .test_posdiffnet_model import TINY, build, pair_batch, tiny_config  # noqa: E402
+
+# reference's layout at test widths (the released widths are 110 M parameters)
+TINY_REFERENCE = {**TINY, "preset": "reference", "num_stages": "4", "voxel_size": "0.5", "patch_radius": "6.0",
+                  "max_points": "800", "patch_points": "12"}
+
+
+def test_presets_are_configurations_derived_from_the_paper_one() -> None:
+    assert set(PRESETS) == {"paper", "reference", "mini"}
+    assert all(isinstance(p, PosDiffNetConfig) for p in PRESETS.values())
+    assert PosDiffNetConfig(preset="reference") == REFERENCE and PosDiffNetConfig() == MINI
+    assert dataclasses.replace(PAPER, preset="reference", use_windows=False).use_windows is False
+    # the released values (released config: num_points 1024, matching radii 0.1 m, LGR top-1, windows absent)
+    assert (REFERENCE.max_points, REFERENCE.point_topk, REFERENCE.overlap_radius, REFERENCE.point_pos_radius) == \
+        (1024, 1, 0.1, 0.1)
+    assert not REFERENCE.use_windows and REFERENCE.graph_learner == "dgcnn" and not REFERENCE.knn_self
+    assert (REFERENCE.diffusion_width, REFERENCE.transformer_width, REFERENCE.loss_balance) == \
+        ("backbone", 128, "fixed")
+    assert PAPER.max_points == 1024  # the paper's (and the released code's) 1024 points, not GeoTransformer's 30000
+
+
+def test_knn_without_the_node_itself() -> None:
+    pts = torch.randn(40, 3)
+    with_self, without = knn_graph(pts, 6), knn_graph(pts, 6, include_self=False)
+    assert without.shape == (40, 6)
+    assert (with_self[:, 0] == torch.arange(40)).all() and not (without == torch.arange(40)[:, None]).any()
+    brute = torch.cdist(pts, pts).fill_diagonal_(float("inf")).topk(6, largest=False).indices
+    assert torch.equal(without, brute)
+    # duplicated positions: the node is removed by index, its twin stays
+    twin = knn_graph(torch.zeros(3, 3), 2, include_self=False)
+    assert all(i not in row for i, row in enumerate(twin.tolist()))
+
+
+def test_released_fbnd_is_one_edgeconv_hop_with_a_non_negative_output() -> None:
+    torch.manual_seed(0)
+    s, n, k = 6, 25, 5
+    learner = graph_learners.DGCNNLearner(s).train()
+    z = torch.randn(n, s)
+    graph = knn_graph(z[:, s // 2:], k, include_self=False)
+    out = learner(z, graph, z[:, s // 2:])
+    assert out.shape == (n, s) and (out >= 0).all()
+    # explicit: e_ij = [z_j, z_i]; x1 = max_j ReLU(BN(W1 e)), x0 = max_j e, out = ReLU(BN(W2 [x0, x1]))
+    edges = torch.cat([z[graph], z[:, None].expand(n, k, s)], dim=2)
+    h = edges @ learner.first.weight.t()
+    h = (h - h.reshape(-1, s).mean(0)) / torch.sqrt(h.reshape(-1, s).var(0, unbiased=False) + 1e-5)
+    x1 = torch.relu(h).max(dim=1).values
+    y = torch.cat([edges.max(dim=1).values, x1], dim=1) @ learner.second.weight.t()
+    y = (y - y.mean(0)) / torch.sqrt(y.var(0, unbiased=False) + 1e-5)
+    assert torch.allclose(out, torch.relu(y), atol=1e-5)
+    assert sum(p.numel() for p in graph_learners.DGCNNLearner(512).parameters() if p.dim() == 2) == \
+        1024 * 512 + 1536 * 512  # the paper's EdgeConv [1024, 512] and [1536, 512] at s = 2d = 512
+
+
+def test_reference_layout_trains_every_parameter_and_keeps_the_loss_weights_fixed() -> None:
+    config = tiny_config(**TINY_REFERENCE)
+    model = build(config)
+    assert model.patch_proj is None and model.windows is None
+    assert model.patch_diffusion.dim == model.backbone.coarse_dim  # diffusion on the backbone features
+    assert model.transformer.in_proj.out_features == 128 and model.transformer.out_proj.out_features == 16
+    terms = model.losses(pair_batch(config))
+    assert set(terms) == {"patch", "point", "loss"}
+    assert torch.allclose(terms["loss"], terms["patch"] + terms["point"])  # fixed weights: a plain sum
+    terms["loss"].backward()
+    fixed = [n for n, p in model.named_parameters() if not p.requires_grad]
+    assert fixed == ["balance.weights.patch", "balance.weights.point"]
+    dead = [n for n, p in model.named_parameters() if p.requires_grad and (p.grad is None or not p.grad.abs().sum())]
+    assert not dead, dead
+
+
+def test_identity_position_dynamics_scale_the_embedding() -> None:
+    """dE/dt = E with Euler step 1 over [0, 2]: E(2) = 4 E(0) exactly (the released transformer ODE)."""
+    config = tiny_config(**TINY_REFERENCE)
+    model = build(config).eval()
+    fu, eu, fv, ev = (torch.randn(7, model.diffusion_dim) for _ in range(4))
+    with torch.no_grad():
+        _, eu2, _, _ = model.transformer(fu, eu, fv, ev)
+        assert torch.allclose(eu2, 4 * model.transformer.in_proj_pos(eu), atol=1e-5)
+
+
+def test_random_training_patch_pairs_are_drawn_among_the_overlapping() -> None:
+    config = tiny_config(train_patch_sampling="random", train_patch_pairs="5")
+    model = build(config)
+    overlap = torch.zeros(10, 12)
+    overlap[torch.arange(10), torch.arange(10)] = torch.linspace(0.05, 0.9, 10)
+    torch.manual_seed(3)
+    rows, cols = model._training_pairs(overlap)
+    assert rows.numel() == 5 and (overlap[rows, cols] > 0.1).all()
+    torch.manual_seed(3)
+    assert torch.equal(model._training_pairs(overlap)[0], rows)  # seeded: the trainer re-seeds per step
+
+
+def test_balanced_loss_learnable_or_fixed() -> None:
+    terms = {"a": torch.tensor(2.0), "b": torch.tensor(3.0)}
+    assert BalancedLoss(("a", "b"), learnable=False)(terms).item() == pytest.approx(5.0)
+    assert all(p.requires_grad for p in BalancedLoss(("a", "b")).parameters())
+
+
+def test_geometric_embedding_is_invariant_to_rigid_motions() -> None:
+    torch.manual_seed(0)
+    emb = GeometricStructureEmbedding(16)
+    pts = torch.randn(12, 3, dtype=torch.float64) * 5
+    emb = emb.double()
+    a, b = torch.linalg.qr(torch.randn(3, 3, dtype=torch.float64))[0], torch.randn(3, dtype=torch.float64)
+    if torch.det(a) < 0:
+        a = -a
+    r1, r2 = emb(pts), emb(pts @ a.t() + b)
+    assert r1.shape == (12, 12, 16) and torch.allclose(r1, r2, atol=1e-8)
+
+
+def test_older_checkpoints_fit_without_the_newer_fields() -> None:
+    model = build(tiny_config())
+    data = checkpoint_dict(model, model.config)
+    for field in ("knn_self", "diffusion_width", "transformer_width", "position_norm", "position_dynamics",
+                  "position_embedding", "transformer_kind"):
+        del data["arch"][field]
+    assert arch_differences(data, model.config) == []
+    assert arch_differences(data, tiny_config(knn_self="false")) != []
+
+
+def test_random_sampling_keeps_training_deterministic() -> None:
+    config = tiny_config(train_patch_sampling="random", train_patch_pairs="4")
+    losses = []
+    for _ in range(2):
+        model = build(config)
+        torch.manual_seed(11)
+        losses.append(model.losses(pair_batch(config))["point"].item())
+    assert losses[0] == losses[1] and np.isfinite(losses[0])
