@@ -13,8 +13,13 @@ scene when the slice is absent. Per preset and method it reports:
   best: on a shared machine it is the least disturbed) (the paper preset:
   ``--paper-repeats``, default one timed run without warm-up);
 - peak: the resident-memory high-water mark during forward on the CPU, or the peak allocated CUDA memory;
+- cpu: the forward's CPU time of this process (best of the repeats): on a shared machine the wall time of one
+  process follows the load of the others, its CPU time much less; the script prints both ratios;
 - ODE evals: evaluations of the Beltrami and transformer ODE functions (random weights: an adaptive solver's
   count with trained weights will differ).
+
+``--profile`` adds, per preset, where the forward's CPU time goes (backbone, windows, diffusion: kNN graphs and
+graph learner, transformer, matching + LGR), from cProfile with a CPU-time clock.
 
 Weights are random (the shipped ones come with the training issue); speed does not depend on them except through
 the adaptive solver's step count. With CUDA present every row is measured on the GPU too.
@@ -68,18 +73,22 @@ def measure(name: str, overrides: dict[str, str], src: np.ndarray, tgt: np.ndarr
     prep = time.perf_counter() - start
     batch = make_batch(ps, pt, config, device)
 
+    cpu_times: list[float] = []
+
     def forward() -> tuple[float, dict]:
         if cuda:
             torch.cuda.synchronize()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         with torch.inference_mode():
             _, info = model(batch)
         if cuda:
             torch.cuda.synchronize()
+        cpu_times.append(time.process_time() - c0)
         return time.perf_counter() - t0, info
 
     if warmup:
         forward()
+        cpu_times.clear()
     times, peak = [], 0.0
     for _ in range(repeats):
         if cuda:
@@ -92,12 +101,44 @@ def measure(name: str, overrides: dict[str, str], src: np.ndarray, tgt: np.ndarr
             peak = max(peak, mem.mb)
         times.append(seconds)
     return {"points": f"{len(ps.points[0])}/{len(pt.points[0])}", "prep": prep, "forward": statistics.median(times),
-            "best": min(times),
+            "best": min(times), "cpu": min(cpu_times), "profile": profile(model, batch) if PROFILE else None,
             "peak": peak, "evals": f"{info['beltrami_evaluations']}/{info['transformer_evaluations']}",
             "device": str(device)}
 
 
+PROFILE = False
+
+
+def profile(model, batch) -> dict[str, float]:
+    """CPU seconds of one forward by part (cProfile, process-time clock; the parts overlap only as nested)."""
+    import cProfile
+    import pstats
+
+    import torch
+
+    prof = cProfile.Profile(time.process_time)
+    with torch.inference_mode():
+        prof.enable()
+        model(batch)
+        prof.disable()
+    stats = pstats.Stats(prof).stats  # {(file, line, name): (cc, nc, tt, ct, callers)}
+
+    def top(file_end: str, name: str) -> float:
+        """The cumulative time of the outermost such function (nested calls are inside it)."""
+        return max([v[3] for (f, _, n), v in stats.items() if f.endswith(file_end) and n == name] or [0.0])
+
+    def called_from(file_end: str, name: str, caller_file: str) -> float:
+        return sum(ct for (f, _, n), v in stats.items() if f.endswith(file_end) and n == name
+                   for (cf, _, _), (_, _, _, ct) in v[4].items() if cf.endswith(caller_file))
+
+    total, encode = top("model.py", "forward"), top("model.py", "encode")
+    return {"forward": total, "backbone": top("kpconv.py", "forward"), "windows": top("window.py", "forward"),
+            "diffusion": top("model.py", "_diffuse"), "of which kNN": called_from("graph.py", "knn_graph", "beltrami.py"),
+            "transformer": top("model.py", "_transform"), "matching + LGR": total - encode}
+
+
 def main() -> None:
+    global PROFILE
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--kitti", type=Path, default=REPO.parent / "shared" / "data" / "kitti")
     ap.add_argument("--repeats", type=int, default=3)
@@ -105,7 +146,9 @@ def main() -> None:
     ap.add_argument("--paper-points", type=int, default=0, help="max_points of the paper preset (0: its own)")
     ap.add_argument("--paper-repeats", type=int, default=1, help="timed runs of the paper preset (slow on a CPU)")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--profile", action="store_true", help="where each forward's CPU time goes")
     args = ap.parse_args()
+    PROFILE = args.profile
 
     import torch
 
@@ -113,7 +156,7 @@ def main() -> None:
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     print(f"pair: {what}; torch {torch.__version__}, {args.threads} CPU threads; devices: {', '.join(devices)}")
     header = f"{'preset':10s} {'method':18s} {'device':7s} {'points':>12s} {'prep s':>7s} {'forward s':>10s} " \
-             f"{'(best)':>8s} {'peak MB':>8s} {'ODE evals':>10s}"
+             f"{'(best)':>8s} {'cpu s':>7s} {'peak MB':>8s} {'ODE evals':>10s}"
     print(header + "\n" + "-" * len(header))
     ratios = []
     for preset in args.presets.split(","):
@@ -128,11 +171,14 @@ def main() -> None:
                             threads=args.threads)
                 rows[name] = r
                 print(f"{preset:10s} {name:18s} {device:7s} {r['points']:>12s} {r['prep']:7.2f} {r['forward']:10.3f} "
-                      f"{r['best']:8.3f} {r['peak']:8.0f} {r['evals']:>10s}", flush=True)
-            ratios.append((preset, device, rows["posdiffnet"]["best"] / rows["posdiffnet-nodiff"]["best"]))
+                      f"{r['best']:8.3f} {r['cpu']:7.3f} {r['peak']:8.0f} {r['evals']:>10s}", flush=True)
+                if r["profile"]:
+                    print("    CPU s by part: " + ", ".join(f"{k} {v:.3f}" for k, v in r["profile"].items()))
+            full, nodiff = rows["posdiffnet"], rows["posdiffnet-nodiff"]
+            ratios.append((preset, device, full["best"] / nodiff["best"], full["cpu"] / nodiff["cpu"]))
     print("\nforward-time ratio posdiffnet / posdiffnet-nodiff, best times (paper, RTX A5000: 0.12 s / 0.11 s = 1.09):")
-    for preset, device, ratio in ratios:
-        print(f"  {preset:10s} {device:5s} {ratio:6.2f}")
+    for preset, device, ratio, cpu_ratio in ratios:
+        print(f"  {preset:10s} {device:5s} wall {ratio:6.2f}   CPU time {cpu_ratio:6.2f}")
 
 
 if __name__ == "__main__":

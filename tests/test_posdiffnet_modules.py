@@ -1,4 +1,4 @@
-"""PosDiffNet, module by module: shapes, the equations they implement, and the released code's defects."""
+"""PosDiffNet, module by module: shapes, the equations they implement, and the defects a faithful model avoids."""
 
 from __future__ import annotations
 
@@ -183,9 +183,14 @@ def test_edge_linear_equals_the_explicit_edge_concatenation() -> None:
 
 
 def test_paper_edgeconv_dimensions() -> None:
+    """The paper's EdgeConv [1024, 512] and [1536, 512]: the released f_BND (``dgcnn``, the paper preset's) reads
+    1536 = 2s + s (max-pooled edge features beside the first layer's output); ours (``edgeconv``, mini) reads it as
+    2h + s; both have these weight shapes at s = 2d = 512, h = 512."""
     paper = cfg(preset="paper")
-    learner = graph_learners.make_learner("edgeconv", 2 * paper.patch_dim, paper.edge_hidden)
-    assert learner.first.weight.shape == (512, 1024) and learner.second.weight.shape == (512, 1536)
+    assert paper.graph_learner == "dgcnn"
+    for name in ("dgcnn", "edgeconv"):
+        learner = graph_learners.make_learner(name, 2 * paper.patch_dim, paper.edge_hidden)
+        assert learner.first.weight.shape == (512, 1024) and learner.second.weight.shape == (512, 1536)
     assert (paper.knn_k, paper.heads, paper.transformer_hidden // paper.heads) == (15, 4, 128)
 
 
@@ -347,7 +352,9 @@ def _lgr_problem(rng: np.random.Generator, T: np.ndarray, patches: int = 6, per_
 
 
 def _lgr_with_cumulative_retransformation(src, tgt, weights, radius: float, steps: int) -> torch.Tensor:
-    """The released code's refinement loop, for contrast: the source is re-transformed inside the loop."""
+    """A defective refinement loop, for contrast: the source is re-transformed inside the loop and the estimate is
+    that of the moved points. (The released LGR does not do this to its estimate; only the input of its extra,
+    gradient-free MSE loss is re-transformed cumulatively: see docs/posdiffnet.md.)"""
     s, t, w = src.reshape(-1, 3), tgt.reshape(-1, 3), weights.reshape(-1)
     T, _ = registration.weighted_svd(src[0], tgt[0], weights[0])
     for _ in range(steps):

@@ -31,6 +31,21 @@ def edge_linear(linear: nn.Linear, x: torch.Tensor, graph: torch.Tensor,
     Returns:
         (N, k, C_out).
     """
+    neighbour, centre = _edge_terms(linear, x, centre_extra)
+    return neighbour[graph] + centre[:, None]
+
+
+def edge_linear_max(linear: nn.Linear, x: torch.Tensor, graph: torch.Tensor,
+                    centre_extra: torch.Tensor | None = None) -> torch.Tensor:
+    """``edge_linear(...).max(dim=1).values``, bit for bit, without the (N, k, C_out) sum: the centre term is the
+    same for all of a node's edges and rounding is monotonic, so max_j fl(n_j + c) = fl(max_j n_j + c)."""
+    neighbour, centre = _edge_terms(linear, x, centre_extra)
+    return neighbour[graph].max(dim=1).values + centre
+
+
+def _edge_terms(linear: nn.Linear, x: torch.Tensor, centre_extra: torch.Tensor | None
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The per-node neighbour term W_a x and centre term (W_b - W_a) x [+ W_c extra] + b of an edge linear."""
     c = x.shape[1]
     w = linear.weight
     check_shape("linear.weight", w, None, 2 * c + (0 if centre_extra is None else centre_extra.shape[1]))
@@ -38,7 +53,7 @@ def edge_linear(linear: nn.Linear, x: torch.Tensor, graph: torch.Tensor,
     centre = x @ (w[:, c:2 * c] - w[:, :c]).t() + linear.bias
     if centre_extra is not None:
         centre = centre + centre_extra @ w[:, 2 * c:].t()
-    return neighbour[graph] + centre[:, None]
+    return neighbour, centre
 
 
 class EdgeConvLearner(nn.Module):
@@ -52,7 +67,7 @@ class EdgeConvLearner(nn.Module):
 
     def forward(self, z: torch.Tensor, graph: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
         h = nn.functional.leaky_relu(self.norm(edge_linear(self.first, z, graph)), 0.2).max(dim=1).values
-        return edge_linear(self.second, h, graph, centre_extra=z).max(dim=1).values
+        return edge_linear_max(self.second, h, graph, centre_extra=z)
 
 
 class DGCNNLearner(nn.Module):

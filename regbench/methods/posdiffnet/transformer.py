@@ -35,11 +35,12 @@ from .ode import ODESettings, State, integrate
 class FPAttention(nn.Module):
     """Multi-head attention with an additive position term: (Nq, d) queries over (Nk, d) keys -> (Nq, d)."""
 
-    def __init__(self, dim: int, hidden: int, heads: int):
+    def __init__(self, dim: int, hidden: int, heads: int, position_term: bool = True):
         super().__init__()
         self.heads, self.dh = heads, hidden // heads
         self.q, self.k, self.v = (nn.Linear(dim, hidden, bias=False) for _ in range(3))
-        self.pos_q, self.pos_k = (nn.Linear(dim, hidden, bias=False) for _ in range(2))
+        if position_term:  # without it (the geometric embedding's layout) no pos_q / pos_k weights exist
+            self.pos_q, self.pos_k = (nn.Linear(dim, hidden, bias=False) for _ in range(2))
         self.out = nn.Linear(hidden, dim)
 
     def _split(self, x: torch.Tensor) -> torch.Tensor:
@@ -87,11 +88,11 @@ class FPTransformerFunc(nn.Module):
                  position_norm: bool = True, position_dynamics: str = "ffn", geometric: bool = False):
         super().__init__()
         self.norm_f = nn.LayerNorm(dim)
-        self.norm_e = nn.LayerNorm(dim) if position_norm else nn.Identity()
-        self.self_attn = FPAttention(dim, hidden, heads)
+        self.norm_e = nn.LayerNorm(dim) if position_norm and not geometric else nn.Identity()
+        self.self_attn = FPAttention(dim, hidden, heads, position_term=not geometric)
         self.ate_norm1, self.ate_norm2, self.ate_ffn = nn.LayerNorm(dim), nn.LayerNorm(dim), ffn(dim, ffn_hidden)
         self.cross_query_norm = nn.LayerNorm(dim)
-        self.cross_attn = FPAttention(dim, hidden, heads)
+        self.cross_attn = FPAttention(dim, hidden, heads, position_term=not geometric)
         self.sc_norm, self.sc_ffn = nn.LayerNorm(dim), ffn(dim, ffn_hidden)
         self.identity_dynamics = position_dynamics == "identity"
         ffn_positions = update_positions and not self.identity_dynamics and not geometric
