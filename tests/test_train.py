@@ -151,11 +151,35 @@ def test_shipped_weights_exist_are_small_and_load_by_default(name, ablation) -> 
     assert forced.model is not None and forced._weights == UNTRAINED
 
 
+@pytest.mark.parametrize("name, ablation", [("posdiffnet", "full"), ("posdiffnet-nodiff", "nodiff")])
+def test_paper_setting_weights_load_for_1024_points(name, ablation) -> None:
+    """The weights trained with 1024 points per cloud: by ``-o max_points=1024``, or chosen on the first pair when
+    the input clouds have at most 1024 points (the *-paper splits); full scans keep the full-scan weights."""
+    from regbench.methods.posdiffnet.method import PAPER_SETTING_WEIGHTS
+
+    from .conftest import structured_scene
+
+    paper = WEIGHTS_DIR / PAPER_SETTING_WEIGHTS[ablation]
+    assert paper.is_file() and paper.stat().st_size <= 20 * 2**20
+    data = torch.load(paper, map_location="cpu", weights_only=True)
+    assert data["ablation"] == ablation and data["preset"] == "mini"
+    budget = methods.get(name)(config_mod.build(methods.get(name).Config, {"max_points": "1024"}))
+    assert budget.model is not None and budget._weights == f"shipped {paper.name}"
+    small = structured_scene(np.random.default_rng(1), 900)
+    auto = methods.get(name)()
+    auto.warm_up()  # built before any pair: the full-scan weights
+    assert auto._weights == f"shipped {SHIPPED_WEIGHTS[ablation]}"
+    est = auto.register(small, small + np.float32([0.3, 0.0, 0.0]))
+    assert est.info["weights"] == f"shipped {paper.name}"
+
+
 def test_every_learned_method_follows_the_protocol() -> None:
     from regbench.train.protocol import is_trainable
 
+    from regbench.methods.posdiffnet.config import VARIANTS
+
     learned = [n for n in methods.names() if n.startswith("posdiffnet")]
-    assert len(learned) == 6 and all(is_trainable(methods.get(n)) for n in learned)
+    assert len(learned) == len(VARIANTS) and all(is_trainable(methods.get(n)) for n in learned)
     assert not is_trainable(methods.get("icp-p2l"))
     assert os.path.basename(str(WEIGHTS_DIR)) == "weights"
 

@@ -100,7 +100,7 @@ class PosDiffNet(Method):
         if self.config.device != "cpu":
             resolve_device(self.config.device)  # fail at construction, before any pair runs
         self._model = None
-        self._input_points: int | None = None  # the first pair's size, when it chose the shipped weights
+        self._input_points: int | None = None  # the current pair's size: it chooses between shipped weights
         self._weights = UNTRAINED
         self._note = ""
         self._cache = PyramidCache()
@@ -160,15 +160,16 @@ class PosDiffNet(Method):
                 "checkpoint_mb": path.stat().st_size / 2**20 if path is not None and path.is_file() else 0.0}
 
     def _choose_setting(self, points: int) -> None:
-        """Inputs of the paper's size (<= 1024 points) get the weights trained in that setting: when the network
-        was built (by warm_up) with the full-scan shipped weights, rebuild it once with those."""
-        if self._input_points is not None or self.config.checkpoint or paper_setting(self.config):
+        """Per pair: inputs of the paper's size (<= 1024 points) get the weights trained in that setting, larger
+        ones the full-scan weights; when the network holds the other shipped weights, rebuild it with these (a
+        pair's result never depends on the pairs before it, so neither on the worker count)."""
+        if self.config.checkpoint or paper_setting(self.config):
             return
         self._input_points = points
-        if self._model is not None and points <= PAPER_POINTS and self._weights.startswith("shipped "):
+        if self._model is not None and self._weights.startswith("shipped "):
             path, _ = shipped_weights(self.config, points)
             if path is not None and f"shipped {path.name}" != self._weights:
-                self._model = None  # the property rebuilds it with the paper-setting weights
+                self._model = None  # the property rebuilds it with the weights of this setting
 
     # The training protocol (regbench.train): build, losses of one pair, estimate with a given network, state.
 
