@@ -145,3 +145,25 @@ def test_random_sampling_keeps_training_deterministic() -> None:
         torch.manual_seed(11)
         losses.append(model.losses(pair_batch(config))["point"].item())
     assert losses[0] == losses[1] and np.isfinite(losses[0])
+
+
+@pytest.mark.parametrize("include_self", [True, False])
+def test_kdtree_knn_equals_the_dense_search_on_coordinate_embeddings(include_self: bool) -> None:
+    """From 256 nodes a positional half [x, y, z, 0, ...] goes to the KD-tree: the same neighbour sets."""
+    from regbench.methods.posdiffnet import graph
+
+    torch.manual_seed(2)
+    x = torch.cat([torch.randn(700, 3, dtype=torch.float64) * 10, torch.zeros(700, 13, dtype=torch.float64)], 1)
+    x[5] = x[6]  # a duplicated node: removed by index, its twin kept
+    kd = knn_graph(x, 8, include_self)
+    dense = torch.cdist(x, x)
+    if not include_self:
+        dense.fill_diagonal_(float("inf"))
+    ref = dense.topk(8, largest=False).indices
+    rows = torch.ones(700, dtype=torch.bool)
+    rows[[5, 6]] = False  # the twins' own rows: distance 0 twice, either order
+    assert kd.shape == (700, 8) and torch.equal(kd.sort(1).values[rows], ref.sort(1).values[rows])
+    assert (5 in kd[6].tolist()) and (6 in kd[5].tolist())
+    if not include_self:
+        assert not (kd == torch.arange(700)[:, None]).any()
+    assert graph.KDTREE_MIN_NODES <= 700
