@@ -136,11 +136,8 @@ class LocalPool:
         self.close()
 
     def close(self) -> None:
-        for worker in self.pool:
-            if worker.spec is None and worker.ready:
-                worker.stop()
+        # Killed, not asked to exit: a worker has nothing to flush, and waiting for its clean exit cost ~0.2 s a run.
         for worker in self.pool + self.retired:
-            worker.process.join(2)
             worker.kill()
         self.pool, self.retired = [], []
 

@@ -6,11 +6,13 @@ is timed and measured; reading and perturbing the scans are not part of a method
 
 from __future__ import annotations
 
+import importlib
 import os
 import random
 import sys
 import time
 import traceback
+import types
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,6 +46,27 @@ def limit_threads(threads: int) -> None:
     """Cap native thread pools; must run before the native libraries are imported to take full effect."""
     for var in THREAD_VARS:
         os.environ[var] = str(threads)
+
+
+def skip_open3d_viewer_import() -> None:
+    """Put a stand-in for open3d's plotly viewer before open3d is imported: open3d's ``__init__`` imports it, and it
+    imports dash and plotly, about 0.7 s of each worker's start-up (two thirds of ``import open3d``) for a viewer no
+    worker opens. The stand-in loads the real viewer on first use."""
+    name = "open3d.visualization.draw_plotly"
+    if "open3d" in sys.modules or name in sys.modules:
+        return
+    stand_in = types.ModuleType(name)
+
+    def forward(attr: str):
+        def call(*args, **kwargs):
+            if sys.modules.get(name) is stand_in:
+                del sys.modules[name]
+            return getattr(importlib.import_module(name), attr)(*args, **kwargs)
+        return call
+
+    for attr in ("get_plotly_fig", "draw_plotly", "draw_plotly_server"):
+        setattr(stand_in, attr, forward(attr))
+    sys.modules[name] = stand_in
 
 
 def build_method(name: str, overrides: dict[str, str], threads: int = 1):
@@ -111,6 +134,7 @@ class PairEvaluator:
         from .registry import load_plugin_file
 
         limit_threads(init.threads)
+        skip_open3d_viewer_import()
         for plugin in init.plugins:
             load_plugin_file(plugin)
         self.init = init
