@@ -46,6 +46,7 @@ class RunOptions:
     plugins: list[str] = field(default_factory=list)
     data_root: str | None = None
     command: list[str] = field(default_factory=list)
+    label: str | None = None  # how reports name the method (a sweep's label for a config variant); not identity
 
 
 @dataclass
@@ -65,49 +66,97 @@ class Progress:
     def refining(self, done: int, total: int) -> None: ...
 
 
-def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
-    """Run a method over a split; an existing run folder is continued only with ``resume``."""
+@dataclass
+class RunPlan:
+    """A run resolved but not started: its method, split, identity and folder (validation only, no data read)."""
+
+    opts: RunOptions
+    method: Any
+    split: Any
+    identity: dict[str, Any]
+    fingerprint: str
+    run_dir: Path
+
+
+def plan_run(opts: RunOptions, runs_dir: Path = DEFAULT_RUNS_DIR) -> RunPlan:
+    """Validate ``opts`` and name the run: its identity (method, resolved config, resolved split, seed) hashes into
+    the fingerprint, and the folder is ``runs_dir/METHOD_SPLIT_seedS_HASH`` unless ``opts.out`` names one."""
     from .datasets.split import Split
     from .registry import load_plugin_file
 
-    progress = progress or Progress()
     for plugin in opts.plugins:
         load_plugin_file(plugin)
     method = build_method(opts.method, opts.method_overrides, opts.threads)  # validates -o before any work
     split = Split(opts.split, opts.split_overrides, Path(opts.data_root) if opts.data_root else None, opts.perturb)
     if opts.limit is not None and opts.limit < 1:
         raise RegbenchError(f"--limit must be >= 1, got {opts.limit}")
-
     identity = {"method": opts.method, "method_config": cfg.as_dict(method.config), "split": split.resolved(),
                 "seed": opts.seed}
     fingerprint = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:12]
     run_dir = Path(opts.out) if opts.out else \
-        DEFAULT_RUNS_DIR / f"{opts.method}_{split.name}_seed{opts.seed}_{fingerprint[:6]}"
-    pool = _pool(opts)  # validates --workers / --timeout before the run folder is made
-    new_folder = not run_dir.exists()
-    store = _open_store(run_dir, fingerprint, opts.resume)
-    try:
-        pool.start()  # workers import their libraries while the data is prepared
-        split.dataset.prepare(progress.preparing)
+        Path(runs_dir) / f"{opts.method}_{split.name}_seed{opts.seed}_{fingerprint[:6]}"
+    return RunPlan(opts, method, split, identity, fingerprint, run_dir)
+
+
+class RunFolder:
+    """A planned run with its data prepared and its pairs listed: which are stored already (``done``) and which
+    are left (``todo``). :meth:`begin` opens the store for writing; this process is then its only writer."""
+
+    def __init__(self, plan: RunPlan, progress: Progress | None = None):
+        self.plan, self.progress = plan, progress or Progress()
+        self.store: Store | None = None
+        self.new_folder = not plan.run_dir.exists()
+        self.done = stored_ids(plan.run_dir, plan.fingerprint)
+        plan.split.dataset.prepare(self.progress.preparing)
         # the limit goes in first so that ICP ground-truth refinement (when the split asks) covers only those pairs
-        specs = _unique(split.pairs(progress.refining, limit=opts.limit), split.name)
-        done = store.done_ids()
-        todo = [s for s in specs if s.pair_id not in done]
-        store.write_meta(_meta(store, opts, run_dir, fingerprint, identity, split, method))
-        progress.start(len(specs), len(specs) - len(todo))
-        for row in pool.imap(todo):
-            store.add(row)
-            progress.advance(row)
+        self.specs = _unique(plan.split.pairs(self.progress.refining, limit=plan.opts.limit), plan.split.name)
+        self.todo = [s for s in self.specs if s.pair_id not in self.done]
+
+    def begin(self) -> None:
+        """Open the store, record this session in the run's metadata and start the progress display."""
+        self.store = Store(self.plan.run_dir)
+        self.store.write_meta(_meta(self.store, self.plan))
+        self.progress.start(len(self.specs), len(self.specs) - len(self.todo))
+
+    def add(self, row: dict[str, Any]) -> None:
+        self.store.add(row)
+        self.progress.advance(row)
+
+    def abort(self) -> None:
+        """Close after an error or Ctrl-C: what was stored stays; a new folder that stored nothing is removed."""
+        if self.store is not None:
+            self.store.close()
+            self.store = None
+        if self.new_folder and not _has_pairs(self.plan.run_dir):
+            shutil.rmtree(self.plan.run_dir, ignore_errors=True)
+
+    def finish(self) -> RunResult:
+        if self.store is not None:
+            self.store.close()
+            self.store = None
+        summary = write_outputs(self.plan.run_dir)
+        return RunResult(self.plan.run_dir, summary, len(self.todo), len(self.specs) - len(self.todo))
+
+
+def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
+    """Run a method over a split; an existing run folder is continued only with ``resume``."""
+    pool = _pool(opts)  # validates --workers / --timeout before anything else
+    pool.start()  # the workers import their libraries while this process resolves the run and prepares the data
+    folder = None
+    try:
+        plan = plan_run(opts)
+        _check_resume(plan, opts.resume)
+        folder = RunFolder(plan, progress)
+        folder.begin()
+        for row in pool.imap(folder.todo):
+            folder.add(row)
     except BaseException:
         pool.close()
-        store.close()
-        if new_folder and not _has_pairs(run_dir):  # a run that stored nothing leaves nothing behind
-            shutil.rmtree(run_dir, ignore_errors=True)
+        if folder is not None:
+            folder.abort()
         raise
     pool.close()
-    store.close()
-    summary = write_outputs(run_dir)
-    return RunResult(run_dir, summary, len(todo), len(specs) - len(todo))
+    return folder.finish()
 
 
 def _unique(specs: list, split_name: str) -> list:
@@ -122,18 +171,20 @@ def _unique(specs: list, split_name: str) -> list:
     return specs
 
 
-def _meta(store: Store, opts: RunOptions, run_dir: Path, fingerprint: str, identity: dict, split, method) -> dict:
+def _meta(store: Store, plan: RunPlan) -> dict:
     """The run's metadata. Each invocation (the first and every --resume) is kept in ``sessions``, so a resumed
     run still says which versions, threads and revision produced which pairs."""
     from .worker import method_device
 
+    opts, split = plan.opts, plan.split
     session = {"command": opts.command, "limit": opts.limit, "workers": opts.workers, "threads": opts.threads,
                "timeout_s": opts.timeout_s, "data_root": opts.data_root, "pairs_done_before": len(store.done_ids()),
-               **describe_environment(opts.threads, method_device(method))}
+               **describe_environment(opts.threads, method_device(plan.method))}
     sessions = store.read_meta().get("sessions", []) + [session]
-    return {"run_id": run_dir.name, "fingerprint": fingerprint, **identity, "split": split.name,
-            "split_config": split.resolved(), "split_description": split.description,
-            "gt_provenance": split.gt_provenance, "method_description": type(method).description,
+    label = {"label": opts.label} if opts.label else {}
+    return {"run_id": plan.run_dir.name, "fingerprint": plan.fingerprint, **plan.identity, **label,
+            "split": split.name, "split_config": split.resolved(), "split_description": split.description,
+            "gt_provenance": split.gt_provenance, "method_description": type(plan.method).description,
             **session, "sessions": sessions}
 
 
@@ -144,20 +195,23 @@ def _has_pairs(run_dir: Path) -> bool:
         return bool(store.done_ids())
 
 
-def _open_store(run_dir: Path, fingerprint: str, resume: bool) -> Store:
-    existing = (run_dir / "results.sqlite").is_file()
-    store = Store(run_dir)
-    if existing:
-        meta, n = store.read_meta(), len(store.done_ids())
-        if meta.get("fingerprint", fingerprint) != fingerprint:
-            store.close()
-            raise RegbenchError(f"{run_dir} holds a run with another method, split, config or seed; "
-                                f"choose another --out")
-        if n and not resume:
-            store.close()
-            raise RegbenchError(f"{run_dir} already holds {n} finished pairs: add --resume to continue it, "
-                                f"or choose another --out")
-    return store
+def stored_ids(run_dir: Path, fingerprint: str) -> set[str]:
+    """The pair ids already stored in ``run_dir`` (none for a new folder); a folder holding another run is an error."""
+    if not (Path(run_dir) / "results.sqlite").is_file():
+        return set()
+    with Store(run_dir) as store:
+        meta, done = store.read_meta(), store.done_ids()
+    if meta.get("fingerprint", fingerprint) != fingerprint:
+        raise RegbenchError(f"{run_dir} holds a run with another method, split, config or seed; "
+                            f"choose another --out")
+    return done
+
+
+def _check_resume(plan: RunPlan, resume: bool) -> None:
+    n = len(stored_ids(plan.run_dir, plan.fingerprint))
+    if n and not resume:
+        raise RegbenchError(f"{plan.run_dir} already holds {n} finished pairs: add --resume to continue it, "
+                            f"or choose another --out")
 
 
 def _pool(opts: RunOptions):
