@@ -153,20 +153,17 @@ class PairEvaluator:
         if "torch" in sys.modules:
             sys.modules["torch"].set_num_threads(threads)
 
-    def evaluate(self, spec, on_started=None) -> dict[str, Any]:
+    def evaluate(self, spec, on_started=None, clouds=None, score_indoor: bool = True) -> dict[str, Any]:
         """Score one pair. Data errors propagate (the run stops with a clear message); anything the method
-        does wrong (raises, returns a non-finite or non-rigid T) becomes a failed pair."""
+        does wrong (raises, returns a non-finite or non-rigid T) becomes a failed pair. ``clouds`` (source,
+        target) are the pair's prepared scans when the caller read them (Ray's ``--ship-data``)."""
         from .datasets.split import pair_seed
 
-        seq = pair_seed(self.init.seed, spec.pair_id)
-        data_seq, method_seq = seq.spawn(2)
-        pair = self.split.load_pair(spec, np.random.default_rng(data_seq))
-        row: dict[str, Any] = {"pair_id": spec.pair_id, "idx": spec.index, "gt_provenance": pair.gt_provenance,
-                               "meta": pair.meta, **_flat(pair.T_gt, "gt")}
+        pair, row = load_scored_pair(self.split, self.init.seed, spec, clouds)
         if on_started is not None:
             on_started({**row, **_flat(pair.T_init, "est")})
         # Methods that use global random state get a stream of their own per pair.
-        method_seed = int(method_seq.generate_state(1)[0])
+        method_seed = int(pair_seed(self.init.seed, spec.pair_id).spawn(2)[1].generate_state(1)[0])
         random.seed(method_seed)
         np.random.seed(method_seed)
         if "torch" in sys.modules:
@@ -189,23 +186,36 @@ class PairEvaluator:
             info = {"traceback": traceback.format_exc(limit=-3)[-1500:]}
         errors = pair_errors(T, pair.T_gt)
         row.update(status=status, error=error, time_s=elapsed, mem_mb=mem, info=info, finished_at=time.time(),
-                   indoor_err_m2=self._indoor_error(spec, T, pair.T_gt),
+                   indoor_err_m2=indoor_error(self.split, spec, T, pair.T_gt) if score_indoor else None,
                    **_flat(T, "est"), **{k: float(v) for k, v in errors.items()})
         return row
 
-    def _indoor_error(self, spec, T: np.ndarray, T_gt: np.ndarray) -> float | None:
-        """The 3DMatch covariance error of the scored T, for datasets that give each pair a gt.info covariance."""
-        covariance = getattr(self.split.dataset, "covariance", None)
-        if covariance is None:
-            return None
-        from .errors import DataError
-        from .metrics_indoor import covariance_error
 
-        try:
-            sigma = covariance(spec.seq, spec.target_frame, spec.source_frame)
-        except DataError:  # no gt.info entry for this pair: it is simply not part of the indoor recall
-            return None
-        return covariance_error(T, T_gt, sigma)
+def load_scored_pair(split, seed: int, spec, clouds=None) -> tuple[Any, dict[str, Any]]:
+    """The pair as the method will see it (scans read or given, perturbed with the pair's data stream) and the
+    start of its row (ids, ground truth, perturbation record)."""
+    from .datasets.split import pair_seed
+
+    data_seq = pair_seed(seed, spec.pair_id).spawn(2)[0]  # [1] is the method's stream
+    pair = split.load_pair(spec, np.random.default_rng(data_seq), clouds)
+    row = {"pair_id": spec.pair_id, "idx": spec.index, "gt_provenance": pair.gt_provenance, "meta": pair.meta,
+           **_flat(pair.T_gt, "gt")}
+    return pair, row
+
+
+def indoor_error(split, spec, T: np.ndarray, T_gt: np.ndarray) -> float | None:
+    """The 3DMatch covariance error of the scored T, for datasets that give each pair a gt.info covariance."""
+    covariance = getattr(split.dataset, "covariance", None)
+    if covariance is None:
+        return None
+    from .errors import DataError
+    from .metrics_indoor import covariance_error
+
+    try:
+        sigma = covariance(spec.seq, spec.target_frame, spec.source_frame)
+    except DataError:  # no gt.info entry for this pair: it is simply not part of the indoor recall
+        return None
+    return covariance_error(T, T_gt, sigma)
 
 
 def method_device(method) -> str:

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from .. import config as cfg
-from ..core import Pair
+from ..core import Cloud, Pair
 from ..errors import ConfigError, UnknownNameError
 from . import pairlist
 from .pairlist import PairEntry
@@ -177,12 +177,18 @@ class Split:
                                          self.dataset.gt_provenance))
         return out
 
-    def load_pair(self, spec: PairSpec, rng: np.random.Generator) -> Pair:
-        """Read (or take from the scan cache) the scans of ``spec`` and apply the perturbation chain with ``rng``."""
+    def load_clouds(self, spec: PairSpec) -> tuple[Cloud, Cloud]:
+        """The prepared (source, target) scans of ``spec``, read or taken from the scan cache, not perturbed."""
         if self.scans.active and self._scan_cache is None:
             self._scan_cache = ScanCache()
         target = load_prepared(self.dataset, spec.seq, spec.target_frame, self.scans, self._scan_cache)
         source = load_prepared(self.dataset, spec.seq, spec.source_frame, self.scans, self._scan_cache)
+        return source, target
+
+    def load_pair(self, spec: PairSpec, rng: np.random.Generator, clouds: tuple[Cloud, Cloud] | None = None) -> Pair:
+        """The scans of ``spec`` (``clouds`` when given, else :meth:`load_clouds`) through the perturbation chain,
+        drawing from ``rng``."""
+        source, target = clouds if clouds is not None else self.load_clouds(spec)
         pair = Pair(spec.pair_id, source, target, np.array(spec.T_gt),
                     gt_provenance=spec.gt_provenance or self.dataset.gt_provenance)
         for perturbation in self.perturbations:
