@@ -21,6 +21,7 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 _LAZY_COMMANDS = {
     "data": "regbench.commands.data:data",
     "show": "regbench.commands.show:show",
+    "sweep": "regbench.commands.sweep:sweep",
     "train": "regbench.commands.train:train",
 }
 

@@ -214,12 +214,16 @@ def _check_resume(plan: RunPlan, resume: bool) -> None:
                             f"or choose another --out")
 
 
+def worker_init(opts: RunOptions) -> WorkerInit:
+    """What a worker process needs to rebuild the run's method and split by itself."""
+    return WorkerInit(opts.method, opts.method_overrides, opts.split, opts.split_overrides, opts.seed, opts.threads,
+                      opts.perturb, [str(Path(p).resolve()) for p in opts.plugins], opts.data_root)
+
+
 def _pool(opts: RunOptions):
     from .pool import LocalPool
 
-    init = WorkerInit(opts.method, opts.method_overrides, opts.split, opts.split_overrides, opts.seed, opts.threads,
-                      opts.perturb, [str(Path(p).resolve()) for p in opts.plugins], opts.data_root)
-    return LocalPool(init, workers=opts.workers, timeout_s=opts.timeout_s)
+    return LocalPool(worker_init(opts), workers=opts.workers, timeout_s=opts.timeout_s)
 
 
 def write_outputs(run_dir: Path) -> dict[str, Any]:

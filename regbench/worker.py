@@ -161,7 +161,7 @@ class PairEvaluator:
 
         pair, row = load_scored_pair(self.split, self.init.seed, spec, clouds)
         if on_started is not None:
-            on_started({**row, **_flat(pair.T_init, "est")})
+            on_started(dict(row))
         # Methods that use global random state get a stream of their own per pair.
         method_seed = int(pair_seed(self.init.seed, spec.pair_id).spawn(2)[1].generate_state(1)[0])
         random.seed(method_seed)
@@ -193,13 +193,14 @@ class PairEvaluator:
 
 def load_scored_pair(split, seed: int, spec, clouds=None) -> tuple[Any, dict[str, Any]]:
     """The pair as the method will see it (scans read or given, perturbed with the pair's data stream) and the
-    start of its row (ids, ground truth, perturbation record)."""
+    start of its row (ids, ground truth, perturbation record, the initial guess as estimate): what a lost pair
+    is scored with."""
     from .datasets.split import pair_seed
 
     data_seq = pair_seed(seed, spec.pair_id).spawn(2)[0]  # [1] is the method's stream
     pair = split.load_pair(spec, np.random.default_rng(data_seq), clouds)
     row = {"pair_id": spec.pair_id, "idx": spec.index, "gt_provenance": pair.gt_provenance, "meta": pair.meta,
-           **_flat(pair.T_gt, "gt")}
+           **_flat(pair.T_gt, "gt"), **_flat(pair.T_init, "est")}
     return pair, row
 
 

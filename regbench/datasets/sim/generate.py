@@ -38,6 +38,7 @@ SIM_VERSION = 1
 DT_S = 0.1
 MOUNT_HEIGHT_M = 1.73
 DONE = "DONE"
+NO_GENERATE_VAR = "REGBENCH_SIM_NO_GENERATE"  # set in a sweep's Ray workers: read the driver's sequences, never simulate
 # Velodyne -> cam0 as in KITTI: x-forward/y-left/z-up to x-right/y-down/z-forward, plus a small lever arm.
 TR_VELO_TO_CAM = se3.make_T(np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]]), [-0.004, -0.076, -0.272])
 
@@ -110,6 +111,12 @@ def prepare_sequences(params: SimParams, root: Path,
         progress(done, total)
     if not missing:
         return
+    if os.environ.get(NO_GENERATE_VAR) == "1":  # a sweep's cluster worker: the driver generated them, elsewhere
+        import socket
+
+        raise DataError(f"the simulated sequences are not in {root} on host {socket.gethostname()}: the driver "
+                        f"generated them in its own cache; put $REGBENCH_CACHE on a filesystem every node sees, "
+                        f"or add --ship-data")
     root.mkdir(parents=True, exist_ok=True)
     _write_atomic(root / "params.json", _json({"sim_version": SIM_VERSION, **_shaping(params)}))
     for k in missing:

@@ -1,0 +1,69 @@
+"""``regbench sweep FILE``: the grid of a sweep file, one run folder per cell, one progress display, one summary."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from ..errors import RegbenchError
+
+
+@click.command()
+@click.argument("sweep_file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+              help="local: a process pool, as `regbench run`; ray: a local Ray instance, or a cluster with --address.")
+@click.option("--address", default=None, metavar="ADDR",
+              help="A running Ray cluster (`auto`: $RAY_ADDRESS or the one started here by `ray start --head`).")
+@click.option("--workers", type=int, default=None,
+              help="Local processes, or the CPUs of the local Ray instance [default: the sweep file's workers; "
+                   "for Ray, every CPU].")
+@click.option("--limit", type=int, default=None, help="Cap every cell at its first N pairs.")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Folder of the cells' run folders [default: the file's `out`, else FILE-out beside it].")
+@click.option("--resume", is_flag=True, help="Continue the cells a killed sweep left half done.")
+@click.option("--dry-run", is_flag=True, help="List the cells, their run folders and what is already done.")
+@click.option("--ship-data", is_flag=True,
+              help="Ray: the driver reads each pair's scans and ships them to the workers (no shared data disk).")
+def sweep(sweep_file, engine, address, workers, limit, out, resume, dry_run, ship_data) -> None:
+    """Run the grid of SWEEP_FILE (methods x splits x perturbation axes x seeds); finished cells are reused."""
+    from ..sweep.spec import read_sweep
+    from ..sweep.display import SweepDisplay, print_dry_run, print_sweep_summary
+
+    if address and engine != "ray":
+        raise RegbenchError("--address needs --engine ray")
+    if ship_data and engine != "ray":
+        raise RegbenchError("--ship-data needs --engine ray (the local engine reads the scans in its workers)")
+    if workers is not None and workers < 1:
+        raise RegbenchError(f"--workers must be >= 1, got {workers}")
+    spec = read_sweep(sweep_file, limit=limit, out=out)
+    if dry_run:
+        from ..sweep.driver import dry_run as list_cells
+
+        print_dry_run(spec, list_cells(spec))
+        return
+    from ..sweep.driver import run_sweep
+
+    if engine == "ray":
+        from ..sweep.ray_engine import RayEngine
+
+        runner = RayEngine(address=address, num_cpus=None if address else workers, threads=spec.threads,
+                           ship_data=ship_data)
+    else:
+        from ..sweep.local import LocalEngine
+
+        runner = LocalEngine(workers or spec.workers)
+    command = ["regbench", *sys.argv[1:]]
+    for cell in spec.cells:
+        cell.opts.command = command
+    with SweepDisplay(spec) as display:
+        try:
+            outcomes = run_sweep(spec, runner, resume=resume, progress=display)
+        except KeyboardInterrupt:
+            display.stop()
+            click.echo("interrupted: every finished pair is stored; rerun the same command with --resume", err=True)
+            sys.exit(130)
+    print_sweep_summary(spec, outcomes)
+    if any(o.state == "failed" for o in outcomes):
+        sys.exit(1)

@@ -1,0 +1,183 @@
+"""The Ray engine: every pair of every cell is a Ray task running the local pool's per-pair evaluation.
+
+- Warm workers: each Ray worker process keeps the evaluators (method + split) it built, keyed by the cell's run
+  fingerprint, so a learned model loads once per worker process and cell, not once per pair.
+- The driver is the only writer: tasks return rows, the driver stores them (see ``driver.py``).
+- Failures as in the local pool: a method that raises or returns garbage fails its pair inside the task; a task
+  whose worker process died (a segfault, the OOM killer, a lost node) is retried by Ray up to ``MAX_RETRIES``
+  times, then the pair fails with the reason; a pair past ``--timeout`` is cancelled (its worker is killed) and
+  fails; a data error fails its cell alone.
+- Data: workers read scans themselves from a data root every node sees, or, with ``ship_data``, the driver reads
+  each pair's prepared scans and ships them through the object store. Simulator sequences are generated once,
+  by the driver, before any task runs; workers never simulate (they fail the cell with a clear message instead).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import time
+from collections import OrderedDict, deque
+from collections.abc import Iterator
+from typing import Any
+
+from ..errors import RegbenchError
+from ..runner import RunFolder, worker_init
+from ..worker import THREAD_VARS, indoor_error, load_scored_pair, score_failure
+
+MAX_RETRIES = 3  # a task whose worker process died is run again this many times
+EVALUATORS_PER_WORKER = 4  # cells whose method + split a worker process keeps built
+LOCAL_OBJECT_STORE_BYTES = 512 * 2**20  # a local instance's object store: in-flight shipped clouds, a few MB each
+
+_evaluators: OrderedDict[str, Any] = OrderedDict()  # in each Ray worker process: fingerprint -> PairEvaluator
+
+
+def _evaluate(key: str, init, spec, clouds) -> tuple[str, Any]:
+    """The task body, in a Ray worker: ("done", row) or ("fatal", message) for a data error."""
+    import warnings
+
+    from ..errors import DataWarning
+    from ..pool import _one_line
+    from ..worker import PairEvaluator
+
+    warnings.simplefilter("ignore", DataWarning)  # the driver has said it once
+    try:
+        evaluator = _evaluators.get(key)
+        if evaluator is None:
+            evaluator = _evaluators[key] = PairEvaluator(init)
+            while len(_evaluators) > EVALUATORS_PER_WORKER:
+                _evaluators.popitem(last=False)
+        _evaluators.move_to_end(key)
+        return "done", evaluator.evaluate(spec, clouds=clouds, score_indoor=clouds is None)
+    except Exception as exc:  # noqa: BLE001 - a data error stops the cell with this message
+        return "fatal", _one_line(exc)
+
+
+class RayEngine:
+    """Pairs as Ray tasks on a local instance (``num_cpus`` CPUs) or on the cluster at ``address``."""
+
+    name = "ray"
+
+    def __init__(self, address: str | None = None, num_cpus: int | None = None, threads: int = 1,
+                 ship_data: bool = False):
+        if num_cpus is not None and num_cpus < 1:
+            raise RegbenchError(f"--workers must be >= 1, got {num_cpus}")
+        self.address, self.num_cpus, self.threads, self.ship_data = address, num_cpus, threads, ship_data
+        self.owned = False
+        self.ray = None
+        self.task = None
+        self._slots_at = 0.0
+        self._slots = 1
+
+    def start(self) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise RegbenchError("--engine ray needs Ray: pip install 'regbench[ray]'") from None
+        self.ray = ray
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+        if not ray.is_initialized():
+            kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
+            try:
+                if self.address:
+                    ray.init(address=self.address, **kwargs)
+                else:  # a private instance on this machine: loopback only, no dashboard
+                    ray.init(num_cpus=self.num_cpus or os.cpu_count(), include_dashboard=False,
+                             _node_ip_address="127.0.0.1", object_store_memory=LOCAL_OBJECT_STORE_BYTES, **kwargs)
+            except (ConnectionError, RuntimeError, ValueError) as exc:
+                where = f"the Ray cluster at {self.address!r}" if self.address else "a local Ray instance"
+                raise RegbenchError(f"cannot start or reach {where}: {str(exc).splitlines()[0]}") from None
+            self.owned = True
+        env = {var: str(self.threads) for var in THREAD_VARS}
+        env["REGBENCH_SIM_NO_GENERATE"] = "1"
+        from ..datasets.roots import cache_root
+
+        env["REGBENCH_CACHE"] = str(cache_root().resolve())  # the driver's cache: the same path on a shared disk
+        self.task = ray.remote(_evaluate).options(num_cpus=self.threads, max_retries=MAX_RETRIES,
+                                                   retry_exceptions=False, runtime_env={"env_vars": env})
+
+    def close(self) -> None:
+        if self.owned and self.ray is not None:
+            self.ray.shutdown()
+        self.owned = False
+
+    def slots(self) -> int:
+        """Tasks to keep in flight: one per task-sized share of the cluster's CPUs, plus a few so that no CPU
+        waits on the driver (re-read every 10 s: a cluster can grow or shrink)."""
+        if time.monotonic() - self._slots_at > 10:
+            cpus = self.ray.cluster_resources().get("CPU", 1)
+            share = max(1, int(cpus // self.threads))
+            self._slots, self._slots_at = share + max(1, share // 4), time.monotonic()
+        return self._slots
+
+    def run(self, folders: list[RunFolder]) -> Iterator[tuple[str, RunFolder, object]]:
+        queue = deque((folder, spec) for folder in folders for spec in folder.todo)  # cells in order: they finish in order
+        inits = {id(f): worker_init(f.plan.opts) for f in folders}
+        keys = {id(f): hashlib.sha256(repr(inits[id(f)]).encode()).hexdigest()[:16] for f in folders}
+        started: set[int] = set()
+        failed: set[int] = set()
+        inflight: dict[Any, tuple[RunFolder, Any, float]] = {}
+        while queue or inflight:
+            while queue and len(inflight) < self.slots():
+                folder, spec = queue.popleft()
+                if id(folder) in failed:
+                    continue
+                if id(folder) not in started:
+                    started.add(id(folder))
+                    yield "start", folder, None
+                clouds = folder.plan.split.load_clouds(spec) if self.ship_data else None
+                ref = self.task.remote(keys[id(folder)], inits[id(folder)], spec, clouds)
+                inflight[ref] = (folder, spec, time.monotonic() + folder.plan.opts.timeout_s)
+            if not inflight:
+                continue
+            deadline = min(d for _, _, d in inflight.values())
+            ready, rest = self.ray.wait(list(inflight), num_returns=1, timeout=max(0.0, deadline - time.monotonic()))
+            if ready and rest:  # take every result that is in, not one per round trip
+                ready += self.ray.wait(rest, num_returns=len(rest), timeout=0)[0]
+            for ref in ready:
+                folder, spec, _ = inflight.pop(ref)
+                kind, payload = self._result(ref, folder, spec)
+                if id(folder) in failed:
+                    continue
+                if kind == "fatal":
+                    failed.add(id(folder))
+                    yield "failed", folder, payload
+                    continue
+                yield "row", folder, payload
+            now = time.monotonic()
+            for ref, (folder, spec, deadline) in list(inflight.items()):
+                if now > deadline:
+                    self.ray.cancel(ref, force=True)
+                    del inflight[ref]
+                    if id(folder) not in failed:
+                        yield "row", folder, self._lost(folder, spec, f"timeout: no result after "
+                                                                     f"{folder.plan.opts.timeout_s:g} s")
+
+    def _result(self, ref, folder: RunFolder, spec) -> tuple[str, Any]:
+        ray = self.ray
+        try:
+            kind, payload = ray.get(ref)
+        except ray.exceptions.RayTaskError as exc:  # the task body catches everything: a bug, not a data error
+            return "fatal", str(exc).splitlines()[0]
+        except ray.exceptions.RayError as exc:  # its worker process died, and so did every retry
+            reason = f"worker process died ({type(exc).__name__}), also in {MAX_RETRIES} retries"
+            return "done", self._lost(folder, spec, reason)
+        if kind == "done" and self.ship_data:
+            payload["indoor_err_m2"] = _indoor(folder, spec, payload)
+        return kind, payload
+
+    @staticmethod
+    def _lost(folder: RunFolder, spec, reason: str) -> dict[str, Any]:
+        """The failed row of a pair whose task gave no result: scored at its initial guess, as the local pool does
+        (the pair is read again here to know it)."""
+        _, started = load_scored_pair(folder.plan.split, folder.plan.opts.seed, spec)
+        return score_failure(started, reason)
+
+
+def _indoor(folder: RunFolder, spec, row: dict[str, Any]) -> float | None:
+    """The 3DMatch covariance error of a shipped pair, scored here: its gt.info may be on the driver's disk only."""
+    from .. import se3
+
+    T = se3.from_3x4_row([row[f"est_{k}"] for k in range(12)])
+    T_gt = se3.from_3x4_row([row[f"gt_{k}"] for k in range(12)])
+    return indoor_error(folder.plan.split, spec, T, T_gt)
