@@ -115,6 +115,10 @@ def read_sweep(path: Path | str, limit: int | None = None, out: Path | None = No
         raise ConfigError(f"{where}: data_root must be a folder name, got {data_root!r}")
     plugins = [str(_beside(path, p)) for p in _list_of(raw.get("plugins", []), str, f"{where}: plugins",
                                                           allow_empty=True)]
+    from ..registry import load_plugin_file
+
+    for plugin in plugins:  # their methods and perturbations are names the rest of the file may use
+        load_plugin_file(plugin)
     methods = _methods(raw["methods"], where)
     splits = _splits(raw["splits"], path)
     axes, fixed = _perturb(raw.get("perturb", {}), where)
@@ -182,7 +186,10 @@ def _methods(raw: Any, where: str) -> list[tuple[str, str, dict[str, str]]]:
     from ..registry import methods
 
     for _, name, _ in out:
-        methods.get(name)  # an unknown name is one line with suggestions, before any cell is planned
+        try:
+            methods.get(name)  # an unknown name is one line with suggestions, before any cell is planned
+        except UnknownNameError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
     return out
 
 
@@ -215,7 +222,10 @@ def _perturb(raw: Any, where: str) -> tuple[list[tuple[str, list]], list[tuple[s
     axes, fixed = [], []
     for pname, params in raw.items():
         at = f"{where}: perturb.{pname}"
-        perturbations.get(pname)
+        try:
+            perturbations.get(pname)
+        except UnknownNameError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
         params = _table(params, at)
         if not params:
             raise ConfigError(f"{at} has no parameters (give at least one, e.g. {pname}.PARAM = [values])")
