@@ -153,15 +153,19 @@ class PairEvaluator:
         if "torch" in sys.modules:
             sys.modules["torch"].set_num_threads(threads)
 
-    def evaluate(self, spec, on_started=None, clouds=None, score_indoor: bool = True) -> dict[str, Any]:
+    def evaluate(self, spec, on_started=None) -> dict[str, Any]:
         """Score one pair. Data errors propagate (the run stops with a clear message); anything the method
-        does wrong (raises, returns a non-finite or non-rigid T) becomes a failed pair. ``clouds`` (source,
-        target) are the pair's prepared scans when the caller read them (Ray's ``--ship-data``)."""
-        from .datasets.split import pair_seed
-
-        pair, row = load_scored_pair(self.split, self.init.seed, spec, clouds)
+        does wrong (raises, returns a non-finite or non-rigid T) becomes a failed pair. ``on_started(row)`` is
+        called once the pair is read and perturbed, with the row a lost pair is scored with."""
+        pair, row = load_scored_pair(self.split, self.init.seed, spec)
         if on_started is not None:
             on_started(dict(row))
+        return self.score(spec, pair, row)
+
+    def score(self, spec, pair, row: dict[str, Any], score_indoor: bool = True) -> dict[str, Any]:
+        """Register a loaded pair (:func:`load_scored_pair`) and complete its row."""
+        from .datasets.split import pair_seed
+
         # Methods that use global random state get a stream of their own per pair.
         method_seed = int(pair_seed(self.init.seed, spec.pair_id).spawn(2)[1].generate_state(1)[0])
         random.seed(method_seed)

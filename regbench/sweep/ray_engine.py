@@ -5,7 +5,7 @@
 - The driver is the only writer: tasks return rows, the driver stores them (see ``driver.py``).
 - Failures as in the local pool: a method that raises or returns garbage fails its pair inside the task; a task
   whose worker process died (a segfault, the OOM killer, a lost node) is retried by Ray up to ``MAX_RETRIES``
-  times, then the pair fails with the reason; a pair past ``--timeout`` is cancelled (its worker is killed) and
+  times, then the pair fails with the reason; a pair past ``--timeout`` (counted, as in the pool, from when its worker has read it) is cancelled, its worker killed, and it
   fails; a data error fails its cell alone.
 - Data: workers read scans themselves from a data root every node sees, or, with ``ship_data``, the driver reads
   each pair's prepared scans and ships them through the object store. Simulator sequences are generated once,
@@ -19,6 +19,7 @@ import os
 import time
 from collections import OrderedDict, deque
 from collections.abc import Iterator
+from dataclasses import dataclass
 from typing import Any
 
 from ..errors import RegbenchError
@@ -29,11 +30,14 @@ MAX_RETRIES = 3  # a task whose worker process died is run again this many times
 EVALUATORS_PER_WORKER = 4  # cells whose method + split a worker process keeps built
 LOCAL_OBJECT_STORE_BYTES = 512 * 2**20  # a local instance's object store: in-flight shipped clouds, a few MB each
 
+STARTUP_TIMEOUT_S = 300.0  # from hand-out to "started": a fresh worker process imports and builds the method
+
 _evaluators: OrderedDict[str, Any] = OrderedDict()  # in each Ray worker process: fingerprint -> PairEvaluator
 
 
-def _evaluate(key: str, init, spec, clouds) -> tuple[str, Any]:
-    """The task body, in a Ray worker: ("done", row) or ("fatal", message) for a data error."""
+def _evaluate(key: str, init, spec, clouds):
+    """The task body, in a Ray worker (a streaming task): yields ("started", row) once the pair is read and
+    perturbed (the method's clock starts then), then ("done", row); or ("fatal", message) for a data error."""
     import warnings
 
     from ..errors import DataWarning
@@ -48,9 +52,20 @@ def _evaluate(key: str, init, spec, clouds) -> tuple[str, Any]:
             while len(_evaluators) > EVALUATORS_PER_WORKER:
                 _evaluators.popitem(last=False)
         _evaluators.move_to_end(key)
-        return "done", evaluator.evaluate(spec, clouds=clouds, score_indoor=clouds is None)
+        pair, row = load_scored_pair(evaluator.split, init.seed, spec, clouds)
     except Exception as exc:  # noqa: BLE001 - a data error stops the cell with this message
-        return "fatal", _one_line(exc)
+        yield "fatal", _one_line(exc)
+        return
+    yield "started", dict(row)
+    yield "done", evaluator.score(spec, pair, row, score_indoor=clouds is None)
+
+
+@dataclass
+class _Task:
+    folder: RunFolder
+    spec: Any
+    deadline: float
+    started: dict[str, Any] | None = None  # the row a lost pair is scored with, once the worker sent it
 
 
 class RayEngine:
@@ -94,7 +109,8 @@ class RayEngine:
 
         env["REGBENCH_CACHE"] = str(cache_root().resolve())  # the driver's cache: the same path on a shared disk
         self.task = ray.remote(_evaluate).options(num_cpus=self.threads, max_retries=MAX_RETRIES,
-                                                   retry_exceptions=False, runtime_env={"env_vars": env})
+                                                   retry_exceptions=False, num_returns="streaming",
+                                                   runtime_env={"env_vars": env})
 
     def close(self) -> None:
         if self.owned and self.ray is not None:
@@ -111,12 +127,12 @@ class RayEngine:
         return self._slots
 
     def run(self, folders: list[RunFolder]) -> Iterator[tuple[str, RunFolder, object]]:
-        queue = deque((folder, spec) for folder in folders for spec in folder.todo)  # cells in order: they finish in order
+        queue = deque((folder, spec) for folder in folders for spec in folder.todo)  # in cell order
         inits = {id(f): worker_init(f.plan.opts) for f in folders}
         keys = {id(f): hashlib.sha256(repr(inits[id(f)]).encode()).hexdigest()[:16] for f in folders}
         started: set[int] = set()
         failed: set[int] = set()
-        inflight: dict[Any, tuple[RunFolder, Any, float]] = {}
+        inflight: dict[Any, _Task] = {}
         while queue or inflight:
             while queue and len(inflight) < self.slots():
                 folder, spec = queue.popleft()
@@ -126,51 +142,65 @@ class RayEngine:
                     started.add(id(folder))
                     yield "start", folder, None
                 clouds = folder.plan.split.load_clouds(spec) if self.ship_data else None
-                ref = self.task.remote(keys[id(folder)], inits[id(folder)], spec, clouds)
-                inflight[ref] = (folder, spec, time.monotonic() + folder.plan.opts.timeout_s)
+                gen = self.task.remote(keys[id(folder)], inits[id(folder)], spec, clouds)
+                inflight[gen] = _Task(folder, spec, time.monotonic() + STARTUP_TIMEOUT_S)
             if not inflight:
                 continue
-            deadline = min(d for _, _, d in inflight.values())
-            ready, rest = self.ray.wait(list(inflight), num_returns=1, timeout=max(0.0, deadline - time.monotonic()))
+            timeout = max(0.0, min(t.deadline for t in inflight.values()) - time.monotonic())
+            ready, rest = self.ray.wait(list(inflight), num_returns=1, timeout=timeout)
             if ready and rest:  # take every result that is in, not one per round trip
                 ready += self.ray.wait(rest, num_returns=len(rest), timeout=0)[0]
-            for ref in ready:
-                folder, spec, _ = inflight.pop(ref)
-                kind, payload = self._result(ref, folder, spec)
-                if id(folder) in failed:
+            for gen in ready:
+                task = inflight[gen]
+                kind, payload = self._next(gen, task)
+                if kind == "started":
+                    task.started = payload
+                    task.deadline = time.monotonic() + task.folder.plan.opts.timeout_s
+                    continue
+                del inflight[gen]
+                if id(task.folder) in failed:
                     continue
                 if kind == "fatal":
-                    failed.add(id(folder))
-                    yield "failed", folder, payload
-                    continue
-                yield "row", folder, payload
+                    failed.add(id(task.folder))
+                    yield "failed", task.folder, payload
+                else:
+                    yield "row", task.folder, payload
             now = time.monotonic()
-            for ref, (folder, spec, deadline) in list(inflight.items()):
-                if now > deadline:
-                    self.ray.cancel(ref, force=True)
-                    del inflight[ref]
-                    if id(folder) not in failed:
-                        yield "row", folder, self._lost(folder, spec, f"timeout: no result after "
-                                                                     f"{folder.plan.opts.timeout_s:g} s")
+            for gen, task in list(inflight.items()):
+                if now > task.deadline:
+                    self.ray.cancel(gen, force=True)
+                    del inflight[gen]
+                    if id(task.folder) in failed:
+                        continue
+                    if task.started is None:
+                        yield "failed", task.folder, f"a Ray worker did not start within {STARTUP_TIMEOUT_S:g} s"
+                        failed.add(id(task.folder))
+                    else:
+                        timeout_s = task.folder.plan.opts.timeout_s
+                        yield "row", task.folder, score_failure(task.started, f"timeout: no result after {timeout_s:g} s")
 
-    def _result(self, ref, folder: RunFolder, spec) -> tuple[str, Any]:
+    def _next(self, gen, task: _Task) -> tuple[str, Any]:
         ray = self.ray
         try:
-            kind, payload = ray.get(ref)
+            kind, payload = ray.get(next(gen))
+        except StopIteration:
+            return "fatal", "a Ray task ended without a result"
         except ray.exceptions.RayTaskError as exc:  # the task body catches everything: a bug, not a data error
             return "fatal", str(exc).splitlines()[0]
         except ray.exceptions.RayError as exc:  # its worker process died, and so did every retry
             reason = f"worker process died ({type(exc).__name__}), also in {MAX_RETRIES} retries"
-            return "done", self._lost(folder, spec, reason)
+            return "done", self._lost(task, reason)
         if kind == "done" and self.ship_data:
-            payload["indoor_err_m2"] = _indoor(folder, spec, payload)
+            payload["indoor_err_m2"] = _indoor(task.folder, task.spec, payload)
         return kind, payload
 
     @staticmethod
-    def _lost(folder: RunFolder, spec, reason: str) -> dict[str, Any]:
+    def _lost(task: _Task, reason: str) -> dict[str, Any]:
         """The failed row of a pair whose task gave no result: scored at its initial guess, as the local pool does
-        (the pair is read again here to know it)."""
-        _, started = load_scored_pair(folder.plan.split, folder.plan.opts.seed, spec)
+        (read again here if it died before it said so)."""
+        started = task.started
+        if started is None:
+            _, started = load_scored_pair(task.folder.plan.split, task.folder.plan.opts.seed, task.spec)
         return score_failure(started, reason)
 
 

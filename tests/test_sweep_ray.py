@@ -1,0 +1,118 @@
+"""The Ray engine on a local Ray instance (num_cpus=2, loopback, no dashboard), started once for this module:
+results equal to the local engine's bit for bit, a killed worker's task retried, a hanging pair timed out."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+ray = pytest.importorskip("ray")
+
+from regbench.store import read_run  # noqa: E402
+from regbench.sweep.driver import run_sweep  # noqa: E402
+from regbench.sweep.local import LocalEngine  # noqa: E402
+from regbench.sweep.ray_engine import RayEngine  # noqa: E402
+from regbench.sweep.spec import read_sweep  # noqa: E402
+
+from .test_sweep import FAULTY, PLUGINS, write_sweep  # noqa: E402
+
+TIMING = ["time_s", "mem_mb", "finished_at"]  # the only columns that may differ between two engines
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    import psutil
+
+    ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", object_store_memory=100 * 2**20,
+             log_to_driver=False, configure_logging=False)
+    try:
+        yield
+    finally:
+        ray.shutdown()
+        # nothing of Ray may outlive the tests (the machine is shared)
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and _ray_children(psutil):
+            time.sleep(0.2)
+        assert not _ray_children(psutil), "Ray processes left behind"
+
+
+def _ray_children(psutil) -> list:
+    """Ray's processes among this one's children (raylet, gcs_server, workers, agents), still running."""
+    alive = []
+    for child in psutil.Process().children(recursive=True):
+        try:
+            if child.status() != psutil.STATUS_ZOMBIE and "ray" in " ".join(child.cmdline()).lower():
+                alive.append(child)
+        except psutil.NoSuchProcess:
+            pass
+    return alive
+
+
+GRID = f"""
+methods = ["icp-p2l", {{ name = "test-raise", label = "raises" }}]
+plugins = ["{FAULTY}"]
+[perturb.gaussian]
+sigma = [0, 0.05]
+on = "both"
+"""
+
+
+def _csv(run_dir: Path) -> pd.DataFrame:
+    return pd.read_csv(run_dir / "pairs.csv", dtype=str).drop(columns=TIMING)
+
+
+def test_ray_gives_the_local_engines_results_bit_for_bit(tiny_kitti, tmp_path, local_ray):
+    root, split, _ = tiny_kitti
+    path = write_sweep(tmp_path / "grid.toml", root, split, GRID)
+    local = run_sweep(read_sweep(path, out=tmp_path / "local"), LocalEngine(2))
+    on_ray = run_sweep(read_sweep(path, out=tmp_path / "ray"), RayEngine(threads=1))
+    shipped = run_sweep(read_sweep(path, out=tmp_path / "shipped"), RayEngine(threads=1, ship_data=True))
+    assert [o.state for o in local] == [o.state for o in on_ray] == [o.state for o in shipped] == ["done"] * 4
+    for a, b, c in zip(local, on_ray, shipped):
+        assert a.run_dir.name == b.run_dir.name == c.run_dir.name
+        expected = _csv(a.run_dir)
+        assert len(expected) == 5
+        pd.testing.assert_frame_equal(_csv(b.run_dir), expected)
+        pd.testing.assert_frame_equal(_csv(c.run_dir), expected)
+    # the failing method failed its one pair on every engine, with the same error text
+    failed = read_run(on_ray[2].run_dir)[1]
+    assert list(failed.loc[failed["status"] == "failed", "error"]) == ["RuntimeError: solver diverged"]
+    assert ray.is_initialized()  # an instance the engine did not start is left running
+
+
+def test_a_killed_ray_worker_is_retried(tiny_kitti, tmp_path, local_ray):
+    root, split, _ = tiny_kitti
+    marker = tmp_path / "died"
+    body = f"""
+methods = [{{ name = "test-die-once", config = {{ marker = "{marker}" }} }}]
+plugins = ["{PLUGINS / 'die_once.py'}"]
+"""
+    path = write_sweep(tmp_path / "die.toml", root, split, body)
+    [outcome] = run_sweep(read_sweep(path, out=tmp_path / "ray"), RayEngine())
+    assert marker.exists()  # a worker process really was killed, on pair 2
+    _, df = read_run(outcome.run_dir)
+    assert len(df) == 5 and (df["status"] == "ok").all()  # and Ray ran that task again elsewhere
+    # the local pool, for contrast, fails the pair whose worker died
+    marker.unlink()
+    [local] = run_sweep(read_sweep(path, out=tmp_path / "local"), LocalEngine(1))
+    _, df = read_run(local.run_dir)
+    assert list(df.loc[df["status"] == "failed", "error"]) == ["worker process killed by SIGKILL"]
+
+
+def test_a_hanging_pair_times_out_on_ray_and_the_cell_goes_on(tiny_kitti, tmp_path, local_ray):
+    root, split, _ = tiny_kitti
+    body = f"""
+timeout = 3
+methods = ["test-hang"]
+plugins = ["{FAULTY}"]
+"""
+    path = write_sweep(tmp_path / "hang.toml", root, split, body)
+    [outcome] = run_sweep(read_sweep(path), RayEngine())
+    _, df = read_run(outcome.run_dir)
+    assert len(df) == 5
+    failed = df[df["status"] == "failed"]
+    assert list(failed["pair_id"]) == ["00/000002-000003"], failed[["pair_id", "error"]].to_string()
+    assert "timeout" in failed["error"].iloc[0]
