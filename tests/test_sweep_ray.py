@@ -3,12 +3,15 @@ results equal to the local engine's bit for bit, a killed worker's task retried,
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
 import pandas as pd
 import pytest
 
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # before ray is imported: loopback only
+os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 ray = pytest.importorskip("ray")
 
 from regbench.store import read_run  # noqa: E402
@@ -26,8 +29,9 @@ TIMING = ["time_s", "mem_mb", "finished_at"]  # the only columns that may differ
 def local_ray():
     import psutil
 
-    ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", object_store_memory=100 * 2**20,
-             log_to_driver=False, configure_logging=False)
+    ray.init(num_cpus=2, include_dashboard=False, object_store_memory=100 * 2**20, log_to_driver=False,
+             configure_logging=False)
+    assert ray.nodes()[0]["NodeManagerAddress"] == "127.0.0.1"
     try:
         yield
     finally:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 import time
 from collections import OrderedDict, deque
 from collections.abc import Iterator
@@ -30,6 +31,7 @@ MAX_RETRIES = 3  # a task whose worker process died is run again this many times
 EVALUATORS_PER_WORKER = 4  # cells whose method + split a worker process keeps built
 LOCAL_OBJECT_STORE_BYTES = 512 * 2**20  # a local instance's object store: in-flight shipped clouds, a few MB each
 
+LOOPBACK_ONLY_VAR = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 STARTUP_TIMEOUT_S = 300.0  # from hand-out to "started": a fresh worker process imports and builds the method
 
 _evaluators: OrderedDict[str, Any] = OrderedDict()  # in each Ray worker process: fingerprint -> PairEvaluator
@@ -85,6 +87,10 @@ class RayEngine:
         self._slots = 1
 
     def start(self) -> None:
+        if not self.address and "ray" not in sys.modules:
+            # A private instance listens on the loopback only: Ray's own switch for machines that are no cluster
+            # (read when ray is imported), which keeps the node address 127.0.0.1 instead of the host's.
+            os.environ.setdefault(LOOPBACK_ONLY_VAR, "0")
         try:
             import ray
         except ImportError:
@@ -96,9 +102,9 @@ class RayEngine:
             try:
                 if self.address:
                     ray.init(address=self.address, **kwargs)
-                else:  # a private instance on this machine: loopback only, no dashboard
+                else:  # a private instance on this machine, no dashboard
                     ray.init(num_cpus=self.num_cpus or os.cpu_count(), include_dashboard=False,
-                             _node_ip_address="127.0.0.1", object_store_memory=LOCAL_OBJECT_STORE_BYTES, **kwargs)
+                             object_store_memory=LOCAL_OBJECT_STORE_BYTES, **kwargs)
             except (ConnectionError, RuntimeError, ValueError) as exc:
                 where = f"the Ray cluster at {self.address!r}" if self.address else "a local Ray instance"
                 raise RegbenchError(f"cannot start or reach {where}: {str(exc).splitlines()[0]}") from None
