@@ -243,3 +243,13 @@ def test_local_engine_options_are_checked(tiny_kitti, tmp_path):
         assert result.exit_code == 2 and message in result.stderr, result.output
     result = CliRunner().invoke(main, ["sweep", str(tmp_path / "missing.toml")])
     assert result.exit_code == 2 and "no sweep file" in result.stderr
+
+
+SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
+
+
+@pytest.mark.parametrize("name, cells", [("robustness.toml", 25), ("weather.toml", 16), ("paper-kitti.toml", 41)])
+def test_the_shipped_sweeps_plan_their_cells(name, cells, shared_kitti):
+    sweep = read_sweep(SWEEPS / name, data_root_arg=str(shared_kitti) if "kitti" in name else None)
+    planned = plan_cells(sweep)  # every method option, split and perturbation value is valid
+    assert len(planned) == cells and sweep.out == SWEEPS / name.replace(".toml", "-out")

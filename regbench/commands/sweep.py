@@ -22,11 +22,13 @@ from ..errors import RegbenchError
 @click.option("--limit", type=int, default=None, help="Cap every cell at its first N pairs.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Folder of the cells' run folders [default: the file's `out`, else FILE-out beside it].")
+@click.option("--data-root", type=click.Path(file_okay=False), default=None,
+              help="Root folder of a real dataset [default: the file's data_root, $REGBENCH_*_ROOT, the config].")
 @click.option("--resume", is_flag=True, help="Continue the cells a killed sweep left half done.")
 @click.option("--dry-run", is_flag=True, help="List the cells, their run folders and what is already done.")
 @click.option("--ship-data", is_flag=True,
               help="Ray: the driver reads each pair's scans and ships them to the workers (no shared data disk).")
-def sweep(sweep_file, engine, address, workers, limit, out, resume, dry_run, ship_data) -> None:
+def sweep(sweep_file, engine, address, workers, limit, out, data_root, resume, dry_run, ship_data) -> None:
     """Run the grid of SWEEP_FILE (methods x splits x perturbation axes x seeds); finished cells are reused."""
     from ..sweep.spec import read_sweep
     from ..sweep.display import SweepDisplay, print_dry_run, print_sweep_summary
@@ -37,7 +39,7 @@ def sweep(sweep_file, engine, address, workers, limit, out, resume, dry_run, shi
         raise RegbenchError("--ship-data needs --engine ray (the local engine reads the scans in its workers)")
     if workers is not None and workers < 1:
         raise RegbenchError(f"--workers must be >= 1, got {workers}")
-    spec = read_sweep(sweep_file, limit=limit, out=out)
+    spec = read_sweep(sweep_file, limit=limit, out=out, data_root_arg=data_root)
     if dry_run:
         from ..sweep.driver import dry_run as list_cells
 

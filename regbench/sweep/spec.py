@@ -83,9 +83,10 @@ class Sweep:
     excluded: int  # cells dropped by the exclude rules
 
 
-def read_sweep(path: Path | str, limit: int | None = None, out: Path | None = None) -> Sweep:
-    """Parse and validate a sweep file; ``limit`` caps every cell's pairs, ``out`` replaces the file's folder.
-    Every mistake is one ConfigError line that names the file and the key."""
+def read_sweep(path: Path | str, limit: int | None = None, out: Path | None = None,
+               data_root_arg: str | None = None) -> Sweep:
+    """Parse and validate a sweep file; ``limit`` caps every cell's pairs, ``out`` and ``data_root_arg`` (the
+    command line's) replace the file's. Every mistake is one ConfigError line that names the file and the key."""
     path = Path(path)
     try:
         raw = tomllib.loads(path.read_text())
@@ -113,6 +114,9 @@ def read_sweep(path: Path | str, limit: int | None = None, out: Path | None = No
     data_root = raw.get("data_root")
     if data_root is not None and not isinstance(data_root, str):
         raise ConfigError(f"{where}: data_root must be a folder name, got {data_root!r}")
+    data_root = str(_beside(path, data_root)) if data_root else None
+    if data_root_arg:
+        data_root = str(Path(data_root_arg).expanduser().resolve())
     plugins = [str(_beside(path, p)) for p in _list_of(raw.get("plugins", []), str, f"{where}: plugins",
                                                           allow_empty=True)]
     from ..registry import load_plugin_file
@@ -136,7 +140,7 @@ def read_sweep(path: Path | str, limit: int | None = None, out: Path | None = No
         opts = RunOptions(method=mname, split=sname, seed=seed, limit=cap, workers=workers, threads=threads,
                           timeout_s=float(timeout), method_overrides=dict(overrides), split_overrides=dict(sset),
                           perturb=_perturb_specs(fixed, point), plugins=plugins,
-                          data_root=str(_beside(path, data_root)) if data_root else None,
+                          data_root=data_root,
                           label=mlabel if mlabel != mname else None)
         cells.append(Cell(mlabel, slabel, point, seed, opts))
     for k, n in enumerate(hits):
