@@ -1,0 +1,190 @@
+"""The sweep's engines, side by side in one script.
+
+1. A 2-method x 3-severity grid on `sim` (icp-p2l and gicp, Gaussian sigma 0.05 / 0.1 / 0.25 m on both clouds,
+   --pairs a cell): the local engine with 2 workers against Ray with 2 CPUs (target: Ray >= 0.9 of the pool's
+   throughput), and Ray with 1 CPU (scaling ratio). Ray's instance is started before the clock starts, as on a
+   cluster (`ray start` once, then sweeps); its start-up is reported apart. The local engine's figure is the mean
+   of one run before and one after the Ray runs, so that drifting machine load hits both sides alike.
+2. Ray's per-task overhead: a no-op method (identity) on tiny clouds, Ray with 1 CPU against the same pairs
+   evaluated in this process.
+3. The driver's own cost per pair (store write, bookkeeping, summaries) on a 10,000-pair grid of the no-op method
+   (100 cells x 100 pairs), fed by an engine that answers instantly, as a cluster of unlimited size would;
+   with the store's size and the driver's memory per pair.
+
+    python benchmarks/bench_sweep.py [--pairs 40] [--skip-ray]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # a private Ray instance on the loopback only
+os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from regbench.sweep.driver import run_sweep  # noqa: E402
+from regbench.sweep.local import LocalEngine  # noqa: E402
+from regbench.sweep.spec import read_sweep  # noqa: E402
+
+GRID = """
+limit = {pairs}
+splits = [{{ name = "sim", set = {{ frames = {frames} }} }}]
+methods = ["icp-p2l", "gicp"]
+[perturb.gaussian]
+sigma = [0.05, 0.1, 0.25]
+on = "both"
+"""
+
+
+def _timed_sweep(path: Path, out: Path, engine) -> tuple[float, int]:
+    shutil.rmtree(out, ignore_errors=True)
+    start = time.perf_counter()
+    outcomes = run_sweep(read_sweep(path, out=out), engine)
+    wall = time.perf_counter() - start
+    assert all(o.state == "done" for o in outcomes), [o.error for o in outcomes]
+    return wall, sum(o.new_pairs for o in outcomes)
+
+
+def _ray_start(cpus: int) -> float:
+    import ray
+
+    start = time.perf_counter()
+    ray.init(num_cpus=cpus, include_dashboard=False, object_store_memory=200 * 2**20, log_to_driver=False,
+             configure_logging=False)
+    return time.perf_counter() - start
+
+
+def engines(tmp: Path, pairs: int) -> dict:
+    import ray
+
+    from regbench.datasets.split import Split
+    from regbench.sweep.ray_engine import RayEngine
+
+    Split("sim", {"frames": str(pairs + 1)}).dataset.prepare()  # simulate once, outside every measurement
+    grid = tmp / "grid.toml"
+    grid.write_text(GRID.format(pairs=pairs, frames=pairs + 1))
+    local_a = _timed_sweep(grid, tmp / "local", LocalEngine(2))
+    init_2 = _ray_start(2)
+    ray_2 = _timed_sweep(grid, tmp / "ray2", RayEngine())
+    ray.shutdown()
+    init_1 = _ray_start(1)
+    ray_1 = _timed_sweep(grid, tmp / "ray1", RayEngine())
+    noop = _noop_overhead(tmp)
+    ray.shutdown()
+    local_b = _timed_sweep(grid, tmp / "local", LocalEngine(2))
+    n = local_a[1]
+    local = n / ((local_a[0] + local_b[0]) / 2)
+    return {
+        "grid_pairs": n, "local_2_workers_pairs_per_s": local,
+        "local_walls_s": [local_a[0], local_b[0]],
+        "ray_2_cpus_pairs_per_s": n / ray_2[0], "ray_1_cpu_pairs_per_s": n / ray_1[0],
+        "ray_2_vs_local_2": (n / ray_2[0]) / local, "ray_scaling_2_vs_1": ray_1[0] / ray_2[0],
+        "ray_instance_start_s": [init_2, init_1], **noop,
+    }
+
+
+def _tiny_grid(tmp: Path, cells: int, pairs: int) -> Path:
+    """``cells`` cells (seeds) of ``pairs`` pairs of the no-op method on a small KITTI-layout sequence."""
+    from conftest import write_kitti, write_split
+
+    root = tmp / f"tiny-{pairs}"
+    if not root.exists():
+        write_kitti(root, frames=pairs + 1)
+    split = write_split(tmp / f"tiny-{pairs}.toml")
+    path = tmp / f"noop-{cells}x{pairs}.toml"
+    path.write_text(f'data_root = "{root}"\nsplits = ["{split}"]\nmethods = ["identity"]\n'
+                    f'seeds = {list(range(cells))}\n')
+    return path
+
+
+def _noop_overhead(tmp: Path, pairs: int = 300) -> dict:
+    """Ray (1 CPU, running) against this process on the same no-op pairs: the difference is Ray's per-task cost."""
+    from regbench.runner import worker_init
+    from regbench.sweep.driver import plan_cells
+    from regbench.sweep.ray_engine import RayEngine
+    from regbench.worker import PairEvaluator
+
+    path = _tiny_grid(tmp, 1, pairs)
+    _timed_sweep(path, tmp / "noop-warm", RayEngine())  # the worker process imports and builds once
+    wall, n = _timed_sweep(path, tmp / "noop-ray", RayEngine())
+    [(cell, plan)] = plan_cells(read_sweep(path))
+    evaluator = PairEvaluator(worker_init(cell.opts))
+    specs = plan.split.pairs()
+    start = time.perf_counter()
+    for spec in specs:
+        evaluator.evaluate(spec)
+    inproc = time.perf_counter() - start
+    return {"noop_pairs": n, "noop_ray_1_cpu_s_per_pair": wall / n, "noop_in_process_s_per_pair": inproc / n,
+            "ray_overhead_ms_per_task": (wall - inproc) / n * 1000}
+
+
+class InstantEngine:
+    """An engine whose workers answer at once: what is left is the driver's own cost."""
+
+    name = "instant"
+
+    def __init__(self, row: dict):
+        self.row = row
+
+    def start(self) -> None: ...
+    def close(self) -> None: ...
+
+    def run(self, folders):
+        for folder in folders:
+            yield "start", folder, None
+            for spec in folder.todo:
+                yield "row", folder, {**self.row, "pair_id": spec.pair_id, "idx": spec.index}
+
+
+def driver_cost(tmp: Path, cells: int = 100, pairs: int = 100) -> dict:
+    from regbench.runner import worker_init
+    from regbench.sweep.driver import plan_cells
+    from regbench.worker import PairEvaluator
+
+    path = _tiny_grid(tmp, cells, pairs)
+    cell, plan = plan_cells(read_sweep(path))[0]
+    row = PairEvaluator(worker_init(cell.opts)).evaluate(plan.split.pairs()[0])  # a real row, reused
+    rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    out = tmp / "driver"
+    shutil.rmtree(out, ignore_errors=True)
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    outcomes = run_sweep(read_sweep(path, out=out), InstantEngine(row))
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    n = sum(o.new_pairs for o in outcomes)
+    rss_growth_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss_before
+    store_bytes = sum(f.stat().st_size for f in out.glob("*/results.sqlite"))
+    csv_bytes = sum(f.stat().st_size for f in out.glob("*/pairs.csv"))
+    return {"driver_pairs": n, "driver_cells": len(outcomes), "driver_ms_per_pair_wall": wall / n * 1000,
+            "driver_ms_per_pair_cpu": cpu / n * 1000, "driver_pairs_per_s": n / wall,
+            "store_bytes_per_pair": store_bytes / n, "pairs_csv_bytes_per_pair": csv_bytes / n,
+            "driver_peak_rss_growth_bytes_per_pair": rss_growth_kb * 1024 / n}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--pairs", type=int, default=40)
+    parser.add_argument("--skip-ray", action="store_true", help="Only the driver's cost (no Ray needed).")
+    args = parser.parse_args()
+    os.environ.setdefault("REGBENCH_CACHE", str(Path(tempfile.gettempdir()) / "regbench-bench-cache"))
+    tmp = Path(tempfile.mkdtemp(prefix="regbench-bench-sweep-"))
+    report = {"pairs_per_cell": args.pairs, "cpus": os.cpu_count()}
+    try:
+        report.update(driver_cost(tmp))
+        if not args.skip_ray:
+            report.update(engines(tmp, args.pairs))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    print(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()
