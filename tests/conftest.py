@@ -57,6 +57,23 @@ def write_kitti(root: Path, seq: str = "00", frames: int = 6, step_m: float = 0.
     return lidar_poses
 
 
+def wait_for_pairs(db: Path, at_least: int, timeout_s: float = 60.0) -> int:
+    """Poll a run's store until it holds ``at_least`` pairs (or the time is up); returns the count seen."""
+    import sqlite3
+    import time
+
+    deadline, done = time.monotonic() + timeout_s, 0
+    while time.monotonic() < deadline and done < at_least:
+        time.sleep(0.1)
+        if db.exists():
+            try:
+                with sqlite3.connect(db, timeout=1) as con:
+                    done = con.execute("SELECT count(*) FROM pairs").fetchone()[0]
+            except sqlite3.OperationalError:
+                pass
+    return done
+
+
 def write_split(path: Path, perturb: str = "", dataset: str = 'name = "kitti"\nsequences = ["00"]') -> Path:
     path.write_text(f'description = "test split"\n[dataset]\n{dataset}\n[protocol]\nname = "consecutive"\n{perturb}')
     return path

@@ -25,7 +25,7 @@ from regbench.metrics import pair_errors
 from regbench.worker import THREAD_VARS, PairEvaluator, WorkerInit
 from regbench.store import matrices, read_run
 
-from .conftest import write_split
+from .conftest import wait_for_pairs, write_split
 
 FAULTY = str(Path(__file__).parent / "plugins" / "faulty.py")
 EXAMPLE = str(Path(__file__).resolve().parents[1] / "examples" / "my_baseline.py")
@@ -132,17 +132,7 @@ def test_kill_9_mid_run_loses_and_duplicates_nothing(tiny_kitti, tmp_path):
            "-o", "sleep_s=0.4", "-o", "on_points=0", "--split", str(split), "--data-root", str(root), "--out", str(out),
            "--threads", "1"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    db = out / "results.sqlite"
-    deadline = time.monotonic() + 60
-    done = 0
-    while time.monotonic() < deadline and done < 2:
-        time.sleep(0.1)
-        if db.exists():
-            try:
-                with sqlite3.connect(db, timeout=1) as con:
-                    done = con.execute("SELECT count(*) FROM pairs").fetchone()[0]
-            except sqlite3.OperationalError:
-                pass
+    done = wait_for_pairs(out / "results.sqlite", 2)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     assert 2 <= done < 5, "the run finished before it could be killed; make pairs slower"

@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import os
 import signal
-import sqlite3
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -21,7 +19,7 @@ from regbench.sweep.driver import dry_run, plan_cells, run_sweep
 from regbench.sweep.local import LocalEngine
 from regbench.sweep.spec import read_sweep
 
-from .conftest import write_kitti
+from .conftest import wait_for_pairs, write_kitti
 
 PLUGINS = Path(__file__).parent / "plugins"
 FAULTY = str(PLUGINS / "faulty.py")
@@ -188,16 +186,7 @@ sigma = [0, 0.1]
     path = write_sweep(tmp_path / "slow.toml", root, split, body)
     cmd = [sys.executable, "-m", "regbench.cli", "sweep", str(path)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    first = plan_cells(read_sweep(path))[0][1].run_dir / "results.sqlite"
-    deadline, done = time.monotonic() + 90, 0
-    while time.monotonic() < deadline and done < 2:
-        time.sleep(0.1)
-        if first.exists():
-            try:
-                with sqlite3.connect(first, timeout=1) as con:
-                    done = con.execute("SELECT count(*) FROM pairs").fetchone()[0]
-            except sqlite3.OperationalError:
-                pass
+    done = wait_for_pairs(plan_cells(read_sweep(path))[0][1].run_dir / "results.sqlite", 2, timeout_s=90)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     assert 2 <= done < 5, "the sweep finished its first cell before it could be killed; make pairs slower"
