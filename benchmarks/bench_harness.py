@@ -4,7 +4,7 @@
    calls (same scans, same thread count, same process start-up: both are fresh Python processes). Target <= 1.05.
    Two figures: whole command (start-up included) and steady state (time between the first and the last stored
    pair, from the store's own timestamps, against the bare loop's loop time).
-2. Throughput: `--workers 2 --threads 1` against `--workers 1 --threads 1`.
+2. Throughput: `--workers 2 --threads 1` against `--workers 1 --threads 1` (whole command; medians of --repeats).
 3. `regbench --help` wall time.
 
     python benchmarks/bench_harness.py [--pairs 40] [--repeats 3]
@@ -88,12 +88,14 @@ def main() -> None:
         bare.append(wall / args.pairs)
         bare_loop.append(float(text.split("LOOP")[1].split()[0]) / args.pairs)
 
-    throughput = {}
-    for workers in (1, 2):
-        out = tmp / f"w{workers}"
-        wall, _ = _timed(REGBENCH + ["run", "--method", "icp-p2l", "--split", "sim", "-s", f"frames={frames}",
-                                     "--workers", str(workers), "--threads", "1", "--out", str(out)], env)
-        throughput[workers] = args.pairs / wall
+    walls: dict[int, list[float]] = {1: [], 2: []}
+    for k in range(args.repeats):  # interleaved, as above
+        for workers in (1, 2):
+            out = tmp / f"w{workers}-{k}"
+            wall, _ = _timed(REGBENCH + ["run", "--method", "icp-p2l", "--split", "sim", "-s", f"frames={frames}",
+                                         "--workers", str(workers), "--threads", "1", "--out", str(out)], env)
+            walls[workers].append(wall)
+    throughput = {workers: args.pairs / statistics.median(w) for workers, w in walls.items()}
 
     helps = [_timed(REGBENCH + ["--help"], env)[0] for _ in range(5)]
     med = statistics.median
