@@ -120,3 +120,22 @@ plugins = ["{FAULTY}"]
     failed = df[df["status"] == "failed"]
     assert list(failed["pair_id"]) == ["00/000002-000003"], failed[["pair_id", "error"]].to_string()
     assert "timeout" in failed["error"].iloc[0]
+
+
+def test_the_command_runs_on_an_existing_cluster(tiny_kitti, tmp_path, local_ray):
+    """`regbench sweep --engine ray --address ADDR` from another process, on the instance of this module."""
+    import subprocess
+    import sys
+
+    root, split, _ = tiny_kitti
+    path = write_sweep(tmp_path / "one.toml", root, split, 'methods = ["icp-p2l"]\nlimit = 3\n')
+    address = ray.get_runtime_context().gcs_address
+    env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}  # the cluster of this test is on the loopback
+    done = subprocess.run([sys.executable, "-m", "regbench.cli", "sweep", str(path), "--engine", "ray",
+                           "--address", address, "--out", str(tmp_path / "cells")],
+                          capture_output=True, text=True, timeout=180, env=env)
+    assert done.returncode == 0, done.stderr
+    assert "1 of 1 cells finished" in done.stderr
+    [local] = run_sweep(read_sweep(path, out=tmp_path / "local"), LocalEngine(1))
+    pd.testing.assert_frame_equal(_csv(tmp_path / "cells" / local.run_dir.name), _csv(local.run_dir))
+    assert ray.is_initialized() and ray.cluster_resources()["CPU"] == 2  # the driver left the cluster running
