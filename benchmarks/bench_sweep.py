@@ -24,6 +24,7 @@ import shutil
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # a private Ray instance on the loopback only
@@ -66,7 +67,7 @@ def _ray_start(cpus: int) -> float:
 def engines(tmp: Path, pairs: int) -> dict:
     import ray
 
-    from regbench.datasets.split import Split
+    from regbench.split import Split
     from regbench.sweep.ray_engine import RayEngine
 
     Split("sim", {"frames": str(pairs + 1)}).dataset.prepare()  # simulate once, outside every measurement
@@ -108,7 +109,6 @@ def _tiny_grid(tmp: Path, cells: int, pairs: int) -> Path:
 
 def _noop_overhead(tmp: Path, pairs: int = 300) -> dict:
     """Ray (1 CPU, running) against this process on the same no-op pairs: the difference is Ray's per-task cost."""
-    from regbench.runner import worker_init
     from regbench.sweep.driver import plan_cells
     from regbench.sweep.ray_engine import RayEngine
     from regbench.worker import PairEvaluator
@@ -117,7 +117,7 @@ def _noop_overhead(tmp: Path, pairs: int = 300) -> dict:
     _timed_sweep(path, tmp / "noop-warm", RayEngine())  # the worker process imports and builds once
     wall, n = _timed_sweep(path, tmp / "noop-ray", RayEngine())
     [(cell, plan)] = plan_cells(read_sweep(path))
-    evaluator = PairEvaluator(worker_init(cell.opts))
+    evaluator = PairEvaluator(cell.opts.recipe)
     specs = plan.split.pairs()
     start = time.perf_counter()
     for spec in specs:
@@ -132,8 +132,8 @@ class InstantEngine:
 
     name = "instant"
 
-    def __init__(self, row: dict):
-        self.row = row
+    def __init__(self, result):
+        self.result = result
 
     def start(self) -> None: ...
     def close(self) -> None: ...
@@ -142,22 +142,21 @@ class InstantEngine:
         for folder in folders:
             yield "start", folder, None
             for spec in folder.todo:
-                yield "row", folder, {**self.row, "pair_id": spec.pair_id, "idx": spec.index}
+                yield "row", folder, replace(self.result, pair_id=spec.pair_id, idx=spec.index)
 
 
 def driver_cost(tmp: Path, cells: int = 100, pairs: int = 100) -> dict:
-    from regbench.runner import worker_init
     from regbench.sweep.driver import plan_cells
     from regbench.worker import PairEvaluator
 
     path = _tiny_grid(tmp, cells, pairs)
     cell, plan = plan_cells(read_sweep(path))[0]
-    row = PairEvaluator(worker_init(cell.opts)).evaluate(plan.split.pairs()[0])  # a real row, reused
+    result = PairEvaluator(cell.opts.recipe).evaluate(plan.split.pairs()[0])  # a real result, reused
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     out = tmp / "driver"
     shutil.rmtree(out, ignore_errors=True)
     wall0, cpu0 = time.perf_counter(), time.process_time()
-    outcomes = run_sweep(read_sweep(path, out=out), InstantEngine(row))
+    outcomes = run_sweep(read_sweep(path, out=out), InstantEngine(result))
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     n = sum(o.new_pairs for o in outcomes)
     rss_growth_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss_before

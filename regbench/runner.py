@@ -7,8 +7,6 @@
 
 from __future__ import annotations
 
-import csv
-import hashlib
 import json
 import os
 import shutil
@@ -16,37 +14,36 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from . import config as cfg
 from .environment import describe_environment
 from .errors import RegbenchError
-from .store import COLUMNS, Store, pairs_provenance
-from .worker import WorkerInit, build_method
+from .recipe import Recipe
+from .store import PairResult, Store, pairs_provenance
 
 DEFAULT_RUNS_DIR = Path("runs")
 
 
-@dataclass
+@dataclass(frozen=True)
 class RunOptions:
-    """One ``regbench run`` invocation."""
+    """One ``regbench run`` invocation: the recipe (what decides the numbers) and how to execute it.
+    The counts are checked by the caller (the CLI words the errors); ``run`` refuses nonsense with ValueError."""
 
-    method: str
-    split: str
-    seed: int = 0
+    recipe: Recipe
     limit: int | None = None
     workers: int = 1
     threads: int = 1
     timeout_s: float = 600.0
     out: Path | None = None
     resume: bool = False
-    method_overrides: dict[str, str] = field(default_factory=dict)
-    split_overrides: dict[str, str] = field(default_factory=dict)
-    perturb: list[str] = field(default_factory=list)
-    plugins: list[str] = field(default_factory=list)
-    data_root: str | None = None
-    command: list[str] = field(default_factory=list)
-    label: str | None = None  # how reports name the method (a sweep's label for a config variant); not identity
+    command: tuple[str, ...] = field(default=())
+
+    @classmethod
+    def make(cls, method: str, split: str, *, seed: int = 0, method_overrides=None, split_overrides=None,
+             perturb=(), plugins=(), data_root: str | None = None, label: str | None = None,
+             **execution: Any) -> RunOptions:
+        """Options from the recipe's fields and the execution's, by keyword (for scripts and tests)."""
+        recipe = Recipe(method, method_overrides or {}, split, split_overrides or {}, seed, tuple(perturb),
+                        tuple(plugins), data_root, label)
+        return cls(recipe, **execution)
 
 
 @dataclass
@@ -62,7 +59,7 @@ class Progress:
 
     def preparing(self, done: int, total: int) -> None: ...
     def start(self, total: int, already_done: int) -> None: ...
-    def advance(self, row: dict[str, Any]) -> None: ...
+    def advance(self, result: PairResult) -> None: ...
     def refining(self, done: int, total: int) -> None: ...
 
 
@@ -79,22 +76,15 @@ class RunPlan:
 
 
 def plan_run(opts: RunOptions, runs_dir: Path = DEFAULT_RUNS_DIR) -> RunPlan:
-    """Validate ``opts`` and name the run: its identity (method, resolved config, resolved split, seed) hashes into
-    the fingerprint, and the folder is ``runs_dir/METHOD_SPLIT_seedS_HASH`` unless ``opts.out`` names one."""
-    from .datasets.split import Split
-    from .registry import load_plugin_file
-
-    for plugin in opts.plugins:
-        load_plugin_file(plugin)
-    method = build_method(opts.method, opts.method_overrides, opts.threads)  # validates -o before any work
-    split = Split(opts.split, opts.split_overrides, Path(opts.data_root) if opts.data_root else None, opts.perturb)
-    if opts.limit is not None and opts.limit < 1:
-        raise RegbenchError(f"--limit must be >= 1, got {opts.limit}")
-    identity = {"method": opts.method, "method_config": cfg.as_dict(method.config), "split": split.resolved(),
-                "seed": opts.seed}
-    fingerprint = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:12]
+    """Build the recipe's method and split (validating every option) and name the run: the recipe's fingerprint
+    is its identity, the folder ``runs_dir/METHOD_SPLIT_seedS_HASH`` unless ``opts.out`` names one."""
+    _check_counts(opts)
+    recipe = opts.recipe
+    method = recipe.build_method(opts.threads)  # loads the plugins; validates -o before any work
+    split = recipe.build_split()
+    fingerprint, identity = recipe.fingerprint(method, split)
     run_dir = Path(opts.out) if opts.out else \
-        Path(runs_dir) / f"{opts.method}_{split.name}_seed{opts.seed}_{fingerprint[:6]}"
+        Path(runs_dir) / f"{recipe.method}_{split.name}_seed{recipe.seed}_{fingerprint[:6]}"
     return RunPlan(opts, method, split, identity, fingerprint, run_dir)
 
 
@@ -114,13 +104,15 @@ class RunFolder:
 
     def begin(self) -> None:
         """Open the store, record this session in the run's metadata and start the progress display."""
-        self.store = Store(self.plan.run_dir)
+        from .metric import active_metrics
+
+        self.store = Store(self.plan.run_dir, _metric_columns(active_metrics()))
         self.store.write_meta(_meta(self.store, self.plan))
         self.progress.start(len(self.specs), len(self.specs) - len(self.todo))
 
-    def add(self, row: dict[str, Any]) -> None:
-        self.store.add(row)
-        self.progress.advance(row)
+    def add(self, result: PairResult) -> None:
+        self.store.add(result)
+        self.progress.advance(result)
 
     def abort(self) -> None:
         """Close after an error or Ctrl-C: what was stored stays; a new folder that stored nothing is removed."""
@@ -140,7 +132,8 @@ class RunFolder:
 
 def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
     """Run a method over a split; an existing run folder is continued only with ``resume``."""
-    pool = _pool(opts)  # validates --workers / --timeout before anything else
+    _check_counts(opts)
+    pool = _pool(opts)
     pool.start()  # the workers import their libraries while this process resolves the run and prepares the data
     folder = None
     try:
@@ -148,8 +141,8 @@ def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
         _check_resume(plan, opts.resume)
         folder = RunFolder(plan, progress)
         folder.begin()
-        for row in pool.imap(folder.todo):
-            folder.add(row)
+        for result in pool.imap(folder.todo):
+            folder.add(result)
     except BaseException:
         pool.close()
         if folder is not None:
@@ -157,6 +150,15 @@ def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
         raise
     pool.close()
     return folder.finish()
+
+
+def _check_counts(opts: RunOptions) -> None:
+    if opts.workers < 1 or opts.threads < 1 or not opts.timeout_s > 0 or (opts.limit is not None and opts.limit < 1):
+        raise ValueError(f"run needs workers, threads, limit >= 1 and timeout_s > 0: {opts}")
+
+
+def _metric_columns(metrics) -> tuple[str, ...]:
+    return tuple(dict.fromkeys(c for metric in metrics for c in metric.columns))
 
 
 def _unique(specs: list, split_name: str) -> list:
@@ -177,13 +179,14 @@ def _meta(store: Store, plan: RunPlan) -> dict:
     from .worker import method_device
 
     opts, split = plan.opts, plan.split
-    session = {"command": opts.command, "limit": opts.limit, "workers": opts.workers, "threads": opts.threads,
-               "timeout_s": opts.timeout_s, "data_root": opts.data_root, "pairs_done_before": len(store.done_ids()),
+    session = {"command": list(opts.command), "limit": opts.limit, "workers": opts.workers, "threads": opts.threads,
+               "timeout_s": opts.timeout_s, "data_root": opts.recipe.data_root,
+               "pairs_done_before": len(store.done_ids()),
                **describe_environment(opts.threads, method_device(plan.method))}
     sessions = store.read_meta().get("sessions", []) + [session]
-    label = {"label": opts.label} if opts.label else {}
-    return {"run_id": plan.run_dir.name, "fingerprint": plan.fingerprint, **plan.identity, **label,
-            "split": split.name, "split_config": split.resolved(), "split_description": split.description,
+    label = {"label": opts.recipe.label} if opts.recipe.label else {}  # absent, not null, in unlabelled runs
+    return {"run_id": plan.run_dir.name, "fingerprint": plan.fingerprint, **plan.identity, "split": split.name,
+            **label, "split_config": split.resolved(), "split_description": split.description,
             "gt_provenance": split.gt_provenance, "method_description": type(plan.method).description,
             **session, "sessions": sessions}
 
@@ -214,51 +217,28 @@ def _check_resume(plan: RunPlan, resume: bool) -> None:
                             f"or choose another --out")
 
 
-def worker_init(opts: RunOptions) -> WorkerInit:
-    """What a worker process needs to rebuild the run's method and split by itself."""
-    return WorkerInit(opts.method, opts.method_overrides, opts.split, opts.split_overrides, opts.seed, opts.threads,
-                      opts.perturb, [str(Path(p).resolve()) for p in opts.plugins], opts.data_root)
-
-
 def _pool(opts: RunOptions):
     from .pool import LocalPool
 
-    return LocalPool(worker_init(opts), workers=opts.workers, timeout_s=opts.timeout_s)
+    return LocalPool(opts.recipe, threads=opts.threads, workers=opts.workers, timeout_s=opts.timeout_s)
 
 
 def write_outputs(run_dir: Path) -> dict[str, Any]:
-    """(Re)write pairs.csv and summary.json from the store; returns the summary."""
-    from .metrics import THRESHOLD_PRESETS, PAIR_COLUMNS, summarize
-    from .metrics_indoor import summarize_stored
+    """(Re)write pairs.csv and summary.json from the store; returns the summary. Every registered metric
+    (plugins loaded in this process included) summarises the run."""
+    from .metric import summarize_run
 
     with Store(run_dir) as store:
-        meta, rows = store.read_meta(), store.rows()
-    first = ["pair_id"] + [f"est_{k}" for k in range(12)] + [f"gt_{k}" for k in range(12)] + \
-        ["rte_m", "rre_deg", "time_s", "status"]
-    order = first + [c for c in COLUMNS if c not in first]
-    position = [COLUMNS.index(c) for c in order]
-    tmp_csv = Path(run_dir) / f"pairs.csv.tmp{os.getpid()}"
-    with open(tmp_csv, "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(order)
-        writer.writerows([row[k] for k in position] for row in rows)
-    os.replace(tmp_csv, Path(run_dir) / "pairs.csv")
-    column = {name: [row[k] for row in rows] for k, name in enumerate(COLUMNS)}
+        meta = store.read_meta()
+        rows = store.write_csv(Path(run_dir) / "pairs.csv")
+        columns, column = store.run_columns(rows)
     # What the pairs say wins over what the split said: a perturbation (se3) can replace the ground truth.
     provenance = pairs_provenance(column["gt_provenance"], meta.get("gt_provenance", "unknown"))
     if provenance != meta.get("gt_provenance"):
         meta["gt_provenance"] = provenance
         with Store(run_dir) as store:
             store.write_meta({"gt_provenance": meta["gt_provenance"]})
-    as_float = lambda name: np.array(column[name], dtype=float)  # noqa: E731 - NULL becomes NaN
-    errors = {c: as_float(c) for c in PAIR_COLUMNS}
-    ok = np.array([status == "ok" for status in column["status"]], dtype=bool)
-    metrics = {name: summarize(errors, ok, as_float("time_s"), as_float("mem_mb"), thresholds)
-               for name, thresholds in THRESHOLD_PRESETS.items()}
-    indoor = summarize_stored(column["pair_id"], as_float("indoor_err_m2"), ~ok)
-    if indoor is not None:
-        metrics["indoor"] = indoor
-    summary = {"meta": meta, "metrics": metrics}
+    summary = {"meta": meta, "metrics": summarize_run(columns)}
     tmp = Path(run_dir) / f"summary.json.tmp{os.getpid()}"
     tmp.write_text(json.dumps(summary, indent=2, default=str, allow_nan=True))
     os.replace(tmp, Path(run_dir) / "summary.json")

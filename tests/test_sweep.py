@@ -59,8 +59,9 @@ def test_the_grid_is_the_product_less_the_excluded_cells(tiny_kitti, tmp_path):
         | {("p2l-coarse", s, 0) for s in (0, 0.05, 0.1)}
     assert got == want
     cell = next(c for c in sweep.cells if c.method == "p2l-coarse" and dict(c.axes)["gaussian.sigma"] == 0.05)
-    assert cell.opts.method == "icp-p2l" and cell.opts.method_overrides == {"voxel_size": "0.5"}
-    assert cell.opts.perturb == ["gaussian:on=source,sigma=0.05"] and cell.opts.label == "p2l-coarse"
+    recipe = cell.opts.recipe
+    assert recipe.method == "icp-p2l" and dict(recipe.method_overrides) == {"voxel_size": "0.5"}
+    assert recipe.perturb == ("gaussian:on=source,sigma=0.05",) and recipe.label == "p2l-coarse"
     assert sweep.out == tmp_path / "grid-out"
 
 
@@ -69,9 +70,10 @@ def test_a_cell_is_exactly_the_run_of_the_same_options(tiny_kitti, tmp_path):
     root, split, _ = tiny_kitti
     sweep = read_sweep(write_sweep(tmp_path / "grid.toml", root, split, GRID))
     for cell, plan in plan_cells(sweep):
-        alone = plan_run(RunOptions(method=cell.opts.method, split=str(split), seed=cell.seed, data_root=str(root),
-                                    method_overrides=dict(cell.opts.method_overrides),
-                                    perturb=list(cell.opts.perturb)), runs_dir=sweep.out)
+        r = cell.opts.recipe
+        alone = plan_run(RunOptions.make(r.method, str(split), seed=cell.seed, data_root=str(root),
+                                         method_overrides=dict(r.method_overrides), perturb=r.perturb),
+                         runs_dir=sweep.out)
         assert (plan.run_dir, plan.fingerprint) == (alone.run_dir, alone.fingerprint)
     assert len({plan.run_dir for _, plan in plan_cells(sweep)}) == len(sweep.cells)
 
@@ -138,8 +140,7 @@ def test_finished_cells_are_reused_by_either_command(tiny_kitti, tmp_path, monke
     monkeypatch.chdir(tmp_path)
     path = write_sweep(tmp_path / "two.toml", root, split, TWO, head='out = "runs"')
     # one cell computed by hand, as `regbench run` (into runs/, its default folder)
-    by_hand = run(RunOptions(method="identity", split=str(split), data_root=str(root), limit=3,
-                             perturb=["gaussian:sigma=0"]))
+    by_hand = run(RunOptions.make("identity", str(split), data_root=str(root), limit=3, perturb=["gaussian:sigma=0"]))
     sweep = read_sweep(path)
     listing = dry_run(sweep)
     assert [(c.run_dir, c.stored) for c in listing] == [(tmp_path / by_hand.run_dir, 3), (listing[1].run_dir, 0)]
@@ -149,8 +150,8 @@ def test_finished_cells_are_reused_by_either_command(tiny_kitti, tmp_path, monke
     assert read_run(by_hand.run_dir)[0]["sessions"] == sessions  # untouched
     assert outcomes[1].new_pairs == 3 and outcomes[1].summary["metrics"]["geotransformer"]["pairs"] == 3
     # and the other way: `regbench run --resume` on a sweep's cell finds nothing left to do
-    again = run(RunOptions(method="identity", split=str(split), data_root=str(root), limit=3,
-                           perturb=["gaussian:sigma=0.1"], resume=True))
+    again = run(RunOptions.make("identity", str(split), data_root=str(root), limit=3, perturb=["gaussian:sigma=0.1"],
+                                resume=True))
     assert tmp_path / again.run_dir == outcomes[1].run_dir and again.new_pairs == 0
     assert [o.state for o in run_sweep(read_sweep(path), LocalEngine(1))] == ["reused", "reused"]
 
@@ -212,8 +213,8 @@ def test_dry_run_lists_cells_folders_and_what_is_done(tiny_kitti, tmp_path):
     plans = plan_cells(read_sweep(path, out=tmp_path / "cells"))
     for _, plan in plans:
         assert plan.run_dir.parent == tmp_path / "cells" and plan.run_dir.name in result.output
-    run(RunOptions(method="identity", split=str(split), data_root=str(root), limit=2, perturb=["gaussian:sigma=0"],
-                   out=plans[0][1].run_dir))
+    run(RunOptions.make("identity", str(split), data_root=str(root), limit=2, perturb=["gaussian:sigma=0"],
+                        out=plans[0][1].run_dir))
     result = CliRunner().invoke(main, ["sweep", str(path), "--dry-run", "--out", str(tmp_path / "cells"),
                                        "--limit", "2"])
     assert "1 done (reused), 0 partial (continued with --resume), 1 new" in result.stderr

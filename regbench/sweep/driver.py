@@ -2,8 +2,8 @@
 compute rows and hand them back; a cell's folder is exactly what ``regbench run`` would have written.
 
 Engines yield events in the order things happen: ``("start", folder, None)`` just before a cell's first pair is
-handed out (the driver then opens its store and records the session), ``("row", folder, row)`` for each finished
-pair, ``("failed", folder, message)`` when a cell cannot go on (a data error: the cell fails alone).
+handed out (the driver then opens its store and records the session), ``("row", folder, result)`` for each
+finished pair (a :class:`~regbench.store.PairResult`), ``("failed", folder, message)`` when a cell cannot go on (a data error: the cell fails alone).
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from typing import Any
 
 from ..errors import RegbenchError
 from ..runner import Progress, RunFolder, RunPlan, plan_run, stored_ids, write_outputs
+from ..store import PairResult
 from .spec import Cell, Sweep
 
 
@@ -24,7 +25,7 @@ class SweepProgress:
     def preparing(self, cell: Cell, done: int, total: int) -> None: ...
     def start(self, cells: int, reused: int, pairs: int) -> None: ...
     def cell_started(self, cell: Cell) -> None: ...
-    def advance(self, cell: Cell, row: dict[str, Any]) -> None: ...
+    def advance(self, cell: Cell, result: PairResult) -> None: ...
     def cell_finished(self, outcome: Outcome) -> None: ...
 
 
@@ -83,8 +84,8 @@ class _CellProgress(Progress):
     def preparing(self, done: int, total: int) -> None:
         self.grid.preparing(self.cell, done, total)
 
-    def advance(self, row: dict[str, Any]) -> None:
-        self.grid.advance(self.cell, row)
+    def advance(self, result: PairResult) -> None:
+        self.grid.advance(self.cell, result)
 
 
 def run_sweep(sweep: Sweep, engine, resume: bool = False, progress: SweepProgress | None = None) -> list[Outcome]:

@@ -6,7 +6,7 @@ from collections.abc import Iterator
 
 from ..errors import RegbenchError
 from ..pool import LocalPool
-from ..runner import RunFolder, worker_init
+from ..runner import RunFolder
 
 
 class LocalEngine:
@@ -30,7 +30,8 @@ class LocalEngine:
 
     def _pool(self, folder: RunFolder) -> LocalPool:
         opts = folder.plan.opts
-        pool = LocalPool(worker_init(opts), workers=min(self.workers, len(folder.todo)), timeout_s=opts.timeout_s)
+        pool = LocalPool(opts.recipe, threads=opts.threads, workers=min(self.workers, len(folder.todo)),
+                         timeout_s=opts.timeout_s)
         self.pools.append(pool)
         return pool.start()
 

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from ..errors import RegbenchError
-from ..runner import RunFolder, worker_init
-from ..worker import THREAD_VARS, indoor_error, load_scored_pair, score_failure
+from ..runner import RunFolder
+from ..worker import THREAD_VARS, load_scored_pair, score_failure
 
 MAX_RETRIES = 3  # a task whose worker process died is run again this many times
 EVALUATORS_PER_WORKER = 4  # cells whose method + split a worker process keeps built
@@ -37,7 +37,7 @@ STARTUP_TIMEOUT_S = 300.0  # from hand-out to "started": a fresh worker process 
 _evaluators: OrderedDict[str, Any] = OrderedDict()  # in each Ray worker process: fingerprint -> PairEvaluator
 
 
-def _evaluate(key: str, init, spec, clouds):
+def _evaluate(key: str, recipe, threads: int, spec, clouds):
     """The task body, in a Ray worker (a streaming task): yields ("started", row) once the pair is read and
     perturbed (the method's clock starts then), then ("done", row); or ("fatal", message) for a data error."""
     import warnings
@@ -50,16 +50,17 @@ def _evaluate(key: str, init, spec, clouds):
     try:
         evaluator = _evaluators.get(key)
         if evaluator is None:
-            evaluator = _evaluators[key] = PairEvaluator(init)
+            evaluator = _evaluators[key] = PairEvaluator(recipe, threads)
             while len(_evaluators) > EVALUATORS_PER_WORKER:
                 _evaluators.popitem(last=False)
         _evaluators.move_to_end(key)
-        pair, row = load_scored_pair(evaluator.split, init.seed, spec, clouds)
+        pair, result = load_scored_pair(evaluator.split, recipe.seed, spec, clouds)
     except Exception as exc:  # noqa: BLE001 - a data error stops the cell with this message
         yield "fatal", _one_line(exc)
         return
-    yield "started", dict(row)
-    yield "done", evaluator.score(spec, pair, row, score_indoor=clouds is None)
+    yield "started", result
+    # shipped clouds: the metrics that read the dataset (3DMatch's gt.info) are scored by the driver, which has it
+    yield "done", evaluator.score(spec, pair, result, with_dataset=clouds is None)
 
 
 @dataclass
@@ -67,7 +68,7 @@ class _Task:
     folder: RunFolder
     spec: Any
     deadline: float
-    started: dict[str, Any] | None = None  # the row a lost pair is scored with, once the worker sent it
+    started: Any = None  # the PairResult a lost pair is scored from, once the worker sent it
 
 
 class RayEngine:
@@ -134,8 +135,8 @@ class RayEngine:
 
     def run(self, folders: list[RunFolder]) -> Iterator[tuple[str, RunFolder, object]]:
         queue = deque((folder, spec) for folder in folders for spec in folder.todo)  # in cell order
-        inits = {id(f): worker_init(f.plan.opts) for f in folders}
-        keys = {id(f): hashlib.sha256(repr(inits[id(f)]).encode()).hexdigest()[:16] for f in folders}
+        keys = {id(f): hashlib.sha256(repr((f.plan.opts.recipe, f.plan.opts.threads)).encode()).hexdigest()[:16]
+                for f in folders}
         started: set[int] = set()
         failed: set[int] = set()
         inflight: dict[Any, _Task] = {}
@@ -148,7 +149,8 @@ class RayEngine:
                     started.add(id(folder))
                     yield "start", folder, None
                 clouds = folder.plan.split.load_clouds(spec) if self.ship_data else None
-                gen = self.task.remote(keys[id(folder)], inits[id(folder)], spec, clouds)
+                opts = folder.plan.opts
+                gen = self.task.remote(keys[id(folder)], opts.recipe, opts.threads, spec, clouds)
                 inflight[gen] = _Task(folder, spec, time.monotonic() + STARTUP_TIMEOUT_S)
             if not inflight:
                 continue
@@ -197,23 +199,24 @@ class RayEngine:
             reason = f"worker process died ({type(exc).__name__}), also in {MAX_RETRIES} retries"
             return "done", self._lost(task, reason)
         if kind == "done" and self.ship_data:
-            payload["indoor_err_m2"] = _indoor(task.folder, task.spec, payload)
+            payload.scores = _rescored(task.folder, task.spec, payload)
         return kind, payload
 
     @staticmethod
-    def _lost(task: _Task, reason: str) -> dict[str, Any]:
+    def _lost(task: _Task, reason: str):
         """The failed row of a pair whose task gave no result: scored at its initial guess, as the local pool does
         (read again here if it died before it said so)."""
         started = task.started
         if started is None:
-            _, started = load_scored_pair(task.folder.plan.split, task.folder.plan.opts.seed, task.spec)
+            _, started = load_scored_pair(task.folder.plan.split, task.folder.plan.opts.recipe.seed, task.spec)
         return score_failure(started, reason)
 
 
-def _indoor(folder: RunFolder, spec, row: dict[str, Any]) -> float | None:
-    """The 3DMatch covariance error of a shipped pair, scored here: its gt.info may be on the driver's disk only."""
-    from .. import se3
+def _rescored(folder: RunFolder, spec, result) -> dict[str, Any]:
+    """A shipped pair's scores with the driver's dataset (a worker without the data left those metrics NULL)."""
+    from ..metric import ScoredPair, score_pair
 
-    T = se3.from_3x4_row([row[f"est_{k}"] for k in range(12)])
-    T_gt = se3.from_3x4_row([row[f"gt_{k}"] for k in range(12)])
-    return indoor_error(folder.plan.split, spec, T, T_gt)
+    s = result.scores
+    return score_pair(ScoredPair(result.pair_id, result.T_est, result.T_gt, result.T_init, result.status == "ok",
+                                 s.get("time_s", float("nan")), s.get("mem_mb", float("nan")), spec,
+                                 folder.plan.split.dataset))

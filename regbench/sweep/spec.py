@@ -1,4 +1,5 @@
-"""A sweep file (TOML) -> the grid of cells, each one ``regbench run`` (a :class:`~regbench.runner.RunOptions`).
+"""A sweep file (TOML) -> the grid of cells, each one ``regbench run``: a :class:`~regbench.recipe.Recipe` and how to
+execute it (a :class:`~regbench.runner.RunOptions`).
 
     description = "noise robustness on sim"
     seeds = [0, 1]                    # an axis of the grid [default: [0]]
@@ -34,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError, UnknownNameError
+from ..recipe import Recipe
 from ..runner import RunOptions
 
 TOP_KEYS = {"description", "out", "seeds", "limit", "workers", "threads", "timeout", "data_root", "plugins",
@@ -60,14 +62,14 @@ class Cell:
 
     def command(self) -> str:
         """The ``regbench run`` command line that computes this cell."""
-        o = self.opts
-        parts = ["regbench", "run", "--method", o.method, "--split", o.split]
-        parts += [f"-o {k}={v}" for k, v in o.method_overrides.items()]
-        parts += [f"-s {k}={v}" for k, v in o.split_overrides.items()]
-        parts += [f"--perturb {p}" for p in o.perturb]
-        parts += ["--seed", str(o.seed)] + (["--limit", str(o.limit)] if o.limit else [])
-        parts += ["--threads", str(o.threads)] + (["--data-root", o.data_root] if o.data_root else [])
-        parts += [f"--plugin {p}" for p in o.plugins]
+        o, r = self.opts, self.opts.recipe
+        parts = ["regbench", "run", "--method", r.method, "--split", r.split]
+        parts += [f"-o {k}={v}" for k, v in r.method_overrides]
+        parts += [f"-s {k}={v}" for k, v in r.split_overrides]
+        parts += [f"--perturb {p}" for p in r.perturb]
+        parts += ["--seed", str(r.seed)] + (["--limit", str(o.limit)] if o.limit else [])
+        parts += ["--threads", str(o.threads)] + (["--data-root", r.data_root] if r.data_root else [])
+        parts += [f"--plugin {p}" for p in r.plugins]
         return " ".join(str(p) for p in parts)
 
 
@@ -76,7 +78,7 @@ class Sweep:
     path: Path
     description: str
     out: Path
-    cells: list[Cell]
+    cells: list[Cell]  # frozen cells; the CLI replaces them to record its command line
     workers: int
     threads: int
     timeout_s: float
@@ -137,11 +139,9 @@ def read_sweep(path: Path | str, limit: int | None = None, out: Path | None = No
             hits[k] += 1
         if matched:
             continue
-        opts = RunOptions(method=mname, split=sname, seed=seed, limit=cap, workers=workers, threads=threads,
-                          timeout_s=float(timeout), method_overrides=dict(overrides), split_overrides=dict(sset),
-                          perturb=_perturb_specs(fixed, point), plugins=plugins,
-                          data_root=data_root,
-                          label=mlabel if mlabel != mname else None)
+        recipe = Recipe(mname, overrides, sname, sset, seed, tuple(_perturb_specs(fixed, point)), tuple(plugins),
+                        data_root, label=mlabel if mlabel != mname else None)
+        opts = RunOptions(recipe, limit=cap, workers=workers, threads=threads, timeout_s=float(timeout))
         cells.append(Cell(mlabel, slabel, point, seed, opts))
     for k, n in enumerate(hits):
         if not n:

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import click
 
 from ..errors import RegbenchError
+from .options import at_least, data_root_option
 
 
 @click.command()
@@ -22,8 +24,7 @@ from ..errors import RegbenchError
 @click.option("--limit", type=int, default=None, help="Cap every cell at its first N pairs.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Folder of the cells' run folders [default: the file's `out`, else FILE-out beside it].")
-@click.option("--data-root", type=click.Path(file_okay=False), default=None,
-              help="Root folder of a real dataset [default: the file's data_root, $REGBENCH_*_ROOT, the config].")
+@data_root_option("Root folder of a real dataset [default: the file's data_root, $REGBENCH_*_ROOT, the config].")
 @click.option("--resume", is_flag=True, help="Continue the cells a killed sweep left half done.")
 @click.option("--dry-run", is_flag=True, help="List the cells, their run folders and what is already done.")
 @click.option("--ship-data", is_flag=True,
@@ -31,14 +32,13 @@ from ..errors import RegbenchError
 def sweep(sweep_file, engine, address, workers, limit, out, data_root, resume, dry_run, ship_data) -> None:
     """Run the grid of SWEEP_FILE (methods x splits x perturbation axes x seeds); finished cells are reused."""
     from ..sweep.spec import read_sweep
-    from ..sweep.display import SweepDisplay, print_dry_run, print_sweep_summary
+    from .sweep_ui import SweepDisplay, print_dry_run, print_sweep_summary
 
     if address and engine != "ray":
         raise RegbenchError("--address needs --engine ray")
     if ship_data and engine != "ray":
         raise RegbenchError("--ship-data needs --engine ray (the local engine reads the scans in its workers)")
-    if workers is not None and workers < 1:
-        raise RegbenchError(f"--workers must be >= 1, got {workers}")
+    at_least("--workers", workers, 1)
     spec = read_sweep(sweep_file, limit=limit, out=out, data_root_arg=data_root)
     if dry_run:
         from ..sweep.driver import dry_run as list_cells
@@ -56,9 +56,8 @@ def sweep(sweep_file, engine, address, workers, limit, out, data_root, resume, d
         from ..sweep.local import LocalEngine
 
         runner = LocalEngine(workers or spec.workers)
-    command = ["regbench", *sys.argv[1:]]
-    for cell in spec.cells:
-        cell.opts.command = command
+    command = ("regbench", *sys.argv[1:])
+    spec.cells = [replace(cell, opts=replace(cell.opts, command=command)) for cell in spec.cells]
     with SweepDisplay(spec) as display:
         try:
             outcomes = run_sweep(spec, runner, resume=resume, progress=display)

@@ -5,13 +5,12 @@ from __future__ import annotations
 from typing import Any
 
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from .driver import DryRunCell, Outcome, SweepProgress
-from .spec import Cell, Sweep
-
-console = Console(stderr=True)
+from ..store import PairResult
+from ..sweep.driver import DryRunCell, Outcome, SweepProgress
+from ..sweep.spec import Cell, Sweep
+from .ui import console, progress_bar
 
 
 class SweepDisplay(SweepProgress):
@@ -19,9 +18,7 @@ class SweepDisplay(SweepProgress):
 
     def __init__(self, sweep: Sweep):
         self.sweep = sweep
-        self.bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                            TextColumn("{task.fields[rate]}"), TextColumn("{task.fields[cells]}"),
-                            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console)
+        self.bar = progress_bar("{task.fields[cells]}")
         self.prep = None
         self.pairs = None
         self.cells = self.reused = self.done = self.failed = self.failed_pairs = 0
@@ -54,8 +51,8 @@ class SweepDisplay(SweepProgress):
         self.running.add(cell)
         self._refresh()
 
-    def advance(self, cell: Cell, row: dict[str, Any]) -> None:
-        self.failed_pairs += row["status"] != "ok"
+    def advance(self, cell: Cell, result: PairResult) -> None:
+        self.failed_pairs += result.status != "ok"
         self.bar.update(self.pairs, advance=1)
         self._refresh()
 
