@@ -2,18 +2,16 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from rich.console import Console
 from rich.table import Table
 
 from ..store import PairResult
 from ..sweep.driver import DryRunCell, Outcome, SweepProgress
 from ..sweep.spec import Cell, Sweep
-from .ui import console, progress_bar
+from .ui import BarDisplay, console, fmt, progress_bar, rate
 
 
-class SweepDisplay(SweepProgress):
+class SweepDisplay(BarDisplay, SweepProgress):
     """Cells done / running / failed, pairs of the whole grid with pairs/s and ETA; data preparation apart."""
 
     def __init__(self, sweep: Sweep):
@@ -23,16 +21,6 @@ class SweepDisplay(SweepProgress):
         self.pairs = None
         self.cells = self.reused = self.done = self.failed = self.failed_pairs = 0
         self.running: set[Cell] = set()
-
-    def __enter__(self) -> SweepDisplay:
-        self.bar.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
-
-    def stop(self) -> None:
-        self.bar.stop()
 
     def preparing(self, cell: Cell, done: int, total: int) -> None:
         if done >= total and self.prep is None:
@@ -72,9 +60,7 @@ class SweepDisplay(SweepProgress):
                 f"{f', {self.failed_pairs} pairs failed' if self.failed_pairs else ''}")
 
     def _refresh(self) -> None:
-        task = self.bar.tasks[self.pairs]
-        speed = task.finished_speed or task.speed
-        self.bar.update(self.pairs, cells=self._cells(), rate=f"{speed:.2f} pairs/s" if speed else "")
+        self.bar.update(self.pairs, cells=self._cells(), rate=rate(self.bar.tasks[self.pairs]))
 
 
 def _table(sweep: Sweep, *tail: str, title: str) -> tuple[Table, list[str]]:
@@ -115,10 +101,6 @@ def print_dry_run(sweep: Sweep, cells: list[DryRunCell]) -> None:
                   f"{states['new']} new; each cell is `{cells[0].cell.command()}` with its own values")
 
 
-def _fmt(value: Any, scale: float = 1.0, digits: int = 2) -> str:
-    return "-" if value is None or value != value else f"{value * scale:.{digits}f}"
-
-
 def print_sweep_summary(sweep: Sweep, outcomes: list[Outcome]) -> None:
     table, axes = _table(sweep, "pairs", "failed", "RTE MAE cm", "RRE MAE deg", "RR %", "s/pair", "cell",
                          title=f"{sweep.path} ({len(outcomes)} cells)")
@@ -127,8 +109,9 @@ def print_sweep_summary(sweep: Sweep, outcomes: list[Outcome]) -> None:
         paper, recall = m.get("paper", {}), m.get("recall", {})
         state = {"done": f"new: {o.new_pairs} pairs", "reused": "reused", "failed": "[red]failed[/red]"}[o.state]
         table.add_row(*_row(sweep, o.cell, axes), str(m.get("pairs", "-")),
-                      str(m.get("failed", "-")), _fmt(paper.get("rte_mae_m"), 100), _fmt(paper.get("rre_mae_deg"), 1, 3),
-                      _fmt(recall.get("rr"), 100, 1), _fmt(m.get("time", {}).get("mean_s"), 1, 3), state)
+                      str(m.get("failed", "-")), fmt(paper.get("rte_mae_m"), 100),
+                      fmt(paper.get("rre_mae_deg"), 1, 3),
+                      fmt(recall.get("rr"), 100, 1), fmt(m.get("time", {}).get("mean_s"), 1, 3), state)
     _out().print(table)
     console.print("RTE / RRE MAE: paper convention (per-axis Euler 'zyx', wrapped); RR: GeoTransformer thresholds")
     failed = [o for o in outcomes if o.state == "failed"]

@@ -19,7 +19,29 @@ def progress_bar(counts: str) -> Progress:
                     TimeRemainingColumn(), console=console, transient=False)
 
 
-class RichProgress(RunProgress):
+class BarDisplay:
+    """A live rich bar for the length of a ``with`` block (``stop`` ends it early, before a last message)."""
+
+    bar: Progress
+
+    def __enter__(self):
+        self.bar.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def stop(self) -> None:
+        self.bar.stop()
+
+
+def rate(task) -> str:
+    """A task's pairs per second, once rich has measured it."""
+    speed = task.finished_speed or task.speed
+    return f"{speed:.2f} pairs/s" if speed else ""
+
+
+class RichProgress(BarDisplay, RunProgress):
     """Progress bars for data preparation and for pairs (with pairs/s and ETA)."""
 
     def __init__(self, title: str):
@@ -29,16 +51,6 @@ class RichProgress(RunProgress):
         self.refine_task = None
         self.pair_task = None
         self.failed = 0
-
-    def __enter__(self) -> RichProgress:
-        self.bar.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
-
-    def stop(self) -> None:
-        self.bar.stop()
 
     def preparing(self, done: int, total: int) -> None:
         self._side_task("prep_task", "simulating scans", done, total)
@@ -58,14 +70,13 @@ class RichProgress(RunProgress):
 
     def advance(self, result) -> None:
         self.failed += result.status != "ok"
-        task = self.bar.tasks[self.pair_task]
         self.bar.update(self.pair_task, advance=1, failed=self.failed)
-        speed = task.finished_speed or task.speed
-        self.bar.update(self.pair_task, rate=f"{speed:.2f} pairs/s" if speed else "")
+        self.bar.update(self.pair_task, rate=rate(self.bar.tasks[self.pair_task]))
 
 
-def _fmt(value: float, scale: float = 1.0, digits: int = 2) -> str:
-    return "-" if value != value else f"{value * scale:.{digits}f}"
+def fmt(value: float | None, scale: float = 1.0, digits: int = 2) -> str:
+    """A number for a table; NaN and None (nothing measured) print as '-'."""
+    return "-" if value is None or value != value else f"{value * scale:.{digits}f}"
 
 
 def print_summary(result: RunResult) -> None:
@@ -76,9 +87,9 @@ def print_summary(result: RunResult) -> None:
                    "time/pair s"):
         table.add_column(column, justify="right")
     paper, iso, recall = metrics["paper"], metrics["isotropic"], metrics["recall"]
-    table.add_row(_fmt(paper["rte_mae_m"], 100), _fmt(paper["rte_rmse_m"], 100), _fmt(paper["rre_mae_deg"], 1, 3),
-                  _fmt(paper["rre_rmse_deg"], 1, 3), _fmt(recall["rr"], 100, 1), _fmt(iso["rte_median_m"], 100),
-                  _fmt(metrics.get("time", {}).get("mean_s", float("nan")), 1, 3))
+    table.add_row(fmt(paper["rte_mae_m"], 100), fmt(paper["rte_rmse_m"], 100), fmt(paper["rre_mae_deg"], 1, 3),
+                  fmt(paper["rre_rmse_deg"], 1, 3), fmt(recall["rr"], 100, 1), fmt(iso["rte_median_m"], 100),
+                  fmt(metrics.get("time", {}).get("mean_s", float("nan")), 1, 3))
     Console().print(table)
     console.print("RTE / RRE MAE, RMSE: paper convention (per-axis Euler 'zyx', wrapped); RR: "
                   f"RRE < {recall['thresholds']['rot_deg']:g} deg and RTE < {recall['thresholds']['trans_m']:g} m")
