@@ -109,7 +109,7 @@ plugins = ["{PLUGINS / 'die_once.py'}"]
 def test_a_hanging_pair_times_out_on_ray_and_the_cell_goes_on(tiny_kitti, tmp_path, local_ray):
     root, split, _ = tiny_kitti
     body = f"""
-timeout = 3
+timeout = 6
 methods = ["test-hang"]
 plugins = ["{FAULTY}"]
 """
