@@ -74,12 +74,16 @@ def engines(tmp: Path, pairs: int) -> dict:
     grid = tmp / "grid.toml"
     grid.write_text(GRID.format(pairs=pairs, frames=pairs + 1))
     local_a = _timed_sweep(grid, tmp / "local", LocalEngine(2))
+    print(f"local engine, 2 workers: {local_a}", file=sys.stderr, flush=True)
     init_2 = _ray_start(2)
     ray_2 = _timed_sweep(grid, tmp / "ray2", RayEngine())
+    print(f"ray, 2 CPUs: {ray_2} (instance start {init_2:.1f} s)", file=sys.stderr, flush=True)
     ray.shutdown()
     init_1 = _ray_start(1)
     ray_1 = _timed_sweep(grid, tmp / "ray1", RayEngine())
+    print(f"ray, 1 CPU: {ray_1}", file=sys.stderr, flush=True)
     noop = _noop_overhead(tmp)
+    print(f"no-op: {noop}", file=sys.stderr, flush=True)
     ray.shutdown()
     local_b = _timed_sweep(grid, tmp / "local", LocalEngine(2))
     n = local_a[1]
@@ -175,13 +179,15 @@ def main() -> None:
     args = parser.parse_args()
     os.environ.setdefault("REGBENCH_CACHE", str(Path(tempfile.gettempdir()) / "regbench-bench-cache"))
     tmp = Path(tempfile.mkdtemp(prefix="regbench-bench-sweep-"))
-    report = {"pairs_per_cell": args.pairs, "cpus": os.cpu_count()}
+    report = {"pairs_per_cell": args.pairs, "cpus": os.cpu_count(), "load_before": os.getloadavg()}
     try:
         report.update(driver_cost(tmp))
+        print(json.dumps(report), file=sys.stderr, flush=True)  # each part as soon as it is measured
         if not args.skip_ray:
             report.update(engines(tmp, args.pairs))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    report["load_after"] = os.getloadavg()
     print(json.dumps(report, indent=2))
 
 
