@@ -30,6 +30,11 @@ class Column:
     stat: str  # second header level: "MAE"; "" when the family has a single number
     decimals: int
     better: Literal["lower", "higher"] | None = None  # None for numbers that are not ranked
+    synthetic_decimals: int | None = None  # on splits with synthetic ground truth (the paper's SE(3) tables)
+
+    def shown_decimals(self, synthetic: bool) -> int:
+        """The paper's precision: RTE / RRE with two decimals, three in the synthetic tables."""
+        return self.synthetic_decimals if synthetic and self.synthetic_decimals is not None else self.decimals
 
 
 @dataclass(frozen=True)
@@ -57,6 +62,8 @@ class ScoredPair:
     mem_mb: float = float("nan")
     spec: Any = None
     dataset: Any = None
+    prep_s: float = float("nan")  # the method's own preprocessing (Method.prepare), NaN for methods without
+    facts: dict | None = None  # a learned method's model facts (Method.model_facts): parameters, checkpoint_mb
 
 
 @dataclass
@@ -149,11 +156,12 @@ def _accuracy(name: str, prefix: str, stats: tuple[str, ...], columns: tuple[str
     """An accuracy metric (paper or isotropic convention): its per-pair error columns, and a table of RTE (cm)
     and RRE (deg) statistics read from its summary section (metres and degrees)."""
     table, units = [], {}
-    for error, family, unit, source_unit, scale, decimals in (("rte", "RTE (cm)", "cm", "m", 100, 2),
-                                                                ("rre", "RRE (deg)", "deg", "deg", 1, 3)):
+    # the paper's precision: two decimals, three in its synthetic tables
+    for error, family, unit, source_unit, scale in (("rte", "RTE (cm)", "cm", "m", 100),
+                                                      ("rre", "RRE (deg)", "deg", "deg", 1)):
         for stat in stats:
             key = f"{prefix}_{error}_{stat}_{unit}"
-            table.append(Column(key, family, _STAT_LABELS[stat], decimals, "lower"))
+            table.append(Column(key, family, _STAT_LABELS[stat], 2, "lower", 3))
             units[key] = (f"{error}_{stat}_{source_unit}", scale)
     return type(name.capitalize(), (_Section,), {
         "__module__": __name__, "__doc__": description, "name": name, "section": name, "description": description,
@@ -179,27 +187,37 @@ class Recall(_Section):
                         "Success: {thresholds}. RR over all pairs (higher is better); TE / RE averaged over the "
                         "successful pairs (lower is better).",
                         (Column("rr_pct", "RR (%)", "", 1, "higher"),
-                         Column("te_cm", "TE (cm)", "", 2, "lower"),
-                         Column("re_deg", "RE (deg)", "", 3, "lower"))),)
+                         Column("te_cm", "TE (cm)", "", 2, "lower", 3),
+                         Column("re_deg", "RE (deg)", "", 2, "lower", 3))),)
     units = {"rr_pct": ("rr", 100), "te_cm": ("te_m", 100), "re_deg": ("re_deg", 1)}
 
 
 class Compute(Metric):
     name = "compute"
-    description = "wall time and peak memory of the registration call, over the successful pairs"
-    columns = ("time_s", "mem_mb")
+    description = ("the forward pass's wall time and peak memory, the method's own preprocessing apart, and a "
+                   "learned method's size, over the successful pairs")
+    columns = ("time_s", "mem_mb", "prep_s", "parameters", "checkpoint_mb")
     per_preset = always_reported = True
     tables = (TableSpec("compute", "Compute",
-                        "Wall time and peak memory per pair over the successful pairs, as the runner recorded them "
-                        "(see the device of each run above). Not ranked.",
-                        (Column("time_mean_ms", "Time (ms)", "mean", 1),
-                         Column("time_median_ms", "Time (ms)", "median", 1),
-                         Column("mem_peak_mb", "Memory (MB)", "peak", 1),
+                        "Per pair over the successful pairs, as the runner recorded them (see the device of each run "
+                        "above): the forward pass in seconds (the paper's figure: synchronised on GPU, data loading "
+                        "excluded), the method's own preprocessing (e.g. PosDiffNet's voxel pyramids) apart, each "
+                        "independent of pair order; peak memory in GB (GPU: peak allocated by torch; CPU: "
+                        "resident-set growth); parameters (M) and checkpoint size (MB) of learned methods. Not "
+                        "ranked.",
+                        (Column("time_mean_s", "Forward (s)", "mean", 3),
+                         Column("time_median_s", "Forward (s)", "median", 3),
+                         Column("prep_mean_s", "Prep (s)", "mean", 3),
+                         Column("mem_peak_gb", "Memory (GB)", "peak", 2),
+                         Column("params_m", "Params (M)", "", 2),
+                         Column("checkpoint_mb", "Checkpoint (MB)", "", 1),
                          Column("pairs", "Pairs", "total", 0),
                          Column("failed", "Pairs", "failed", 0))),)
 
     def score(self, pair: ScoredPair) -> dict[str, float | None]:
-        return {"time_s": pair.time_s, "mem_mb": pair.mem_mb}
+        facts = pair.facts or {}
+        return {"time_s": pair.time_s, "mem_mb": pair.mem_mb, "prep_s": pair.prep_s,
+                "parameters": facts.get("parameters"), "checkpoint_mb": facts.get("checkpoint_mb")}
 
     def summarize(self, run: RunColumns, thresholds: Thresholds) -> dict[str, Any]:
         s = run.summary(thresholds)
@@ -207,8 +225,16 @@ class Compute(Metric):
 
     def report(self, run: RunColumns, thresholds: Thresholds) -> dict[str, float]:
         s = run.summary(thresholds)
-        return {"time_mean_ms": 1000 * s["time"]["mean_s"], "time_median_ms": 1000 * s["time"]["median_s"],
-                "mem_peak_mb": s["memory"]["peak_mb"], "pairs": s["pairs"], "failed": s["failed"]}
+
+        def mean(name: str, scale: float = 1.0) -> float:
+            values = run.column(name)[run.ok]
+            values = values[np.isfinite(values)]
+            return scale * float(values.mean()) if values.size else float("nan")
+
+        return {"time_mean_s": s["time"]["mean_s"], "time_median_s": s["time"]["median_s"],
+                "prep_mean_s": mean("prep_s"), "mem_peak_gb": s["memory"]["peak_mb"] / 1024,
+                "params_m": mean("parameters", 1e-6), "checkpoint_mb": mean("checkpoint_mb"),
+                "pairs": s["pairs"], "failed": s["failed"]}
 
 
 def active_metrics() -> list[Metric]:

@@ -17,6 +17,7 @@ from typing import Any
 from .environment import describe_environment
 from .errors import RegbenchError
 from .recipe import Recipe
+from .reports.labels import LABEL_KEY, check_label
 from .store import PairResult, Store, pairs_provenance
 
 DEFAULT_RUNS_DIR = Path("runs")
@@ -80,6 +81,8 @@ def plan_run(opts: RunOptions, runs_dir: Path = DEFAULT_RUNS_DIR) -> RunPlan:
     is its identity, the folder ``runs_dir/METHOD_SPLIT_seedS_HASH`` unless ``opts.out`` names one."""
     _check_counts(opts)
     recipe = opts.recipe
+    if recipe.label is not None:
+        check_label(recipe.label)  # a table row: one printable line
     method = recipe.build_method(opts.threads)  # loads the plugins; validates -o before any work
     split = recipe.build_split()
     fingerprint, identity = recipe.fingerprint(method, split)
@@ -184,7 +187,8 @@ def _meta(store: Store, plan: RunPlan) -> dict:
                "pairs_done_before": len(store.done_ids()),
                **describe_environment(opts.threads, method_device(plan.method))}
     sessions = store.read_meta().get("sessions", []) + [session]
-    label = {"label": opts.recipe.label} if opts.recipe.label else {}  # absent, not null, in unlabelled runs
+    # absent, not null, in unlabelled runs (a resume without --label keeps the stored one)
+    label = {LABEL_KEY: check_label(opts.recipe.label)} if opts.recipe.label else {}
     return {"run_id": plan.run_dir.name, "fingerprint": plan.fingerprint, **plan.identity, "split": split.name,
             **label, "split_config": split.resolved(), "split_description": split.description,
             "gt_provenance": split.gt_provenance, "method_description": type(plan.method).description,

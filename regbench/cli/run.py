@@ -31,15 +31,20 @@ from .options import (at_least, data_root_option, method_overrides_option, pertu
 @data_root_option()
 @click.option("--checkpoint", type=click.Path(dir_okay=False), default=None,
               help="Weights for a learned method (short for -o checkpoint=PATH) [default: the shipped ones].")
-@click.option("--gt-refine", type=click.Choice(["none", "icp"]), default=None,
-              help="Ground truth: the dataset's own, or refined by ICP (cached) [default: the split's].")
+@click.option("--gt-refine", type=click.Choice(["none", "icp", "fcgf"]), default=None,
+              help="Ground truth: the dataset's own, refined by accurate ICP, or by FCGF's exact recipe (both "
+                   "cached) [default: the split's].")
 @click.option("--resume", is_flag=True, help="Continue an interrupted run in the same folder.")
+@click.option("--label", default=None, metavar="NAME",
+              help="The run's row name in reports (tells apart runs of one method on one split); not part of the "
+                   "run's identity. Change it later with `regbench label`.")
 @plugin_option()
 def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opts, split_opts, perturb, data_root,
-        checkpoint, gt_refine, resume, plugins) -> None:
+        checkpoint, gt_refine, resume, label, plugins) -> None:
     """Run METHOD over the pairs of SPLIT and store the results in a run folder."""
     from ..config import parse_assignments
     from ..recipe import Recipe
+    from ..reports.labels import check_label
     from ..runner import RunOptions
     from ..runner import run as run_benchmark
     from .ui import RichProgress, print_summary
@@ -56,7 +61,7 @@ def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opt
     if checkpoint:
         method_overrides["checkpoint"] = str(Path(checkpoint).expanduser().resolve())
     recipe = Recipe(method, method_overrides, split, split_overrides, seed, tuple(perturb), tuple(plugins),
-                    data_root)
+                    data_root, None if label is None else check_label(label))
     opts = RunOptions(recipe, limit=limit, workers=workers, threads=threads, timeout_s=timeout_s, out=out,
                       resume=resume, command=("regbench", *sys.argv[1:]))
     with RichProgress(f"{method} on {split}") as progress:

@@ -51,18 +51,25 @@ class ProtocolParams:
 @dataclass(frozen=True)
 class ConsecutiveParams(ProtocolParams):
     """stride: frames between source and target (1 = adjacent, the PosDiffNet protocol);
-    every: step between consecutive pairs' first frames; start / stop: frame index range (stop -1 = to the end)."""
+    every: step between consecutive pairs' first frames; start / stop: frame index range (stop -1 = to the end);
+    about: if > 0, about this many pairs per sequence: adjacent frames of the sequence thinned to every k-th,
+    k = round((frames - 1) / about), i.e. stride = every = k (the paper's ~1500 Boreas pairs per sequence come from an
+    unreleased sampling of this kind; an approximation)."""
 
     stride: int = 1
     every: int = 1
     start: int = 0
     stop: int = -1
+    about: int = 0
 
     def __post_init__(self) -> None:
         if self.stride < 1 or self.every < 1:
             raise ConfigError(f"consecutive protocol: stride and every must be >= 1, got {self.stride}, {self.every}")
         if self.start < 0:
             raise ConfigError(f"consecutive protocol: start must be >= 0, got {self.start}")
+        if self.about < 0 or (self.about and (self.stride, self.every) != (1, 1)):
+            raise ConfigError(f"consecutive protocol: about (>= 0) sets stride and every itself; got about="
+                              f"{self.about} with stride={self.stride}, every={self.every}")
 
 
 @dataclass(frozen=True)
@@ -101,6 +108,9 @@ def consecutive(frames: list[int], poses: np.ndarray, p: ConsecutiveParams,
                 positions: np.ndarray | None = None) -> list[tuple[int, int]]:
     """Index pairs (i, j) into ``frames``: j = i + stride where the frame numbers are also stride apart."""
     stop = len(frames) if p.stop < 0 else min(p.stop, len(frames))
+    if p.about:
+        k = max(1, round((stop - p.start - 1) / p.about))
+        p = ConsecutiveParams(stride=k, every=k, start=p.start, stop=p.stop)
     index = {f: k for k, f in enumerate(frames)}
     out = []
     for a in range(p.start, stop, p.every):
@@ -135,7 +145,16 @@ def distance(frames: list[int], poses: np.ndarray, p: DistanceParams,
     return out
 
 
-# name -> (params class, index-pair function or None for the protocols that carry their own ground truth, blurb)
+def distance_pairs(frames: list[int], poses: np.ndarray, p: DistanceParams,
+                   positions: np.ndarray | None = None) -> list[tuple[int, int]]:
+    """The 10 m walk's pairs as (target, source) index pairs in the published direction: the earlier frame is
+    the source, registered into the later one (FCGF's ``KITTINMPairDataset`` returns ``xyz0`` = the earlier scan
+    with ``trans`` mapping it into the later; GeoTransformer's ``metadata/test.pkl`` has ``frame0`` < ``frame1``
+    with ``src_points`` = ``frame0``). The direction changes RTE (not RRE) by the rotation acting on the pair's
+    translation: up to about 4 cm per pair at the published rotation errors."""
+    return [(j, i) for i, j in distance(frames, poses, p, positions)]
+
+
 class Protocol:
     """How a split picks its pairs: ``Params`` (the ``[protocol]`` section, overridable with ``-s``) and
     :meth:`select`, the pairs of a dataset with their ground truth."""
@@ -188,7 +207,8 @@ class PairList(Protocol):
 
 PROTOCOLS: dict[str, Protocol] = {p.name: p for p in (
     PoseProtocol("consecutive", ConsecutiveParams, consecutive, "frames (i, i + stride)"),
-    PoseProtocol("distance", DistanceParams, distance, "pairs at least min_dist_m apart (the 10 m protocol)"),
+    PoseProtocol("distance", DistanceParams, distance_pairs,
+                 "pairs at least min_dist_m apart, the earlier frame registered into the later (the 10 m protocol)"),
     Listed(),
     PairList(),
 )}

@@ -25,7 +25,7 @@ from typing import Any
 
 from ..errors import RegbenchError
 from ..runner import RunFolder
-from ..worker import THREAD_VARS, load_scored_pair, score_failure
+from ..worker import THREAD_VARS, load_scored_pair, missing_result, score_failure
 
 MAX_RETRIES = 3  # a task whose worker process died is run again this many times
 EVALUATORS_PER_WORKER = 4  # cells whose method + split a worker process keeps built
@@ -54,6 +54,10 @@ def _evaluate(key: str, recipe, threads: int, spec, clouds):
             while len(_evaluators) > EVALUATORS_PER_WORKER:
                 _evaluators.popitem(last=False)
         _evaluators.move_to_end(key)
+        missed = missing_result(spec)
+        if missed is not None:
+            yield "done", missed
+            return
         pair, result = load_scored_pair(evaluator.split, recipe.seed, spec, clouds)
     except Exception as exc:  # noqa: BLE001 - a data error stops the cell with this message
         yield "fatal", _one_line(exc)
@@ -213,10 +217,12 @@ class RayEngine:
 
 
 def _rescored(folder: RunFolder, spec, result) -> dict[str, Any]:
-    """A shipped pair's scores with the driver's dataset (a worker without the data left those metrics NULL)."""
+    """A shipped pair's scores: the worker's, with the columns it left NULL (the metrics that read the dataset,
+    e.g. 3DMatch's gt.info, which a worker without the data cannot) scored here with the driver's dataset."""
     from ..metric import ScoredPair, score_pair
 
     s = result.scores
-    return score_pair(ScoredPair(result.pair_id, result.T_est, result.T_gt, result.T_init, result.status == "ok",
+    here = score_pair(ScoredPair(result.pair_id, result.T_est, result.T_gt, result.T_init, result.status == "ok",
                                  s.get("time_s", float("nan")), s.get("mem_mb", float("nan")), spec,
                                  folder.plan.split.dataset))
+    return {**here, **{k: v for k, v in s.items() if v is not None}}
