@@ -64,13 +64,22 @@ class Progress:
     def refining(self, done: int, total: int) -> None: ...
 
 
-def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
-    """Run a method over a split; an existing run folder is continued only with ``resume``."""
-    from .metric import active_metrics
+@dataclass
+class RunPlan:
+    """A run resolved but not started: its method, split, identity and folder (validation only, no data read)."""
 
-    if opts.workers < 1 or opts.threads < 1 or not opts.timeout_s > 0 or (opts.limit is not None and opts.limit < 1):
-        raise ValueError(f"run needs workers, threads, limit >= 1 and timeout_s > 0: {opts}")
-    progress = progress or Progress()
+    opts: RunOptions
+    method: Any
+    split: Any
+    identity: dict[str, Any]
+    fingerprint: str
+    run_dir: Path
+
+
+def plan_run(opts: RunOptions, runs_dir: Path = DEFAULT_RUNS_DIR) -> RunPlan:
+    """Build the recipe's method and split (validating every option) and name the run: the recipe's fingerprint
+    is its identity, the folder ``runs_dir/METHOD_SPLIT_seedS_HASH`` unless ``opts.out`` names one."""
+    _check_counts(opts)
     recipe = opts.recipe
     if recipe.label is not None:
         check_label(recipe.label)  # a table row: one printable line
@@ -78,32 +87,77 @@ def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
     split = recipe.build_split()
     fingerprint, identity = recipe.fingerprint(method, split)
     run_dir = Path(opts.out) if opts.out else \
-        DEFAULT_RUNS_DIR / f"{recipe.method}_{split.name}_seed{recipe.seed}_{fingerprint[:6]}"
-    pool = _pool(opts)
-    new_folder = not run_dir.exists()
-    store = _open_store(run_dir, fingerprint, opts.resume, _metric_columns(active_metrics()))
-    try:
-        pool.start()  # workers import their libraries while the data is prepared
-        split.dataset.prepare(progress.preparing)
+        Path(runs_dir) / f"{recipe.method}_{split.name}_seed{recipe.seed}_{fingerprint[:6]}"
+    return RunPlan(opts, method, split, identity, fingerprint, run_dir)
+
+
+class RunFolder:
+    """A planned run with its data prepared and its pairs listed: which are stored already (``done``) and which
+    are left (``todo``). :meth:`begin` opens the store for writing; this process is then its only writer."""
+
+    def __init__(self, plan: RunPlan, progress: Progress | None = None):
+        self.plan, self.progress = plan, progress or Progress()
+        self.store: Store | None = None
+        self.new_folder = not plan.run_dir.exists()
+        self.done = stored_ids(plan.run_dir, plan.fingerprint)
+        plan.split.dataset.prepare(self.progress.preparing)
         # the limit goes in first so that ICP ground-truth refinement (when the split asks) covers only those pairs
-        specs = _unique(split.pairs(progress.refining, limit=opts.limit), split.name)
-        done = store.done_ids()
-        todo = [s for s in specs if s.pair_id not in done]
-        store.write_meta(_meta(store, opts, run_dir, fingerprint, identity, split, method))
-        progress.start(len(specs), len(specs) - len(todo))
-        for result in pool.imap(todo):
-            store.add(result)
-            progress.advance(result)
+        self.specs = _unique(plan.split.pairs(self.progress.refining, limit=plan.opts.limit), plan.split.name)
+        self.todo = [s for s in self.specs if s.pair_id not in self.done]
+
+    def begin(self) -> None:
+        """Open the store, record this session in the run's metadata and start the progress display."""
+        from .metric import active_metrics
+
+        self.store = Store(self.plan.run_dir, _metric_columns(active_metrics()))
+        self.store.write_meta(_meta(self.store, self.plan))
+        self.progress.start(len(self.specs), len(self.specs) - len(self.todo))
+
+    def add(self, result: PairResult) -> None:
+        self.store.add(result)
+        self.progress.advance(result)
+
+    def abort(self) -> None:
+        """Close after an error or Ctrl-C: what was stored stays; a new folder that stored nothing is removed."""
+        if self.store is not None:
+            self.store.close()
+            self.store = None
+        if self.new_folder and not _has_pairs(self.plan.run_dir):
+            shutil.rmtree(self.plan.run_dir, ignore_errors=True)
+
+    def finish(self) -> RunResult:
+        if self.store is not None:
+            self.store.close()
+            self.store = None
+        summary = write_outputs(self.plan.run_dir)
+        return RunResult(self.plan.run_dir, summary, len(self.todo), len(self.specs) - len(self.todo))
+
+
+def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
+    """Run a method over a split; an existing run folder is continued only with ``resume``."""
+    _check_counts(opts)
+    pool = _pool(opts)
+    pool.start()  # the workers import their libraries while this process resolves the run and prepares the data
+    folder = None
+    try:
+        plan = plan_run(opts)
+        _check_resume(plan, opts.resume)
+        folder = RunFolder(plan, progress)
+        folder.begin()
+        for result in pool.imap(folder.todo):
+            folder.add(result)
     except BaseException:
         pool.close()
-        store.close()
-        if new_folder and not _has_pairs(run_dir):  # a run that stored nothing leaves nothing behind
-            shutil.rmtree(run_dir, ignore_errors=True)
+        if folder is not None:
+            folder.abort()
         raise
     pool.close()
-    store.close()
-    summary = write_outputs(run_dir)
-    return RunResult(run_dir, summary, len(todo), len(specs) - len(todo))
+    return folder.finish()
+
+
+def _check_counts(opts: RunOptions) -> None:
+    if opts.workers < 1 or opts.threads < 1 or not opts.timeout_s > 0 or (opts.limit is not None and opts.limit < 1):
+        raise ValueError(f"run needs workers, threads, limit >= 1 and timeout_s > 0: {opts}")
 
 
 def _metric_columns(metrics) -> tuple[str, ...]:
@@ -122,21 +176,22 @@ def _unique(specs: list, split_name: str) -> list:
     return specs
 
 
-def _meta(store: Store, opts: RunOptions, run_dir: Path, fingerprint: str, identity: dict, split, method) -> dict:
+def _meta(store: Store, plan: RunPlan) -> dict:
     """The run's metadata. Each invocation (the first and every --resume) is kept in ``sessions``, so a resumed
     run still says which versions, threads and revision produced which pairs."""
     from .worker import method_device
 
+    opts, split = plan.opts, plan.split
     session = {"command": list(opts.command), "limit": opts.limit, "workers": opts.workers, "threads": opts.threads,
                "timeout_s": opts.timeout_s, "data_root": opts.recipe.data_root,
                "pairs_done_before": len(store.done_ids()),
-               **describe_environment(opts.threads, method_device(method))}
+               **describe_environment(opts.threads, method_device(plan.method))}
     sessions = store.read_meta().get("sessions", []) + [session]
     # absent, not null, in unlabelled runs (a resume without --label keeps the stored one)
     label = {LABEL_KEY: check_label(opts.recipe.label)} if opts.recipe.label else {}
-    return {"run_id": run_dir.name, "fingerprint": fingerprint, **identity, "split": split.name, **label,
-            "split_config": split.resolved(), "split_description": split.description,
-            "gt_provenance": split.gt_provenance, "method_description": type(method).description,
+    return {"run_id": plan.run_dir.name, "fingerprint": plan.fingerprint, **plan.identity, "split": split.name,
+            **label, "split_config": split.resolved(), "split_description": split.description,
+            "gt_provenance": split.gt_provenance, "method_description": type(plan.method).description,
             **session, "sessions": sessions}
 
 
@@ -147,20 +202,23 @@ def _has_pairs(run_dir: Path) -> bool:
         return bool(store.done_ids())
 
 
-def _open_store(run_dir: Path, fingerprint: str, resume: bool, metric_columns: tuple[str, ...]) -> Store:
-    existing = (run_dir / "results.sqlite").is_file()
-    store = Store(run_dir, metric_columns)
-    if existing:
-        meta, n = store.read_meta(), len(store.done_ids())
-        if meta.get("fingerprint", fingerprint) != fingerprint:
-            store.close()
-            raise RegbenchError(f"{run_dir} holds a run with another method, split, config or seed; "
-                                f"choose another --out")
-        if n and not resume:
-            store.close()
-            raise RegbenchError(f"{run_dir} already holds {n} finished pairs: add --resume to continue it, "
-                                f"or choose another --out")
-    return store
+def stored_ids(run_dir: Path, fingerprint: str) -> set[str]:
+    """The pair ids already stored in ``run_dir`` (none for a new folder); a folder holding another run is an error."""
+    if not (Path(run_dir) / "results.sqlite").is_file():
+        return set()
+    with Store(run_dir) as store:
+        meta, done = store.read_meta(), store.done_ids()
+    if meta.get("fingerprint", fingerprint) != fingerprint:
+        raise RegbenchError(f"{run_dir} holds a run with another method, split, config or seed; "
+                            f"choose another --out")
+    return done
+
+
+def _check_resume(plan: RunPlan, resume: bool) -> None:
+    n = len(stored_ids(plan.run_dir, plan.fingerprint))
+    if n and not resume:
+        raise RegbenchError(f"{plan.run_dir} already holds {n} finished pairs: add --resume to continue it, "
+                            f"or choose another --out")
 
 
 def _pool(opts: RunOptions):

@@ -8,11 +8,13 @@ are not part of a method's cost.
 
 from __future__ import annotations
 
+import importlib
 import os
 import random
 import sys
 import time
 import traceback
+import types
 from typing import Any
 
 import numpy as np
@@ -31,6 +33,27 @@ def limit_threads(threads: int) -> None:
     """Cap native thread pools; must run before the native libraries are imported to take full effect."""
     for var in THREAD_VARS:
         os.environ[var] = str(threads)
+
+
+def skip_open3d_viewer_import() -> None:
+    """Put a stand-in for open3d's plotly viewer before open3d is imported: open3d's ``__init__`` imports it, and it
+    imports dash and plotly, about 0.7 s of each worker's start-up (two thirds of ``import open3d``) for a viewer no
+    worker opens. The stand-in loads the real viewer on first use."""
+    name = "open3d.visualization.draw_plotly"
+    if "open3d" in sys.modules or name in sys.modules:
+        return
+    stand_in = types.ModuleType(name)
+
+    def forward(attr: str):
+        def call(*args, **kwargs):
+            if sys.modules.get(name) is stand_in:
+                del sys.modules[name]
+            return getattr(importlib.import_module(name), attr)(*args, **kwargs)
+        return call
+
+    for attr in ("get_plotly_fig", "draw_plotly", "draw_plotly_server"):
+        setattr(stand_in, attr, forward(attr))
+    sys.modules[name] = stand_in
 
 
 class _PeakMemory:
@@ -95,6 +118,7 @@ class PairEvaluator:
 
     def __init__(self, recipe: Recipe, threads: int = 1):
         limit_threads(threads)
+        skip_open3d_viewer_import()
         self.recipe = recipe
         self.method = recipe.build_method(threads)
         self.method.warm_up()
@@ -115,19 +139,22 @@ class PairEvaluator:
 
     def evaluate(self, spec, on_started=None) -> PairResult:
         """Score one pair. Data errors propagate (the run stops with a clear message); anything the method
-        does wrong (raises, returns a non-finite or non-rigid T) becomes a failed pair."""
-        from .split import pair_seed
-
-        missing = getattr(spec, "info", {}).get("missing")
-        if missing:  # a listed pair whose scans are absent: a miss over the published denominator, never read
-            return _missing_result(spec, missing)
-        seq = pair_seed(self.recipe.seed, spec.pair_id)
-        data_seq, method_seq = seq.spawn(2)
-        pair = self.split.load_pair(spec, np.random.default_rng(data_seq))
-        result = PairResult(spec.pair_id, spec.index, pair.T_gt, pair.T_init, pair.T_init, status="failed",
-                            gt_provenance=pair.gt_provenance, meta=pair.meta)
+        does wrong (raises, returns a non-finite or non-rigid T) becomes a failed pair. ``on_started(result)``
+        is called once the pair is read and perturbed, with the result a lost pair is scored from."""
+        missed = missing_result(spec)
+        if missed is not None:  # a listed pair whose scans are absent: a miss over the published denominator
+            return missed
+        pair, result = load_scored_pair(self.split, self.recipe.seed, spec)
         if on_started is not None:
             on_started(result)
+        return self.score(spec, pair, result)
+
+    def score(self, spec, pair, result: PairResult, with_dataset: bool = True) -> PairResult:
+        """Register a pair loaded by :func:`load_scored_pair` and complete its result (``with_dataset=False``:
+        the metrics that read the dataset leave their columns NULL, for the caller to score)."""
+        from .split import pair_seed
+
+        method_seq = pair_seed(self.recipe.seed, spec.pair_id).spawn(2)[1]  # [0] is the data's stream
         # Methods that use global random state get a stream of their own per pair.
         method_seed = int(method_seq.generate_state(1)[0])
         random.seed(method_seed)
@@ -155,10 +182,30 @@ class PairEvaluator:
             T = pair.T_init
             info = {"traceback": traceback.format_exc(limit=-3)[-1500:]}
         scores = score_pair(ScoredPair(spec.pair_id, T, pair.T_gt, pair.T_init, status == "ok", elapsed, mem, spec,
-                                       self.split.dataset, prep, self.model_facts), self.metrics)
+                                       self.split.dataset if with_dataset else None, prep, self.model_facts),
+                           self.metrics)
         result.T_est, result.status, result.error, result.info, result.scores = T, status, error, info, scores
         result.finished_at = time.time()
         return result
+
+
+def missing_result(spec) -> PairResult | None:
+    """The result of a listed pair whose scans are absent (never read), or None for a pair to evaluate."""
+    missing = getattr(spec, "info", {}).get("missing")
+    return _missing_result(spec, missing) if missing else None
+
+
+def load_scored_pair(split, seed: int, spec, clouds=None):
+    """(the pair as the method will see it, its result so far): the scans read (or ``clouds``, the prepared
+    source and target an engine shipped), perturbed with the pair's data stream; the result is what a lost pair
+    is scored from (its initial guess as the estimate)."""
+    from .split import pair_seed
+
+    data_seq = pair_seed(seed, spec.pair_id).spawn(2)[0]
+    pair = split.load_pair(spec, np.random.default_rng(data_seq), clouds)
+    result = PairResult(spec.pair_id, spec.index, pair.T_gt, pair.T_init, pair.T_init, status="failed",
+                        gt_provenance=pair.gt_provenance, meta=pair.meta)
+    return pair, result
 
 
 def method_device(method) -> str:

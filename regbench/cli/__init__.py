@@ -27,6 +27,7 @@ _LAZY_COMMANDS = {
     "report": "regbench.cli.report:report",
     "run": "regbench.cli.run:run",
     "show": "regbench.cli.show:show",
+    "sweep": "regbench.cli.sweep:sweep",
     "train": "regbench.cli.train:train",
 }
 

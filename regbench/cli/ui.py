@@ -12,21 +12,19 @@ from ..runner import RunResult
 console = Console(stderr=True)
 
 
-class RichProgress(RunProgress):
-    """Progress bars for data preparation and for pairs (with pairs/s and ETA)."""
+def progress_bar(counts: str) -> Progress:
+    """The one bar layout: description, bar, n/total, rate, ``counts`` (a field template), elapsed, ETA."""
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TextColumn("{task.fields[rate]}"), TextColumn(counts), TimeElapsedColumn(), TextColumn("ETA"),
+                    TimeRemainingColumn(), console=console, transient=False)
 
-    def __init__(self, title: str):
-        self.title = title
-        self.bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                            TextColumn("{task.fields[rate]}"), TextColumn("failed {task.fields[failed]}"),
-                            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console,
-                            transient=False)
-        self.prep_task = None
-        self.refine_task = None
-        self.pair_task = None
-        self.failed = 0
 
-    def __enter__(self) -> RichProgress:
+class BarDisplay:
+    """A live rich bar for the length of a ``with`` block (``stop`` ends it early, before a last message)."""
+
+    bar: Progress
+
+    def __enter__(self):
         self.bar.start()
         return self
 
@@ -35,6 +33,24 @@ class RichProgress(RunProgress):
 
     def stop(self) -> None:
         self.bar.stop()
+
+
+def rate(task) -> str:
+    """A task's pairs per second, once rich has measured it."""
+    speed = task.finished_speed or task.speed
+    return f"{speed:.2f} pairs/s" if speed else ""
+
+
+class RichProgress(BarDisplay, RunProgress):
+    """Progress bars for data preparation and for pairs (with pairs/s and ETA)."""
+
+    def __init__(self, title: str):
+        self.title = title
+        self.bar = progress_bar("failed {task.fields[failed]}")
+        self.prep_task = None
+        self.refine_task = None
+        self.pair_task = None
+        self.failed = 0
 
     def preparing(self, done: int, total: int) -> None:
         self._side_task("prep_task", "simulating scans", done, total)
@@ -54,14 +70,13 @@ class RichProgress(RunProgress):
 
     def advance(self, result) -> None:
         self.failed += result.status != "ok"
-        task = self.bar.tasks[self.pair_task]
         self.bar.update(self.pair_task, advance=1, failed=self.failed)
-        speed = task.finished_speed or task.speed
-        self.bar.update(self.pair_task, rate=f"{speed:.2f} pairs/s" if speed else "")
+        self.bar.update(self.pair_task, rate=rate(self.bar.tasks[self.pair_task]))
 
 
-def _fmt(value: float, scale: float = 1.0, digits: int = 2) -> str:
-    return "-" if value != value else f"{value * scale:.{digits}f}"
+def fmt(value: float | None, scale: float = 1.0, digits: int = 2) -> str:
+    """A number for a table; NaN and None (nothing measured) print as '-'."""
+    return "-" if value is None or value != value else f"{value * scale:.{digits}f}"
 
 
 def print_summary(result: RunResult) -> None:
@@ -73,9 +88,9 @@ def print_summary(result: RunResult) -> None:
                    "time/pair s"):
         table.add_column(column, justify="right")
     paper, iso, recall = metrics["paper"], metrics["isotropic"], metrics["recall"]
-    table.add_row(_fmt(paper["rte_mae_m"], 100), _fmt(paper["rte_rmse_m"], 100), _fmt(paper["rre_mae_deg"], 1, 3),
-                  _fmt(paper["rre_rmse_deg"], 1, 3), _fmt(recall["rr"], 100, 1), _fmt(iso["rte_median_m"], 100),
-                  _fmt(metrics.get("time", {}).get("mean_s", float("nan")), 1, 3))
+    table.add_row(fmt(paper["rte_mae_m"], 100), fmt(paper["rte_rmse_m"], 100), fmt(paper["rre_mae_deg"], 1, 3),
+                  fmt(paper["rre_rmse_deg"], 1, 3), fmt(recall["rr"], 100, 1), fmt(iso["rte_median_m"], 100),
+                  fmt(metrics.get("time", {}).get("mean_s", float("nan")), 1, 3))
     Console().print(table)
     console.print("RTE / RRE MAE, RMSE: paper convention (per-axis Euler 'zyx', wrapped); RR: "
                   f"RRE < {recall['thresholds']['rot_deg']:g} deg and RTE < {recall['thresholds']['trans_m']:g} m")
