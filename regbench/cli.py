@@ -112,12 +112,19 @@ def _plugin_option(f):
               help="Weights for a learned method (short for -o checkpoint=PATH) [default: the shipped ones].")
 @click.option("--gt-refine", type=click.Choice(["none", "icp"]), default=None,
               help="Ground truth: the dataset's own, or refined by ICP (cached) [default: the split's].")
-@click.option("--resume", is_flag=True, help="Continue an interrupted run in the same folder.")
+@click.option("--resume", is_flag=True,
+              help="Continue an interrupted run in the same folder; pairs whose worker was killed from outside "
+                   "(the machine's failures, not the method's) are evaluated again.")
+@click.option("--retry-failed", is_flag=True, help="With --resume: evaluate every failed pair again.")
+@click.option("--max-memory", "max_memory_gb", type=float, default=None, metavar="GB",
+              help="Memory each worker may allocate beyond its start-up size (address space); a method that "
+                   "wants more fails its pair with MemoryError [default: no limit].")
 @_plugin_option
 def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opts, split_opts, perturb, data_root,
-        checkpoint, gt_refine, resume, plugins) -> None:
+        checkpoint, gt_refine, resume, retry_failed, max_memory_gb, plugins) -> None:
     """Run METHOD over the pairs of SPLIT and store the results in a run folder."""
     from .config import parse_assignments
+    from .limits import check_positive, check_seed
     from .runner import RunOptions
     from .runner import run as run_benchmark
     from .ui import RichProgress, print_summary
@@ -126,6 +133,11 @@ def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opt
         raise RegbenchError(f"--workers must be >= 1, got {workers}")
     if threads < 1:
         raise RegbenchError(f"--threads must be >= 1, got {threads}")
+    check_seed(seed)
+    check_positive(timeout_s, "--timeout")
+    check_positive(max_memory_gb, "--max-memory")
+    if retry_failed and not resume:
+        raise RegbenchError("--retry-failed continues a run: add --resume")
     split_overrides = parse_assignments(split_opts, "-s")
     if gt_refine:
         split_overrides["gt.refine"] = gt_refine
@@ -136,7 +148,8 @@ def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opt
                       timeout_s=timeout_s, out=out, resume=resume,
                       method_overrides=method_overrides,
                       split_overrides=split_overrides, perturb=list(perturb),
-                      plugins=list(plugins), data_root=data_root, command=["regbench", *sys.argv[1:]])
+                      plugins=list(plugins), data_root=data_root, command=["regbench", *sys.argv[1:]],
+                      retry_failed=retry_failed, max_memory_gb=max_memory_gb)
     with RichProgress(f"{method} on {split}") as progress:
         try:
             result = run_benchmark(opts, progress)

@@ -8,6 +8,7 @@ pipe; the parent waits on the pipes and the process sentinels together, with the
 from __future__ import annotations
 
 import contextlib
+import math
 import multiprocessing as mp
 import os
 import signal
@@ -22,17 +23,21 @@ import numpy as np
 
 from . import se3
 from .errors import DataWarning, RegbenchError
+from .failures import METHOD, kind_of_exit
+from .lifeline import die_with_parent, limit_memory
 from .worker import THREAD_VARS, PairEvaluator, WorkerInit, score_failure
 
 STARTUP_TIMEOUT_S = 300.0
 
 
-def _child(conn, init: WorkerInit) -> None:
+def _child(conn, init: WorkerInit, parent_pid: int) -> None:
+    die_with_parent(parent_pid)  # a worker outliving a killed parent would compute for nobody, forever
     # The parent handles Ctrl-C and stops its workers; a worker must not die half-way through a reply.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     warnings.simplefilter("ignore", DataWarning)  # the parent has already said it once
     try:
         evaluator = PairEvaluator(init)
+        limit_memory(init.max_memory_gb)  # after the imports: the cap is for what the method allocates
     except Exception as exc:  # noqa: BLE001 - reported to the parent as a fatal, one-line error
         conn.send(("fatal", _one_line(exc)))
         return
@@ -58,7 +63,7 @@ def _one_line(exc: BaseException) -> str:
 class _Worker:
     def __init__(self, ctx, init: WorkerInit):
         self.conn, child_conn = ctx.Pipe()
-        self.process = ctx.Process(target=_child, args=(child_conn, init), daemon=True)
+        self.process = ctx.Process(target=_child, args=(child_conn, init, os.getpid()), daemon=True)
         with _thread_limits(init.threads):
             self.process.start()
         child_conn.close()
@@ -122,8 +127,8 @@ class LocalPool:
     def __init__(self, init: WorkerInit, workers: int = 1, timeout_s: float = 600.0):
         if workers < 1:
             raise RegbenchError(f"--workers must be >= 1, got {workers}")
-        if timeout_s <= 0:
-            raise RegbenchError(f"--timeout must be > 0 seconds, got {timeout_s}")
+        if not math.isfinite(timeout_s) or timeout_s <= 0:
+            raise RegbenchError(f"--timeout must be > 0 seconds and finite, got {timeout_s}")
         self.init, self.workers, self.timeout_s = init, workers, timeout_s
         self.ctx = mp.get_context("spawn")  # fork after OpenMP / TBB use can deadlock; spawn is safe everywhere
         self.pool: list[_Worker] = []
@@ -144,10 +149,12 @@ class LocalPool:
             worker.kill()
         self.pool, self.retired = [], []
 
-    def start(self) -> LocalPool:
-        """Start the workers now, so that they import their libraries while the caller prepares the data."""
+    def start(self, at_most: int | None = None) -> LocalPool:
+        """Start the workers now, so that they import their libraries while the caller prepares the data; no
+        more than ``at_most`` (the pairs there can be, e.g. ``--limit``)."""
         if not self.pool:
-            self.pool = [_Worker(self.ctx, self.init) for _ in range(self.workers)]
+            count = self.workers if at_most is None else max(1, min(self.workers, at_most))
+            self.pool = [_Worker(self.ctx, self.init) for _ in range(count)]
         return self
 
     def imap(self, specs: Iterable) -> Iterator[dict[str, Any]]:
@@ -204,7 +211,7 @@ class LocalPool:
             if kind != "died":
                 return None
         if worker.spec is not None and time.monotonic() > worker.deadline:
-            row = self._failed(worker, f"timeout: no result after {self.timeout_s:g} s")
+            row = self._failed(worker, f"timeout: no result after {self.timeout_s:g} s", METHOD)
             worker.kill()
             return row
         if not worker.ready and time.monotonic() > worker.deadline:
@@ -213,16 +220,17 @@ class LocalPool:
             worker.process.join(5)
             if not worker.ready:
                 raise RegbenchError(f"a worker failed to start ({_exit_reason(worker.process.exitcode)})")
-            row = self._failed(worker, _exit_reason(worker.process.exitcode)) if worker.spec is not None else None
+            code = worker.process.exitcode
+            row = self._failed(worker, _exit_reason(code), kind_of_exit(code)) if worker.spec is not None else None
             worker.kill()
             return row
         return None
 
-    def _failed(self, worker: _Worker, reason: str) -> dict[str, Any]:
+    def _failed(self, worker: _Worker, reason: str, kind: str) -> dict[str, Any]:
         spec, started = worker.spec, worker.started
         worker.spec = None
         if started is None:  # died while reading the pair: scored at the protocol's ground truth from the identity
             started = {"pair_id": spec.pair_id, "idx": spec.index, "gt_provenance": spec.gt_provenance or None, "meta": {},
                        **{f"gt_{k}": v for k, v in enumerate(se3.to_3x4_row(spec.T_gt))},
                        **{f"est_{k}": v for k, v in enumerate(se3.to_3x4_row(np.eye(4)))}}
-        return score_failure(started, reason)
+        return score_failure(started, reason, kind)

@@ -21,6 +21,9 @@ import numpy as np
 from . import config as cfg
 from .environment import describe_environment
 from .errors import RegbenchError
+from .failures import to_rerun
+from .limits import check_seed
+from .runfolder import OwnerLock, check_same_data, pair_fingerprints, remove_temporaries, warn_changed_threads
 from .store import COLUMNS, Store, pairs_provenance
 from .worker import WorkerInit, build_method
 
@@ -46,6 +49,8 @@ class RunOptions:
     plugins: list[str] = field(default_factory=list)
     data_root: str | None = None
     command: list[str] = field(default_factory=list)
+    retry_failed: bool = False  # with resume: rerun every failed pair, not only the machine's failures
+    max_memory_gb: float | None = None
 
 
 @dataclass
@@ -77,6 +82,7 @@ def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
     split = Split(opts.split, opts.split_overrides, Path(opts.data_root) if opts.data_root else None, opts.perturb)
     if opts.limit is not None and opts.limit < 1:
         raise RegbenchError(f"--limit must be >= 1, got {opts.limit}")
+    check_seed(opts.seed)
 
     identity = {"method": opts.method, "method_config": cfg.as_dict(method.config), "split": split.resolved(),
                 "seed": opts.seed}
@@ -85,28 +91,41 @@ def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
         DEFAULT_RUNS_DIR / f"{opts.method}_{split.name}_seed{opts.seed}_{fingerprint[:6]}"
     pool = _pool(opts)  # validates --workers / --timeout before the run folder is made
     new_folder = not run_dir.exists()
-    store = _open_store(run_dir, fingerprint, opts.resume)
+    owner = OwnerLock(run_dir)  # one writer per run folder, released by the kernel however this process ends
+    store = None
     try:
-        pool.start()  # workers import their libraries while the data is prepared
+        remove_temporaries(run_dir)
+        store = _open_store(run_dir, fingerprint, opts.resume)
+        pool.start(at_most=opts.limit)  # workers import their libraries while the data is prepared
         split.dataset.prepare(progress.preparing)
         # the limit goes in first so that ICP ground-truth refinement (when the split asks) covers only those pairs
         specs = _unique(split.pairs(progress.refining, limit=opts.limit), split.name)
-        done = store.done_ids()
+        data = pair_fingerprints(split.dataset, specs)
+        outcomes = store.outcomes()
+        check_same_data(run_dir, {o[0]: o[4] for o in outcomes}, data)
+        rerun = to_rerun([o[:4] for o in outcomes], opts.retry_failed)
+        done = {o[0] for o in outcomes} - rerun
         todo = [s for s in specs if s.pair_id not in done]
-        store.write_meta(_meta(store, opts, run_dir, fingerprint, identity, split, method))
+        store.write_meta(_meta(store, opts, run_dir, fingerprint, identity, split, method,
+                               retried=sum(s.pair_id in rerun for s in todo)))
         progress.start(len(specs), len(specs) - len(todo))
         for row in pool.imap(todo):
-            store.add(row)
+            store.add({**row, "data_hash": data[row["pair_id"]]})
             progress.advance(row)
     except BaseException:
         pool.close()
-        store.close()
+        if store is not None:
+            store.close()
         if new_folder and not _has_pairs(run_dir):  # a run that stored nothing leaves nothing behind
             shutil.rmtree(run_dir, ignore_errors=True)
+        owner.release()
         raise
     pool.close()
     store.close()
-    summary = write_outputs(run_dir)
+    try:
+        summary = write_outputs(run_dir)
+    finally:
+        owner.release()
     return RunResult(run_dir, summary, len(todo), len(specs) - len(todo))
 
 
@@ -122,15 +141,20 @@ def _unique(specs: list, split_name: str) -> list:
     return specs
 
 
-def _meta(store: Store, opts: RunOptions, run_dir: Path, fingerprint: str, identity: dict, split, method) -> dict:
+def _meta(store: Store, opts: RunOptions, run_dir: Path, fingerprint: str, identity: dict, split, method,
+          retried: int = 0) -> dict:
     """The run's metadata. Each invocation (the first and every --resume) is kept in ``sessions``, so a resumed
-    run still says which versions, threads and revision produced which pairs."""
+    run still says which versions, threads and revision produced which pairs (and a change of threads is said)."""
     from .worker import method_device
 
     session = {"command": opts.command, "limit": opts.limit, "workers": opts.workers, "threads": opts.threads,
-               "timeout_s": opts.timeout_s, "data_root": opts.data_root, "pairs_done_before": len(store.done_ids()),
+               "timeout_s": opts.timeout_s, "max_memory_gb": opts.max_memory_gb, "data_root": opts.data_root,
+               "pairs_done_before": len(store.done_ids()), "failed_pairs_retried": retried,
                **describe_environment(opts.threads, method_device(method))}
-    sessions = store.read_meta().get("sessions", []) + [session]
+    before = store.read_meta().get("sessions", [])
+    if store.done_ids():
+        warn_changed_threads(run_dir, before, opts.threads)
+    sessions = before + [session]
     return {"run_id": run_dir.name, "fingerprint": fingerprint, **identity, "split": split.name,
             "split_config": split.resolved(), "split_description": split.description,
             "gt_provenance": split.gt_provenance, "method_description": type(method).description,
@@ -165,6 +189,7 @@ def _pool(opts: RunOptions):
 
     init = WorkerInit(opts.method, opts.method_overrides, opts.split, opts.split_overrides, opts.seed, opts.threads,
                       opts.perturb, [str(Path(p).resolve()) for p in opts.plugins], opts.data_root)
+    init.max_memory_gb = opts.max_memory_gb
     return LocalPool(init, workers=opts.workers, timeout_s=opts.timeout_s)
 
 

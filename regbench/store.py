@@ -7,7 +7,9 @@ queries over this file (:func:`read_run`).
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import sqlite3
 from pathlib import Path
 from typing import Any
@@ -21,7 +23,11 @@ DB_NAME = "results.sqlite"
 MATRIX_COLUMNS = tuple(f"est_{k}" for k in range(12)) + tuple(f"gt_{k}" for k in range(12))
 # indoor_err_m2: the 3DMatch covariance error (metrics_indoor), NULL for pairs without a gt.info covariance
 _REAL_COLUMNS = MATRIX_COLUMNS + PAIR_COLUMNS + ("time_s", "mem_mb", "indoor_err_m2")
-COLUMNS = ("pair_id", "idx", "status", "error", "gt_provenance") + _REAL_COLUMNS + ("info", "meta", "finished_at")
+# failure: "method" or "machine" for failed pairs (failures.py); data_hash: what the pair was computed from
+# (runfolder.pair_fingerprints). Both NULL in stores written before they existed.
+_TEXT_COLUMNS = ("failure", "data_hash")
+COLUMNS = ("pair_id", "idx", "status", "error", "gt_provenance") + _REAL_COLUMNS + ("info", "meta", "finished_at") + \
+    _TEXT_COLUMNS
 
 _SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS run (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -34,33 +40,96 @@ CREATE TABLE IF NOT EXISTS pairs (
     {", ".join(f"{c} REAL" for c in _REAL_COLUMNS)},
     info TEXT,
     meta TEXT,
-    finished_at REAL
+    finished_at REAL,
+    {", ".join(f"{c} TEXT" for c in _TEXT_COLUMNS)}
 );
 """
 
 
 class Store:
-    """A run's SQLite file. Open one per process; writes happen only in the run's main process."""
+    """A run's SQLite file. Open one per process; writes happen only in the run folder's owner (runfolder.py).
 
-    def __init__(self, run_dir: Path | str):
+    ``read_only`` (reports, exports) never changes the file: a missing, empty or damaged store is an error, never
+    an empty table. A writable store is created complete (schema first, then moved into place), so an existing
+    file without the tables is damage, and is refused rather than silently restarted.
+    """
+
+    def __init__(self, run_dir: Path | str, read_only: bool = False):
         self.path = Path(run_dir) / DB_NAME
+        self.read_only = read_only
+        self.db: sqlite3.Connection | None = None
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._connect()
+        except sqlite3.DatabaseError as exc:
+            self._close_quietly()
+            raise RegbenchError(f"results store {self.path} is unreadable ({exc}): it may be damaged; keep a copy, "
+                                f"and rerun into another --out") from None
+        except OSError as exc:
+            self._close_quietly()
+            raise RegbenchError(f"cannot open results store {self.path}: {exc.strerror or exc}") from None
+        except BaseException:
+            self._close_quietly()
+            raise
+
+    def _connect(self) -> None:
+        if self.read_only:
+            if not self.path.is_file():
+                raise RegbenchError(f"{self.path.parent} has no results store ({DB_NAME})")
+            self.db = sqlite3.connect(f"{self.path.resolve().as_uri()}?mode=ro", uri=True, timeout=30)
+        else:
+            if not self.path.exists():
+                self._create()
             self.db = sqlite3.connect(self.path, timeout=30)
-            self.db.execute("PRAGMA journal_mode=WAL")
             self.db.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable against process death
-            self.db.executescript(_SCHEMA)
+        self._check_tables()
+        if not self.read_only:
             self._add_missing_columns()
-        except (OSError, sqlite3.DatabaseError) as exc:
-            raise RegbenchError(f"cannot open results store {self.path}: {exc}") from None
+
+    def _close_quietly(self) -> None:
+        if self.db is not None:
+            self.db.close()
+
+    def _create(self) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(f"{DB_NAME}.tmp{os.getpid()}")
+        tmp.unlink(missing_ok=True)
+        db = sqlite3.connect(tmp)
+        try:
+            db.execute("PRAGMA journal_mode=WAL")
+            db.executescript(_SCHEMA)
+        finally:
+            db.close()
+        os.replace(tmp, self.path)
+
+    def _check_tables(self) -> None:
+        tables = {row[0] for row in self.db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        if not {"run", "pairs"} <= tables:
+            size = self.path.stat().st_size
+            what = "is empty (0 bytes)" if size == 0 else f"has no regbench tables ({size} bytes)"
+            raise RegbenchError(f"results store {self.path} {what}: it is not a regbench run, or it was damaged; "
+                                f"keep it as it is, and rerun into another --out")
+        if self.read_only:
+            problems = [row[0] for row in self.db.execute("PRAGMA quick_check")]
+            if problems != ["ok"]:
+                raise RegbenchError(f"results store {self.path} is damaged ({problems[0]}); keep a copy, and rerun "
+                                    f"into another --out")
 
     def _add_missing_columns(self) -> None:
         """A store written by an older regbench lacks columns added since; they are nullable, so add them."""
         have = {row[1] for row in self.db.execute("PRAGMA table_info(pairs)")}
         with self.db:
-            for column in _REAL_COLUMNS:
+            for column in _REAL_COLUMNS + _TEXT_COLUMNS:
                 if column not in have:
-                    self.db.execute(f"ALTER TABLE pairs ADD COLUMN {column} REAL")
+                    kind = "TEXT" if column in _TEXT_COLUMNS else "REAL"
+                    self.db.execute(f"ALTER TABLE pairs ADD COLUMN {column} {kind}")
+
+    @contextlib.contextmanager
+    def _reading(self):
+        try:
+            yield
+        except sqlite3.DatabaseError as exc:
+            raise RegbenchError(f"results store {self.path} is damaged ({exc}); keep a copy, and rerun into "
+                                f"another --out") from None
 
     def close(self) -> None:
         self.db.close()
@@ -77,13 +146,26 @@ class Store:
                                 [(k, json.dumps(v, default=str)) for k, v in meta.items()])
 
     def read_meta(self) -> dict[str, Any]:
-        return {k: json.loads(v) for k, v in self.db.execute("SELECT key, value FROM run")}
+        with self._reading():
+            items = self.db.execute("SELECT key, value FROM run").fetchall()
+        try:
+            return {k: json.loads(v) for k, v in items}
+        except (TypeError, ValueError) as exc:
+            raise RegbenchError(f"results store {self.path} holds run metadata that is not JSON ({exc}): it was "
+                                f"damaged or written by another program; rerun into another --out") from None
 
     def done_ids(self) -> set[str]:
-        return {row[0] for row in self.db.execute("SELECT pair_id FROM pairs")}
+        with self._reading():
+            return {row[0] for row in self.db.execute("SELECT pair_id FROM pairs")}
+
+    def outcomes(self) -> list[tuple[str, str, str | None, str | None, str | None]]:
+        """(pair_id, status, failure, error, data_hash) of every stored pair: what a resume decides from."""
+        with self._reading():
+            return self.db.execute("SELECT pair_id, status, failure, error, data_hash FROM pairs").fetchall()
 
     def add(self, row: dict[str, Any]) -> None:
-        """Commit one finished pair (a dict with the keys of :data:`COLUMNS`; missing reals are NULL)."""
+        """Commit one finished pair (a dict with the keys of :data:`COLUMNS`; missing reals are NULL). A pair
+        already stored as failed is replaced (a retry); one stored as ok never is."""
         values = []
         for column in COLUMNS:
             value = row.get(column)
@@ -92,12 +174,18 @@ class Store:
             elif column in _REAL_COLUMNS and value is not None:
                 value = float(value)
             values.append(value)
+        updates = ", ".join(f"{c} = excluded.{c}" for c in COLUMNS if c != "pair_id")
         with self.db:
-            self.db.execute(f"INSERT INTO pairs ({', '.join(COLUMNS)}) VALUES ({', '.join('?' * len(COLUMNS))})", values)
+            changed = self.db.execute(f"INSERT INTO pairs ({', '.join(COLUMNS)}) VALUES ({', '.join('?' * len(COLUMNS))}) "
+                                      f"ON CONFLICT (pair_id) DO UPDATE SET {updates} WHERE pairs.status = 'failed'",
+                                      values).rowcount
+        if changed != 1:
+            raise RegbenchError(f"pair {row.get('pair_id')} is already stored in {self.path} as finished")
 
     def rows(self) -> list[tuple]:
         """All pairs as tuples in :data:`COLUMNS` order, in pair order (no pandas: the run path stays light)."""
-        return self.db.execute(f"SELECT {', '.join(COLUMNS)} FROM pairs ORDER BY idx").fetchall()
+        with self._reading():
+            return self.db.execute(f"SELECT {', '.join(COLUMNS)} FROM pairs ORDER BY idx").fetchall()
 
     def frame(self):
         """All pairs as a pandas DataFrame, in pair order."""
@@ -137,7 +225,7 @@ def read_run(run_dir: Path | str) -> tuple[dict[str, Any], Any]:
     run_dir = Path(run_dir)
     if not (run_dir / DB_NAME).is_file():
         raise RegbenchError(f"{run_dir} is not a regbench run folder (no {DB_NAME}); make one with `regbench run`")
-    with Store(run_dir) as store:
+    with Store(run_dir, read_only=True) as store:
         meta = store.read_meta()
         if not all(key in meta for key in ("run_id", "method", "split")):
             raise RegbenchError(f"{run_dir} holds no run yet: its `regbench run` stopped before it listed the pairs; "

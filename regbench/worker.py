@@ -19,6 +19,8 @@ import numpy as np
 
 from . import config as cfg
 from . import se3
+from .errors import RegbenchError
+from .failures import METHOD
 from .metrics import pair_errors
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
@@ -38,6 +40,7 @@ class WorkerInit:
     perturb: list[str] = field(default_factory=list)
     plugins: list[str] = field(default_factory=list)
     data_root: str | None = None
+    max_memory_gb: float | None = None  # address space a worker may add after start-up (lifeline.limit_memory)
 
 
 def limit_threads(threads: int) -> None:
@@ -50,7 +53,13 @@ def build_method(name: str, overrides: dict[str, str], threads: int = 1):
     from .registry import methods
 
     cls = methods.get(name)
-    return cls(cfg.build(cls.Config, overrides, what=f"{name} option"), threads=threads)
+    config = cfg.build(cls.Config, overrides, what=f"{name} option")
+    try:
+        return cls(config, threads=threads)
+    except RegbenchError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a plugin's bug in __init__: one line that names the method
+        raise RegbenchError(f"method {name!r} failed to start: {type(exc).__name__}: {exc}") from None
 
 
 class _PeakMemory:
@@ -164,7 +173,7 @@ class PairEvaluator:
             T = pair.T_init
             info = {"traceback": traceback.format_exc(limit=-3)[-1500:]}
         errors = pair_errors(T, pair.T_gt)
-        row.update(status=status, error=error, time_s=elapsed, mem_mb=mem, info=info, finished_at=time.time(),
+        row.update(status=status, error=error, failure=METHOD if status == "failed" else None, time_s=elapsed, mem_mb=mem, info=info, finished_at=time.time(),
                    indoor_err_m2=self._indoor_error(spec, T, pair.T_gt),
                    **_flat(T, "est"), **{k: float(v) for k, v in errors.items()})
         return row
@@ -198,12 +207,13 @@ def _json_safe(info: dict[str, Any]) -> dict[str, Any]:
     return json.loads(json.dumps(info, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v)))
 
 
-def score_failure(started: dict[str, Any], error: str) -> dict[str, Any]:
-    """A failed row for a pair whose worker died or timed out: scored at its initial guess."""
+def score_failure(started: dict[str, Any], error: str, failure: str = METHOD) -> dict[str, Any]:
+    """A failed row for a pair whose worker died or timed out: scored at its initial guess. ``failure`` is the
+    kind (failures.py): the method's doing, or the machine's."""
     T_gt = se3.from_3x4_row([started[f"gt_{k}"] for k in range(12)])
     T_init = se3.from_3x4_row([started[f"est_{k}"] for k in range(12)])
     errors = pair_errors(T_init, T_gt)
-    return {**started, "status": "failed", "error": error, "time_s": float("nan"), "mem_mb": float("nan"),
+    return {**started, "status": "failed", "error": error, "failure": failure, "time_s": float("nan"), "mem_mb": float("nan"),
             "info": {}, "finished_at": time.time(), **{k: float(v) for k, v in errors.items()}}
 
 

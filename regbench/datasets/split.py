@@ -217,8 +217,11 @@ def _apply_overrides(overrides: dict[str, str], sections: dict[str, tuple[dict, 
 
 
 def pair_seed(seed: int, pair_id: str) -> np.random.SeedSequence:
-    """The random stream of one pair: a function of (run seed, pair id) only, never of worker or order."""
-    return np.random.SeedSequence([int(seed) & 0xFFFFFFFF, zlib.crc32(pair_id.encode())])
+    """The random stream of one pair: a function of (run seed, pair id) only, never of worker or order. Seeds are
+    32-bit (limits.check_seed): a wider one would collide with the seed it folds onto."""
+    from ..limits import check_seed
+
+    return np.random.SeedSequence([check_seed(seed), zlib.crc32(pair_id.encode())])
 
 
 __all__ = ["Split", "PairSpec", "builtin_splits", "pair_seed"]

@@ -61,5 +61,8 @@ class SimDataset(Dataset):
     def poses(self, seq: str) -> np.ndarray:
         return self._seq(seq).poses()
 
+    def scan_path(self, seq: str, frame: int) -> Path:
+        return self._seq(seq).scan_path(frame)
+
     def load(self, seq: str, frame: int) -> Cloud:
         return self._seq(seq).load(frame)
