@@ -161,7 +161,14 @@ class Store:
     def outcomes(self) -> list[tuple[str, str, str | None, str | None, str | None]]:
         """(pair_id, status, failure, error, data_hash) of every stored pair: what a resume decides from."""
         with self._reading():
-            return self.db.execute("SELECT pair_id, status, failure, error, data_hash FROM pairs").fetchall()
+            columns = ("pair_id", "status", "failure", "error", "data_hash")
+            return self.db.execute(f"SELECT {self._select(columns)} FROM pairs").fetchall()
+
+    def _select(self, columns: tuple[str, ...]) -> str:
+        """A select list of ``columns``; those an older store lacks (opened read-only, so not added) are NULL."""
+        with self._reading():
+            have = {row[1] for row in self.db.execute("PRAGMA table_info(pairs)")}
+        return ", ".join(c if c in have else f"NULL AS {c}" for c in columns)
 
     def add(self, row: dict[str, Any]) -> None:
         """Commit one finished pair (a dict with the keys of :data:`COLUMNS`; missing reals are NULL). A pair
@@ -185,7 +192,7 @@ class Store:
     def rows(self) -> list[tuple]:
         """All pairs as tuples in :data:`COLUMNS` order, in pair order (no pandas: the run path stays light)."""
         with self._reading():
-            return self.db.execute(f"SELECT {', '.join(COLUMNS)} FROM pairs ORDER BY idx").fetchall()
+            return self.db.execute(f"SELECT {self._select(COLUMNS)} FROM pairs ORDER BY idx").fetchall()
 
     def frame(self):
         """All pairs as a pandas DataFrame, in pair order."""

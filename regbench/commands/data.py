@@ -22,9 +22,12 @@ def data() -> None:
 @click.argument("name")
 @click.option("--data-root", type=click.Path(file_okay=False), default=None,
               help="The dataset's root [default: $REGBENCH_<NAME>_ROOT, then the user config].")
-def check(name, data_root) -> None:
+@click.option("--deep", is_flag=True,
+              help="Also read every scan as a run would (NaN points, empty or unreadable files): slower.")
+def check(name, data_root, deep) -> None:
     """Count the scans and poses of dataset NAME (kitti, boreas, 3dmatch, generic), report mismatches and
-    corrupt files, and say what is missing against the expected layout. Exit code 1 when something is wrong."""
+    corrupt files, and say what is missing against the expected layout. Exit code 1 when something is wrong.
+    Without --deep, scans are judged by name and size only."""
     import importlib
 
     from rich.console import Console
@@ -40,6 +43,11 @@ def check(name, data_root) -> None:
     layout = getattr(importlib.import_module(cls.__module__), "LAYOUT", "")
     root, source = resolve_root(name, data_root, layout)
     report = cls.check(root, source)
+    read = None
+    if deep:
+        from ..datasets.deep_check import read_every_scan
+
+        read = read_every_scan(cls, report)
     out = Console()
     out.print(f"{name} at {report.root} (from {report.root_source})")
     if report.rows:
@@ -50,7 +58,8 @@ def check(name, data_root) -> None:
                           "; ".join(row["notes"]))
         out.print(table)
     if report.ok:
-        out.print("no problems found")
+        out.print("no problems found" + (f" (every scan read: {read})" if read is not None else
+                                         " (scans judged by name and size; --deep reads them)"))
         return
     for problem in report.problems:
         click.echo(f"problem: {problem}", err=True)

@@ -206,10 +206,11 @@ def _check_sequence(root: Path, seq: str, problems: list[str]) -> dict:
         problems.append(f"{seq}: {str(exc).splitlines()[0]}")
     if not scan_dir.is_dir():
         row["notes"].append("no velodyne folder (poses only)")
-    bad = [p.name for p in scans if not p.stem.isdigit() or p.stat().st_size % 16 or p.stat().st_size == 0]
+    bad = [p.name for p in scans
+           if not p.stem.isdigit() or not p.is_file() or p.stat().st_size % 16 or p.stat().st_size == 0]
     if bad:
         problems.append(f"{seq}: {len(bad)} corrupt or misnamed scan(s) (size not a multiple of 16 bytes, empty, "
-                        f"or not NNNNNN.bin): {', '.join(bad[:5])}{' ...' if len(bad) > 5 else ''}")
+                        f"not a file, or not NNNNNN.bin): {', '.join(bad[:5])}{' ...' if len(bad) > 5 else ''}")
     numbers = {int(p.stem) for p in scans if p.stem.isdigit()}
     if n_poses is not None:
         row["paired"] = sum(1 for f in numbers if f < n_poses)

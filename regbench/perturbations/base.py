@@ -9,7 +9,7 @@ import numpy as np
 
 from .. import config as cfg
 from ..core import Cloud, Pair
-from ..errors import ConfigError
+from ..errors import ConfigError, RegbenchError
 
 SIDES = ("source", "target", "both")
 
@@ -84,4 +84,10 @@ def build(name: str, params: dict[str, Any] | None = None) -> Perturbation:
     from ..registry import perturbations
 
     cls = perturbations.get(name)
-    return cls(cfg.build(cls.Params, params or {}, what=f"{name} parameter"))
+    built = cfg.build(cls.Params, params or {}, what=f"{name} parameter")
+    try:
+        return cls(built)
+    except RegbenchError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a plugin's bug in __init__: one line that names the perturbation
+        raise RegbenchError(f"perturbation {name!r} failed to start: {type(exc).__name__}: {exc}") from None

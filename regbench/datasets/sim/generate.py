@@ -32,6 +32,7 @@ from ..kitti import write_bin, write_calib_tr, write_poses
 from .params import SimParams
 from .scene import Scene, StreetGrid, Terrain, build_scene
 from .sensor import Scan, Sensor, Targets
+from .temporaries import before_publish, remove_abandoned, remove_abandoned_files, writing
 from .trajectory import MAX_SPEED, Trajectory, drive
 
 SIM_VERSION = 1
@@ -111,6 +112,10 @@ def prepare_sequences(params: SimParams, root: Path,
     if not missing:
         return
     root.mkdir(parents=True, exist_ok=True)
+    # what a killed generation left (100+ MB a sequence); never a folder that a live process is still writing
+    remove_abandoned(root / "sequences")
+    remove_abandoned_files(root / "poses")
+    remove_abandoned_files(root)
     _write_atomic(root / "params.json", _json({"sim_version": SIM_VERSION, **_shaping(params)}))
     for k in missing:
         def step(frame: int, base: int = done) -> None:
@@ -128,30 +133,38 @@ def write_sequence(params: SimParams, index: int, root: Path, on_frame: Callable
     final = root / "sequences" / seq
     tmp = root / "sequences" / f".tmp-{seq}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     try:
-        (tmp / "velodyne").mkdir(parents=True)
-        (tmp / "labels").mkdir()
-        world = build_world(params, index)
-        counts = []
-        for frame, scan in enumerate(simulate(world)):
-            write_bin(tmp / "velodyne" / f"{frame:06d}.bin", scan.points, scan.intensity)
-            scan.label.tofile(tmp / "labels" / f"{frame:06d}.label")
-            counts.append(len(scan.points))
-            if on_frame:
-                on_frame(frame)
-        write_calib_tr(tmp / "calib.txt", TR_VELO_TO_CAM)
-        (tmp / "times.txt").write_text("".join(f"{k * DT_S:.6e}\n" for k in range(params.frames)))
-        cam = TR_VELO_TO_CAM[None] @ world.trajectory.poses @ se3.inv(TR_VELO_TO_CAM)[None]
-        (root / "poses").mkdir(exist_ok=True)
-        pose_tmp = root / "poses" / f".{seq}.txt.tmp{os.getpid()}"
-        write_poses(pose_tmp, cam)
-        os.replace(pose_tmp, root / "poses" / f"{seq}.txt")
-        manifest = {"sim_version": SIM_VERSION, "sequence": seq, "scene_entropy": world.entropy,
-                    "params": _shaping(params), "frames": params.frames, "points": counts,
-                    "rays_per_scan": world.sensor.rays_per_scan, "static_triangles": world.scene.triangle_count()}
-        (tmp / DONE).write_text(_json(manifest))
-        _publish(tmp, final)
+        with writing(tmp):
+            _write_sequence_into(tmp, params, index, root, final, on_frame)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _write_sequence_into(tmp: Path, params: SimParams, index: int, root: Path, final: Path,
+                         on_frame: Callable[[int], None] | None) -> None:
+    seq = sequence_name(index)
+    (tmp / "velodyne").mkdir()
+    (tmp / "labels").mkdir()
+    world = build_world(params, index)
+    counts = []
+    for frame, scan in enumerate(simulate(world)):
+        write_bin(tmp / "velodyne" / f"{frame:06d}.bin", scan.points, scan.intensity)
+        scan.label.tofile(tmp / "labels" / f"{frame:06d}.label")
+        counts.append(len(scan.points))
+        if on_frame:
+            on_frame(frame)
+    write_calib_tr(tmp / "calib.txt", TR_VELO_TO_CAM)
+    (tmp / "times.txt").write_text("".join(f"{k * DT_S:.6e}\n" for k in range(params.frames)))
+    cam = TR_VELO_TO_CAM[None] @ world.trajectory.poses @ se3.inv(TR_VELO_TO_CAM)[None]
+    (root / "poses").mkdir(exist_ok=True)
+    pose_tmp = root / "poses" / f".{seq}.txt.tmp{os.getpid()}"
+    write_poses(pose_tmp, cam)
+    os.replace(pose_tmp, root / "poses" / f"{seq}.txt")
+    manifest = {"sim_version": SIM_VERSION, "sequence": seq, "scene_entropy": world.entropy,
+                "params": _shaping(params), "frames": params.frames, "points": counts,
+                "rays_per_scan": world.sensor.rays_per_scan, "static_triangles": world.scene.triangle_count()}
+    (tmp / DONE).write_text(_json(manifest))
+    before_publish(tmp)
+    _publish(tmp, final)
 
 
 def _publish(tmp: Path, final: Path) -> None:
