@@ -146,7 +146,7 @@ def test_outputs_that_cannot_be_written_are_one_line_errors(tiny_kitti, tmp_path
     blocker.write_text("")  # a folder cannot be made under a file, whoever runs the tests
     common = ["--split", str(split), "--data-root", str(root)]
     code, out = _run("run", "--method", "identity", *common, "--out", str(blocker / "run"))
-    _assert_clean_error(code, out, "cannot open results store")
+    _assert_clean_error(code, out, "cannot use", "as a run folder")
     code, out = _run("show", *common, "--pair", "0", "--out", str(blocker / "x.png"))
     _assert_clean_error(code, out, "cannot write", "x.png")
     code, out = _run("show", *common, "--pair", "0", "--out", str(tmp_path / "x.png"), "--save-clouds",
