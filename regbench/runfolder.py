@@ -31,18 +31,25 @@ class OwnerLock:
 
     def __init__(self, run_dir: Path | str):
         self.run_dir = Path(run_dir)
-        try:
-            self.run_dir.mkdir(parents=True, exist_ok=True)
-            self._fd = os.open(self.run_dir / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
-        except OSError as exc:
-            raise RegbenchError(f"cannot use {self.run_dir} as a run folder: {exc.strerror or exc}") from None
-        try:
-            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            owner = os.pread(self._fd, 32, 0).decode(errors="replace").strip() or "unknown"
-            os.close(self._fd)
-            raise RegbenchError(f"{self.run_dir} is in use by another regbench process (PID {owner}); wait for it "
-                                f"to finish (or stop it), or choose another --out") from None
+        self._fd: int | None = None
+        path = self.run_dir / LOCK_NAME
+        while self._fd is None:
+            try:
+                self.run_dir.mkdir(parents=True, exist_ok=True)
+                fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            except OSError as exc:
+                raise RegbenchError(f"cannot use {self.run_dir} as a run folder: {exc.strerror or exc}") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                owner = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+                os.close(fd)
+                raise RegbenchError(f"{self.run_dir} is in use by another regbench process (PID {owner}); wait for "
+                                    f"it to finish (or stop it), or choose another --out") from None
+            if _same_file(fd, path):
+                self._fd = fd
+            else:  # the previous owner removed the folder (it stored nothing) after we opened its lock: again
+                os.close(fd)
         os.ftruncate(self._fd, 0)
         os.pwrite(self._fd, f"{os.getpid()}\n".encode(), 0)
 
@@ -56,6 +63,13 @@ class OwnerLock:
 
     def __exit__(self, *exc) -> None:
         self.release()
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    try:
+        return os.path.samestat(os.fstat(fd), os.stat(path))
+    except FileNotFoundError:
+        return False
 
 
 def remove_temporaries(run_dir: Path) -> list[Path]:
