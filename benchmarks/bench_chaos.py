@@ -134,10 +134,14 @@ def main() -> int:
     parser.add_argument("--method", default="icp")
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--chaos-seed", type=int, default=0, help="Seed of the fault schedule.")
+    parser.add_argument("--faults", default=",".join(FAULTS), help="The faults to draw from, comma-separated.")
     parser.add_argument("--fresh-cache", type=float, default=0.2, help="Share of trials on an empty sim cache.")
     parser.add_argument("--dir", type=Path, default=Path.home() / "regbench-train" / "integrity" / "chaos",
                         help="Working folder (emptied first).")
     args = parser.parse_args()
+    faults = [f for f in args.faults.split(",") if f]
+    if not faults or set(faults) - set(FAULTS):
+        parser.error(f"--faults: choose from {', '.join(FAULTS)}")
     random.seed(args.chaos_seed)
     shutil.rmtree(args.dir, ignore_errors=True)
     args.dir.mkdir(parents=True)
@@ -155,7 +159,7 @@ def main() -> int:
 
     counts: Counter = Counter()
     for trial in range(args.runs):
-        fault = random.choice(FAULTS)
+        fault = random.choice(faults)
         fresh = random.random() < args.fresh_cache
         trial_cache = args.dir / f"cache-{trial}" if fresh else cache
         out = args.dir / f"trial-{trial:03d}"
@@ -168,7 +172,7 @@ def main() -> int:
         counts[f"fault {fault}"] += hit
         counts["faults injected"] += hit
         counts["finished before the fault"] += not hit
-        orphans = wait_gone(proc.pid, 3.0)
+        orphans = wait_gone(proc.pid, 1.5)  # a worker dies with its parent at once; 1.5 s is generous
         counts["orphans"] += len(orphans)
         for pid in orphans:  # do not let one trial's orphan disturb the next
             os.kill(pid, signal.SIGKILL)

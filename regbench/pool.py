@@ -23,11 +23,12 @@ import numpy as np
 
 from . import se3
 from .errors import DataWarning, RegbenchError
-from .failures import METHOD, kind_of_exit
+from .failures import MACHINE, METHOD, kind_of_exit
 from .lifeline import die_with_parent, limit_memory
 from .worker import THREAD_VARS, PairEvaluator, WorkerInit, score_failure
 
 STARTUP_TIMEOUT_S = 300.0
+MAX_RESTARTS = 3
 
 
 def _child(conn, init: WorkerInit, parent_pid: int) -> None:
@@ -133,6 +134,7 @@ class LocalPool:
         self.ctx = mp.get_context("spawn")  # fork after OpenMP / TBB use can deadlock; spawn is safe everywhere
         self.pool: list[_Worker] = []
         self.retired: list[_Worker] = []
+        self.restarts = 0  # workers replaced after being killed from outside during their start-up
 
     def __enter__(self) -> LocalPool:
         return self
@@ -218,9 +220,13 @@ class LocalPool:
             raise RegbenchError(f"a worker did not start within {STARTUP_TIMEOUT_S:g} s")
         if not worker.process.is_alive() or worker.process.sentinel in ready:
             worker.process.join(5)
-            if not worker.ready:
-                raise RegbenchError(f"a worker failed to start ({_exit_reason(worker.process.exitcode)})")
             code = worker.process.exitcode
+            if not worker.ready:
+                if kind_of_exit(code) == MACHINE and self.restarts < MAX_RESTARTS:
+                    self.restarts += 1  # killed from outside while importing: not its fault, start another
+                    worker.kill()
+                    return None
+                raise RegbenchError(f"a worker failed to start ({_exit_reason(code)})")
             row = self._failed(worker, _exit_reason(code), kind_of_exit(code)) if worker.spec is not None else None
             worker.kill()
             return row

@@ -235,6 +235,17 @@ def test_resume_retries_the_machines_failures_and_retry_failed_every_failure(tin
     assert read_run(out)[0]["sessions"][-1]["failed_pairs_retried"] == 1
 
 
+def test_a_worker_killed_from_outside_while_starting_is_replaced(tiny_kitti):
+    root, split, _ = tiny_kitti
+    specs = Split(str(split), {}, root).pairs()[:2]
+    init = WorkerInit("identity", {}, str(split), {}, 0, data_root=str(root))
+    with LocalPool(init, workers=1, timeout_s=120) as pool:
+        os.kill(pool.start().pool[0].process.pid, signal.SIGKILL)  # before it could say it is ready
+        rows = list(pool.imap(specs))
+    assert sorted(r["pair_id"] for r in rows) == PAIRS[:2] and all(r["status"] == "ok" for r in rows)
+    assert pool.restarts == 1
+
+
 # --- workers die with the main process --------------------------------------------------------------------------
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
