@@ -4,7 +4,8 @@
     .venv/bin/python benchmarks/bench_chaos.py --runs 5        # a quick look
 
 Each trial is a 20-pair run on the simulator (a gaussian perturbation, so every pair draws random numbers), cut at a
-uniformly random moment of an uninterrupted run's duration by one of: kill -9 of the main process, kill -9 of one
+random moment (after a random number of stored pairs, 0 to 19, plus a random part of one pair's time; with 0,
+during start-up) by one of: kill -9 of the main process, kill -9 of one
 worker, kill -9 of the whole process group, SIGINT, SIGTERM. Then the same command with --resume runs to the end.
 One trial in five starts on an empty simulator cache, so that faults also land during scan generation.
 
@@ -99,13 +100,31 @@ def wait_gone(sid: int, timeout_s: float) -> list[int]:
     return session_processes(sid)
 
 
-def inject(proc: subprocess.Popen, fault: str, delay_s: float) -> bool:
-    """Wait ``delay_s``, then deliver ``fault``; False when the run had already ended by then."""
+def count_stored(out: Path) -> int:
+    try:
+        with sqlite3.connect(f"{(out / 'results.sqlite').as_uri()}?mode=ro", uri=True, timeout=1) as db:
+            return db.execute("SELECT count(*) FROM pairs").fetchone()[0]
+    except sqlite3.Error:
+        return 0
+
+
+def wait_for_moment(proc: subprocess.Popen, out: Path, after_pairs: int, delay_s: float) -> bool:
+    """Wait until ``after_pairs`` pairs are stored, then ``delay_s`` more; False when the run ended first.
+    Moments are counted in pairs, not seconds, so that they fall inside the run whatever the machine's load."""
+    while after_pairs and count_stored(out) < after_pairs:
+        if proc.poll() is not None:
+            return False
+        time.sleep(0.02)
     deadline = time.monotonic() + delay_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             return False
         time.sleep(0.02)
+    return proc.poll() is None
+
+
+def inject(proc: subprocess.Popen, fault: str) -> bool:
+    """Deliver ``fault`` to a running trial; False when the run had already ended."""
     if proc.poll() is not None:
         return False
     if fault == "kill9-worker":
@@ -148,14 +167,21 @@ def main() -> int:
     cache = args.dir / "cache"
 
     base = args.dir / "baseline"
-    start = time.monotonic()
     subprocess.run(command(args, base), env=environment(cache), check=True, capture_output=True)  # fills the cache
     shutil.rmtree(base)
     start = time.monotonic()
-    subprocess.run(command(args, base), env=environment(cache), check=True, capture_output=True)
+    proc = subprocess.Popen(command(args, base), env=environment(cache), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    while count_stored(base) == 0 and proc.poll() is None:
+        time.sleep(0.02)
+    startup = time.monotonic() - start  # imports and reading the pairs, before the first pair is stored
+    if proc.wait() != 0:
+        raise SystemExit("the uninterrupted run failed")
     duration = time.monotonic() - start
+    pair_s = max(duration - startup, 0.1) / args.pairs * args.workers  # one pair's time on one worker
     expected, _ = stored(base)
-    print(f"baseline: {len(expected)} pairs in {duration:.1f} s ({args.method}, {args.workers} workers)", flush=True)
+    print(f"baseline: {len(expected)} pairs in {duration:.1f} s, the first after {startup:.1f} s "
+          f"({args.method}, {args.workers} workers)", flush=True)
 
     counts: Counter = Counter()
     for trial in range(args.runs):
@@ -163,11 +189,13 @@ def main() -> int:
         fresh = random.random() < args.fresh_cache
         trial_cache = args.dir / f"cache-{trial}" if fresh else cache
         out = args.dir / f"trial-{trial:03d}"
-        # a fresh cache adds the generation time: the fault may land in it
-        delay = random.uniform(0.0, duration * (2.5 if fresh else 1.1))
+        # the moment: after k stored pairs (k = 0: during start-up, and scan generation on a fresh cache), plus a
+        # random part of one pair's time
+        after = random.randrange(args.pairs)
+        delay = random.uniform(0.0, startup * (3.0 if fresh else 1.0)) if after == 0 else random.uniform(0.0, pair_s)
         proc = subprocess.Popen(command(args, out), env=environment(trial_cache), stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL, start_new_session=True)
-        hit = inject(proc, fault, delay)
+        hit = wait_for_moment(proc, out, after, delay) and inject(proc, fault)
         proc.wait()
         counts[f"fault {fault}"] += hit
         counts["faults injected"] += hit
@@ -197,7 +225,7 @@ def main() -> int:
         counts["pairs differing"] += len(differing)
         counts["stray temporaries"] += len(stray)
         counts["extra resumes"] += resumes - 1
-        note = f"{fault:<12} at {delay:5.1f} s{' (fresh cache)' if fresh else ''}: " + \
+        note = f"{fault:<12} after {after:2d} pairs + {delay:4.1f} s{' (fresh cache)' if fresh else ''}: " + \
             ("injected" if hit else "run ended first") + \
             f", lost {len(lost)}, differing {len(differing)}, orphans {len(orphans)}, stray {len(stray)}"
         print(f"trial {trial:3d}: {note}", flush=True)

@@ -20,7 +20,8 @@ WATCH_INTERVAL_S = 0.5
 
 
 def die_with_parent(parent_pid: int) -> None:
-    """Make this process end within about a second of ``parent_pid`` (its parent) ending."""
+    """Make this process end within about a second of ``parent_pid`` (its parent) ending. (The kernel's signal
+    follows the parent *thread* that started this process: the pool starts workers from its main thread.)"""
     if sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
