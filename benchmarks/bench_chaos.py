@@ -7,7 +7,7 @@ Each trial is a 20-pair run on the simulator (a gaussian perturbation, so every 
 random moment (after a random number of stored pairs, 0 to 19, plus a random part of one pair's time; with 0,
 during start-up) by one of: kill -9 of the main process, kill -9 of one
 worker, kill -9 of the whole process group, SIGINT, SIGTERM. Then the same command with --resume runs to the end.
-One trial in five starts on an empty simulator cache, so that faults also land during scan generation.
+One trial in five starts on an empty simulator cache and is cut during its start-up or its scan generation.
 
 Afterwards the store is compared with the uninterrupted run of the same seed: every pair exactly once, the same
 status and estimates bit for bit; no process of the trial left alive; no temporary left in the run folder or the
@@ -167,7 +167,9 @@ def main() -> int:
     cache = args.dir / "cache"
 
     base = args.dir / "baseline"
+    start = time.monotonic()
     subprocess.run(command(args, base), env=environment(cache), check=True, capture_output=True)  # fills the cache
+    cold = time.monotonic() - start
     shutil.rmtree(base)
     start = time.monotonic()
     proc = subprocess.Popen(command(args, base), env=environment(cache), stdout=subprocess.DEVNULL,
@@ -179,9 +181,10 @@ def main() -> int:
         raise SystemExit("the uninterrupted run failed")
     duration = time.monotonic() - start
     pair_s = max(duration - startup, 0.1) / args.pairs * args.workers  # one pair's time on one worker
+    generation_s = max(cold - duration, 0.0)
     expected, _ = stored(base)
     print(f"baseline: {len(expected)} pairs in {duration:.1f} s, the first after {startup:.1f} s "
-          f"({args.method}, {args.workers} workers)", flush=True)
+          f"({args.method}, {args.workers} workers); simulating the scans took {generation_s:.1f} s more", flush=True)
 
     counts: Counter = Counter()
     for trial in range(args.runs):
@@ -189,10 +192,11 @@ def main() -> int:
         fresh = random.random() < args.fresh_cache
         trial_cache = args.dir / f"cache-{trial}" if fresh else cache
         out = args.dir / f"trial-{trial:03d}"
-        # the moment: after k stored pairs (k = 0: during start-up, and scan generation on a fresh cache), plus a
-        # random part of one pair's time
-        after = random.randrange(args.pairs)
-        delay = random.uniform(0.0, startup * (3.0 if fresh else 1.0)) if after == 0 else random.uniform(0.0, pair_s)
+        # the moment: after k stored pairs plus a random part of one pair's time; k = 0: during start-up (and, on a
+        # fresh cache, always, so that the fault lands in the start-up or the scan generation)
+        after = 0 if fresh else random.randrange(args.pairs)
+        delay = random.uniform(0.0, startup + (generation_s if fresh else 0.0)) if after == 0 else \
+            random.uniform(0.0, pair_s)
         proc = subprocess.Popen(command(args, out), env=environment(trial_cache), stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL, start_new_session=True)
         hit = wait_for_moment(proc, out, after, delay) and inject(proc, fault)
