@@ -145,6 +145,19 @@ def inject(proc: subprocess.Popen, fault: str) -> bool:
     return True
 
 
+def timed_run(args, out: Path, cache: Path) -> tuple[float, float]:
+    """An uninterrupted run: (seconds until its first pair was stored, seconds in all)."""
+    start = time.monotonic()
+    proc = subprocess.Popen(command(args, out), env=environment(cache), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    while count_stored(out) == 0 and proc.poll() is None:
+        time.sleep(0.02)
+    first = time.monotonic() - start  # imports, scan generation on an empty cache, listing the pairs
+    if proc.wait() != 0:
+        raise SystemExit("the uninterrupted run failed")
+    return first, time.monotonic() - start
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=50)
@@ -167,24 +180,14 @@ def main() -> int:
     cache = args.dir / "cache"
 
     base = args.dir / "baseline"
-    start = time.monotonic()
-    subprocess.run(command(args, base), env=environment(cache), check=True, capture_output=True)  # fills the cache
-    cold = time.monotonic() - start
+    cold_startup, _ = timed_run(args, base, cache)  # fills the cache: its start-up includes the scan generation
     shutil.rmtree(base)
-    start = time.monotonic()
-    proc = subprocess.Popen(command(args, base), env=environment(cache), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    while count_stored(base) == 0 and proc.poll() is None:
-        time.sleep(0.02)
-    startup = time.monotonic() - start  # imports and reading the pairs, before the first pair is stored
-    if proc.wait() != 0:
-        raise SystemExit("the uninterrupted run failed")
-    duration = time.monotonic() - start
+    startup, duration = timed_run(args, base, cache)
     pair_s = max(duration - startup, 0.1) / args.pairs * args.workers  # one pair's time on one worker
-    generation_s = max(cold - duration, 0.0)
     expected, _ = stored(base)
     print(f"baseline: {len(expected)} pairs in {duration:.1f} s, the first after {startup:.1f} s "
-          f"({args.method}, {args.workers} workers); simulating the scans took {generation_s:.1f} s more", flush=True)
+          f"({args.method}, {args.workers} workers); on an empty cache the first after {cold_startup:.1f} s",
+          flush=True)
 
     counts: Counter = Counter()
     for trial in range(args.runs):
@@ -195,8 +198,7 @@ def main() -> int:
         # the moment: after k stored pairs plus a random part of one pair's time; k = 0: during start-up (and, on a
         # fresh cache, always, so that the fault lands in the start-up or the scan generation)
         after = 0 if fresh else random.randrange(args.pairs)
-        delay = random.uniform(0.0, startup + (generation_s if fresh else 0.0)) if after == 0 else \
-            random.uniform(0.0, pair_s)
+        delay = random.uniform(0.0, cold_startup if fresh else startup) if after == 0 else random.uniform(0.0, pair_s)
         proc = subprocess.Popen(command(args, out), env=environment(trial_cache), stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL, start_new_session=True)
         hit = wait_for_moment(proc, out, after, delay) and inject(proc, fault)

@@ -23,5 +23,5 @@ def check_seed(seed: int, flag: str = "--seed") -> int:
 def check_positive(value: float | None, flag: str) -> float | None:
     """A finite number > 0 (None passes: the option was not given)."""
     if value is not None and not (math.isfinite(value) and value > 0):
-        raise ConfigError(f"{flag} must be a finite number > 0, got {value}")
+        raise ConfigError(f"{flag} must be > 0 and finite, got {value}")
     return value

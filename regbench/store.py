@@ -1,5 +1,11 @@
 """The results store: one SQLite file per run folder, in WAL mode, one row per pair.
 
+The store owns the row schema: a pair travels from the worker as a :class:`PairResult` holding whole 4x4
+transforms, and only this module turns them into ``est_0..est_11`` / ``gt_0..gt_11`` columns (3x4 row-major)
+and back (:func:`matrices`), and decides the column order of ``pairs.csv`` (:meth:`Store.write_csv`). Metric
+columns come from the registered metrics (:mod:`regbench.metric`); a plugin metric's columns are added to the
+table when a run first uses it.
+
 Every finished pair is committed at once, so a run killed at any point (even ``kill -9``) keeps every pair it
 finished; the primary key on ``pair_id`` makes a resumed run unable to duplicate one. Reports and exports are
 queries over this file (:func:`read_run`).
@@ -8,26 +14,79 @@ queries over this file (:func:`read_run`).
 from __future__ import annotations
 
 import contextlib
+import csv
 import json
 import os
 import sqlite3
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
+from . import se3
 from .errors import RegbenchError
-from .metrics import PAIR_COLUMNS
+from .metric import PAIR_ERROR_COLUMNS
 
 DB_NAME = "results.sqlite"
 MATRIX_COLUMNS = tuple(f"est_{k}" for k in range(12)) + tuple(f"gt_{k}" for k in range(12))
-# indoor_err_m2: the 3DMatch covariance error (metrics_indoor), NULL for pairs without a gt.info covariance
-_REAL_COLUMNS = MATRIX_COLUMNS + PAIR_COLUMNS + ("time_s", "mem_mb", "indoor_err_m2")
-# failure: "method" or "machine" for failed pairs (failures.py); data_hash: what the pair was computed from
+# The built-in metrics' columns, in the order every run folder has had them. indoor_err_m2: the 3DMatch
+# covariance error (metrics_indoor), NULL for pairs without a gt.info covariance.
+_REAL_COLUMNS = MATRIX_COLUMNS + PAIR_ERROR_COLUMNS + ("time_s", "mem_mb", "indoor_err_m2")
+_KEY_COLUMNS = ("pair_id", "idx", "status", "error", "gt_provenance")
+_TAIL_COLUMNS = ("info", "meta", "finished_at")
+# failure: "method" or "machine" for a failed pair (failures.py); data_hash: what the pair was computed from
 # (runfolder.pair_fingerprints). Both NULL in stores written before they existed.
 _TEXT_COLUMNS = ("failure", "data_hash")
-COLUMNS = ("pair_id", "idx", "status", "error", "gt_provenance") + _REAL_COLUMNS + ("info", "meta", "finished_at") + \
-    _TEXT_COLUMNS
+COLUMNS = _KEY_COLUMNS + _REAL_COLUMNS + _TAIL_COLUMNS + _TEXT_COLUMNS
+# pairs.csv starts with these; the other columns follow in store order
+CSV_FIRST = ("pair_id",) + MATRIX_COLUMNS + ("rte_m", "rre_deg", "time_s", "status")
+
+
+@dataclass
+class PairResult:
+    """One evaluated pair as the worker hands it over: whole 4x4 transforms (mapping the source into the
+    target; ``T_est`` already composed with the initial guess ``T_init``) and the metrics' per-pair values."""
+
+    pair_id: str
+    idx: int
+    T_gt: np.ndarray
+    T_init: np.ndarray
+    T_est: np.ndarray
+    status: Literal["ok", "failed"] = "ok"
+    error: str | None = None
+    gt_provenance: str | None = None
+    scores: dict[str, float | None] = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+    finished_at: float | None = None
+    failure: str | None = None  # of a failed pair: "method" or "machine" (failures.py)
+    data_hash: str | None = None  # what the pair was computed from (runfolder.pair_fingerprints)
+
+    def values(self) -> dict[str, Any]:
+        """The row as the store's columns (the one place a transform becomes 12 numbers)."""
+        return {"pair_id": self.pair_id, "idx": self.idx, "status": self.status, "error": self.error,
+                "gt_provenance": self.gt_provenance, "info": self.info, "meta": self.meta,
+                "finished_at": self.finished_at, "failure": self.failure, "data_hash": self.data_hash,
+                **_flat(self.T_est, "est"), **_flat(self.T_gt, "gt"), **self.scores}
+
+    @classmethod
+    def from_values(cls, row: dict[str, Any]) -> PairResult:
+        """The inverse of :meth:`values`: a stored (or exported) row back as a result. ``T_init`` is not
+        stored; it comes back as the identity."""
+        scores = {k: v for k, v in row.items()
+                  if k not in COLUMNS[:5] + _TAIL_COLUMNS + _TEXT_COLUMNS + MATRIX_COLUMNS}
+        return cls(str(row["pair_id"]), int(row["idx"]), _matrix(row, "gt"), np.eye(4), _matrix(row, "est"),
+                   row["status"], row.get("error"), row.get("gt_provenance"), scores, row.get("info"),
+                   row.get("meta"), row.get("finished_at"), row.get("failure"), row.get("data_hash"))
+
+
+def _matrix(row: dict[str, Any], prefix: str) -> np.ndarray:
+    return se3.from_3x4_row([float(row[f"{prefix}_{k}"]) for k in range(12)])
+
+
+def _flat(T: np.ndarray, prefix: str) -> dict[str, float]:
+    return {f"{prefix}_{k}": v for k, v in enumerate(se3.to_3x4_row(T))}
 
 _SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS run (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -50,16 +109,17 @@ class Store:
     """A run's SQLite file. Open one per process; writes happen only in the run folder's owner (runfolder.py).
 
     ``read_only`` (reports, exports) never changes the file: a missing, empty or damaged store is an error, never
-    an empty table. A writable store is created complete (schema first, then moved into place), so an existing
-    file without the tables is damage, and is refused rather than silently restarted.
+    an empty table, and columns an older store lacks read as NULL. A writable store is created complete (schema
+    first, then moved into place), so an existing file without the tables is damage: refused, not restarted.
     """
 
-    def __init__(self, run_dir: Path | str, read_only: bool = False):
+    def __init__(self, run_dir: Path | str, metric_columns: tuple[str, ...] = (), read_only: bool = False):
+        """``metric_columns``: REAL columns of plugin metrics this run stores (added when missing)."""
         self.path = Path(run_dir) / DB_NAME
         self.read_only = read_only
         self.db: sqlite3.Connection | None = None
         try:
-            self._connect()
+            self._connect(metric_columns)
         except sqlite3.DatabaseError as exc:
             self._close_quietly()
             raise RegbenchError(f"results store {self.path} is unreadable ({exc}): it may be damaged; keep a copy, "
@@ -71,7 +131,7 @@ class Store:
             self._close_quietly()
             raise
 
-    def _connect(self) -> None:
+    def _connect(self, metric_columns: tuple[str, ...]) -> None:
         if self.read_only:
             if not self.path.is_file():
                 raise RegbenchError(f"{self.path.parent} has no results store ({DB_NAME})")
@@ -82,8 +142,7 @@ class Store:
             self.db = sqlite3.connect(self.path, timeout=30)
             self.db.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable against process death
         self._check_tables()
-        if not self.read_only:
-            self._add_missing_columns()
+        self._add_missing_columns(metric_columns)
 
     def _close_quietly(self) -> None:
         if self.db is not None:
@@ -114,14 +173,27 @@ class Store:
                 raise RegbenchError(f"results store {self.path} is damaged ({problems[0]}); keep a copy, and rerun "
                                     f"into another --out")
 
-    def _add_missing_columns(self) -> None:
-        """A store written by an older regbench lacks columns added since; they are nullable, so add them."""
-        have = {row[1] for row in self.db.execute("PRAGMA table_info(pairs)")}
-        with self.db:
-            for column in _REAL_COLUMNS + _TEXT_COLUMNS:
-                if column not in have:
-                    kind = "TEXT" if column in _TEXT_COLUMNS else "REAL"
-                    self.db.execute(f"ALTER TABLE pairs ADD COLUMN {column} {kind}")
+    def _add_missing_columns(self, metric_columns: tuple[str, ...]) -> None:
+        """A store written by an older regbench lacks columns added since, and a plugin metric brings its own;
+        they are nullable, so add them (read-only: they read as NULL). ``self.columns``: every column, plugin
+        ones before the tail."""
+        have = [row[1] for row in self.db.execute("PRAGMA table_info(pairs)")]
+        if not self.read_only:
+            with self.db:
+                for column in dict.fromkeys(_REAL_COLUMNS + tuple(metric_columns) + _TEXT_COLUMNS):
+                    if column not in have:
+                        _check_identifier(column)
+                        kind = "TEXT" if column in _TEXT_COLUMNS else "REAL"
+                        self.db.execute(f'ALTER TABLE pairs ADD COLUMN "{column}" {kind}')
+                        have.append(column)
+        self._have = set(have)
+        extra = tuple(c for c in have if c not in COLUMNS)
+        self.real_columns = _REAL_COLUMNS + extra
+        self.columns = _KEY_COLUMNS + self.real_columns + _TAIL_COLUMNS + _TEXT_COLUMNS
+
+    def _select(self, columns: tuple[str, ...]) -> str:
+        """A select list of ``columns``; those an older store lacks (opened read-only, so not added) are NULL."""
+        return ", ".join(f'"{c}"' if c in self._have else f'NULL AS "{c}"' for c in columns)
 
     @contextlib.contextmanager
     def _reading(self):
@@ -164,41 +236,65 @@ class Store:
             columns = ("pair_id", "status", "failure", "error", "data_hash")
             return self.db.execute(f"SELECT {self._select(columns)} FROM pairs").fetchall()
 
-    def _select(self, columns: tuple[str, ...]) -> str:
-        """A select list of ``columns``; those an older store lacks (opened read-only, so not added) are NULL."""
-        with self._reading():
-            have = {row[1] for row in self.db.execute("PRAGMA table_info(pairs)")}
-        return ", ".join(c if c in have else f"NULL AS {c}" for c in columns)
-
-    def add(self, row: dict[str, Any]) -> None:
-        """Commit one finished pair (a dict with the keys of :data:`COLUMNS`; missing reals are NULL). A pair
-        already stored as failed is replaced (a retry); one stored as ok never is."""
+    def add(self, result: PairResult) -> None:
+        """Commit one finished pair (metric columns it has no value for are NULL). A pair already stored as
+        failed is replaced (a retry); one stored as ok never is."""
+        row = result.values()
         values = []
-        for column in COLUMNS:
+        for column in self.columns:
             value = row.get(column)
             if column in ("info", "meta") and value is not None:
                 value = json.dumps(value, default=_json_default)
-            elif column in _REAL_COLUMNS and value is not None:
+            elif column in self.real_columns and value is not None:
                 value = float(value)
             values.append(value)
-        updates = ", ".join(f"{c} = excluded.{c}" for c in COLUMNS if c != "pair_id")
+        names = ", ".join(f'"{c}"' for c in self.columns)
+        updates = ", ".join(f'"{c}" = excluded."{c}"' for c in self.columns if c != "pair_id")
         with self.db:
-            changed = self.db.execute(f"INSERT INTO pairs ({', '.join(COLUMNS)}) VALUES ({', '.join('?' * len(COLUMNS))}) "
+            changed = self.db.execute(f"INSERT INTO pairs ({names}) VALUES ({', '.join('?' * len(self.columns))}) "
                                       f"ON CONFLICT (pair_id) DO UPDATE SET {updates} WHERE pairs.status = 'failed'",
                                       values).rowcount
         if changed != 1:
-            raise RegbenchError(f"pair {row.get('pair_id')} is already stored in {self.path} as finished")
+            raise RegbenchError(f"pair {result.pair_id} is already stored in {self.path} as finished")
 
     def rows(self) -> list[tuple]:
-        """All pairs as tuples in :data:`COLUMNS` order, in pair order (no pandas: the run path stays light)."""
+        """All pairs as tuples in ``self.columns`` order, in pair order (no pandas: the run path stays light)."""
         with self._reading():
-            return self.db.execute(f"SELECT {self._select(COLUMNS)} FROM pairs ORDER BY idx").fetchall()
+            return self.db.execute(f"SELECT {self._select(self.columns)} FROM pairs ORDER BY idx").fetchall()
 
     def frame(self):
         """All pairs as a pandas DataFrame, in pair order."""
         import pandas as pd
 
-        return pd.DataFrame(self.rows(), columns=list(COLUMNS))
+        return pd.DataFrame(self.rows(), columns=list(self.columns))
+
+    def write_csv(self, path: Path) -> list[tuple]:
+        """Write ``pairs.csv`` (atomically) in its column order; returns the rows in store order."""
+        rows = self.rows()
+        order = list(CSV_FIRST) + [c for c in self.columns if c not in CSV_FIRST]
+        position = [self.columns.index(c) for c in order]
+        tmp = Path(path).with_name(f"{Path(path).name}.tmp{os.getpid()}")
+        with open(tmp, "w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(order)
+            writer.writerows([row[k] for k in position] for row in rows)
+        os.replace(tmp, path)
+        return rows
+
+    def run_columns(self, rows: list[tuple] | None = None):
+        """The stored pairs column by column, for the metrics' summaries (:class:`regbench.metric.RunColumns`)."""
+        from .metric import RunColumns
+
+        rows = self.rows() if rows is None else rows
+        column = {name: [row[k] for row in rows] for k, name in enumerate(self.columns)}
+        return RunColumns([str(p) for p in column["pair_id"]],
+                          np.array([status == "ok" for status in column["status"]], dtype=bool),
+                          {name: np.array(column[name], dtype=float) for name in self.real_columns}), column
+
+
+def _check_identifier(name: str) -> None:
+    if not name.isidentifier():
+        raise RegbenchError(f"metric column {name!r} is not a valid column name (letters, digits, underscores)")
 
 
 def _json_default(value: Any) -> Any:
@@ -207,6 +303,18 @@ def _json_default(value: Any) -> Any:
     if isinstance(value, np.generic):
         return value.item()
     return str(value)
+
+
+def frame_columns(df):
+    """A pairs DataFrame column by column, for the metrics (:class:`regbench.metric.RunColumns`)."""
+    import pandas as pd
+
+    from .metric import RunColumns
+
+    skip = set(_KEY_COLUMNS + _TAIL_COLUMNS + _TEXT_COLUMNS)
+    values = {name: pd.to_numeric(df[name], errors="coerce").to_numpy(dtype=np.float64)
+              for name in df.columns if name not in skip}
+    return RunColumns([str(p) for p in df["pair_id"]], (df["status"] == "ok").to_numpy(), values)
 
 
 def matrices(df, prefix: str) -> np.ndarray:

@@ -7,14 +7,12 @@ numbers in range, no more workers than pairs, a memory cap per worker, ``data ch
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import signal
 import sqlite3
 import subprocess
 import sys
-import textwrap
 import threading
 import time
 from pathlib import Path
@@ -25,12 +23,12 @@ from click.testing import CliRunner
 
 from regbench.cli import main
 from regbench.datasets import kitti
-from regbench.datasets.split import Split, pair_seed
+from regbench.split import Split, pair_seed
 from regbench.errors import DataWarning, RegbenchError
 from regbench.pool import LocalPool
+from regbench.recipe import Recipe
 from regbench.runner import RunOptions, run
-from regbench.store import Store, read_run
-from regbench.worker import WorkerInit
+from regbench.store import read_run
 
 from .conftest import write_kitti, write_split
 
@@ -42,7 +40,7 @@ PAIRS = [f"00/{i:06d}-{i + 1:06d}" for i in range(5)]
 def _opts(root, split, out, **kw) -> RunOptions:
     base = dict(method="identity", split=str(split), data_root=str(root), out=out, threads=1)
     base.update(kw)
-    return RunOptions(**base)
+    return RunOptions.make(**base)
 
 
 def _cli(*args: str) -> tuple[int, str]:
@@ -190,8 +188,8 @@ def test_a_changed_thread_count_on_resume_is_warned_and_recorded(tiny_kitti, tmp
 def test_a_worker_killed_from_outside_is_a_machine_failure_a_crash_is_the_methods(tiny_kitti):
     root, split, _ = tiny_kitti
     spec = Split(str(split), {}, root).pairs()[2]  # the pair test-hang hangs on and test-segfault crashes on
-    init = WorkerInit("test-hang", {}, str(split), {}, 0, plugins=[FAULTY], data_root=str(root))
-    with LocalPool(init, workers=1, timeout_s=120) as pool:
+    recipe = Recipe("test-hang", {}, str(split), {}, 0, plugins=[FAULTY], data_root=str(root))
+    with LocalPool(recipe, workers=1, timeout_s=120) as pool:
         pool.start()
 
         def kill_when_busy():
@@ -203,11 +201,11 @@ def test_a_worker_killed_from_outside_is_a_machine_failure_a_crash_is_the_method
         killer.start()
         (row,) = list(pool.imap([spec]))
         killer.join()
-    assert row["status"] == "failed" and "SIGKILL" in row["error"] and row["failure"] == "machine"
-    init = WorkerInit("test-segfault", {}, str(split), {}, 0, plugins=[FAULTY], data_root=str(root))
-    with LocalPool(init, workers=1, timeout_s=120) as pool:
+    assert row.status == "failed" and "SIGKILL" in row.error and row.failure == "machine"
+    recipe = Recipe("test-segfault", {}, str(split), {}, 0, plugins=[FAULTY], data_root=str(root))
+    with LocalPool(recipe, workers=1, timeout_s=120) as pool:
         (row,) = list(pool.imap([spec]))
-    assert "SIGSEGV" in row["error"] and row["failure"] == "method"
+    assert "SIGSEGV" in row.error and row.failure == "method"
 
 
 def test_resume_retries_the_machines_failures_and_retry_failed_every_failure(tiny_kitti, tmp_path):
@@ -238,11 +236,11 @@ def test_resume_retries_the_machines_failures_and_retry_failed_every_failure(tin
 def test_a_worker_killed_from_outside_while_starting_is_replaced(tiny_kitti):
     root, split, _ = tiny_kitti
     specs = Split(str(split), {}, root).pairs()[:2]
-    init = WorkerInit("identity", {}, str(split), {}, 0, data_root=str(root))
-    with LocalPool(init, workers=1, timeout_s=120) as pool:
+    recipe = Recipe("identity", {}, str(split), {}, 0, data_root=str(root))
+    with LocalPool(recipe, workers=1, timeout_s=120) as pool:
         os.kill(pool.start().pool[0].process.pid, signal.SIGKILL)  # before it could say it is ready
         rows = list(pool.imap(specs))
-    assert sorted(r["pair_id"] for r in rows) == PAIRS[:2] and all(r["status"] == "ok" for r in rows)
+    assert sorted(r.pair_id for r in rows) == PAIRS[:2] and all(r.status == "ok" for r in rows)
     assert pool.restarts == 1
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from ..errors import ConfigError, UnknownNameError
+from .errors import ConfigError, UnknownNameError
 
 SECTIONS = ("dataset", "protocol", "gt", "scans")  # tables
 TOP_LEVEL = ("description", "version", *SECTIONS, "perturb")
