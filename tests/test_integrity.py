@@ -438,6 +438,12 @@ def test_numbers_on_the_command_line_are_finite_and_in_range(tiny_kitti, tmp_pat
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.parametrize("command", [["train", "-m", "posdiffnet", "--split", "sim-train"],
+                                     ["show", "--split", "sim", "--pair", "0", "--out", "x.png"]])
+def test_other_commands_refuse_seeds_out_of_range(command):
+    _one_line_error(*_cli(*command, "--seed", str(2**32)), "--seed", "32 bits")
+
+
 def test_seeds_never_collide_and_32_bit_seeds_draw_as_before():
     import zlib
 

@@ -39,8 +39,10 @@ SOURCE_COLOUR, TARGET_COLOUR = "#e4572e", "#2e86ab"
 @plugin_option("A Python file defining extra perturbations; repeatable.")
 def show(split, index, perturb, split_opts, seed, data_root, out, save_clouds, extent_m, plugins) -> None:
     """Render pair K of SPLIT before and after its perturbations (bird's-eye view, ground truth applied)."""
+    from ..limits import check_seed
     from ..recipe import Recipe
 
+    check_seed(seed)  # before any data is read or simulated
     recipe = Recipe(split=split, split_overrides=cfg.parse_assignments(split_opts, "-s"), seed=seed,
                     perturb=tuple(perturb), plugins=tuple(plugins), data_root=data_root)
     recipe.load_plugins()

@@ -49,10 +49,12 @@ def train(method, split, preset, epochs, device, out, resume, seed, method_opts,
           plugins) -> None:
     """Train METHOD on SPLIT (the paper's Adam + StepLR by default) and write checkpoints and a report."""
     from ..config import parse_assignments
+    from ..limits import check_seed
     from ..train import TrainOptions
     from ..train import train as run_training
     from ..train.data import DEFAULT_AUGMENT
 
+    check_seed(seed)  # 32-bit, as in every stream the data order and augmentation draw from
     threads = threads or (os.cpu_count() or 1)
     specs = tuple(augment_with) or (DEFAULT_AUGMENT if augment else ())
     opts = TrainOptions(method=method, split=split, preset=preset, epochs=epochs, device=device, out=out,
