@@ -71,7 +71,8 @@ def _stored(out: Path) -> int:
         return 0
 
 
-def _wait_for(predicate, timeout_s: float = 90.0, what: str = "condition") -> None:
+def _wait_for(predicate, timeout_s: float = 300.0, what: str = "condition") -> None:
+    """Poll until ``predicate()``; the bound is for a machine under heavy load, not a speed requirement."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if predicate():
@@ -113,7 +114,7 @@ def test_a_second_run_on_a_busy_folder_is_refused_with_the_owners_pid_and_kill_9
         _wait_for(lambda: _stored(out) >= 1, what="the first run's first pair")
         # another config into the same folder: before, its rows ended up under the first run's metadata
         second = subprocess.run(_slow_run_cmd(root, split, out, "-o", "sleep_s=0.1", "--resume"),
-                                capture_output=True, text=True, timeout=120)
+                                capture_output=True, text=True, timeout=600)
         assert second.returncode == 2, second.stderr
         assert "Traceback" not in second.stderr
         line = [ln for ln in second.stderr.splitlines() if ln.startswith("error:")]
@@ -124,7 +125,7 @@ def test_a_second_run_on_a_busy_folder_is_refused_with_the_owners_pid_and_kill_9
     meta, df = read_run(out)
     assert [s["command"][-1] for s in meta["sessions"]] == ["sleep_s=0.5"]  # only the first run wrote here
     resumed = subprocess.run(_slow_run_cmd(root, split, out, "-o", "sleep_s=0.5", "--resume"), capture_output=True,
-                             text=True, timeout=120)
+                             text=True, timeout=600)
     assert resumed.returncode == 0, resumed.stderr  # the kernel dropped the killed owner's lock
     assert sorted(read_run(out)[1]["pair_id"]) == PAIRS
 
@@ -259,7 +260,7 @@ def test_workers_die_with_the_main_process(tiny_kitti, tmp_path, sig):
         assert workers
         time.sleep(0.5)
         os.kill(main_proc.pid, sig)  # the main process only, not its group
-        main_proc.wait(30)
+        main_proc.wait(120)
         deadline = time.monotonic() + 3.0
         while time.monotonic() < deadline and any(map(_alive, workers)):
             time.sleep(0.05)
