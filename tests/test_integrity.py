@@ -64,8 +64,9 @@ def _slow_run_cmd(root, split, out, *extra: str) -> list[str]:
 
 
 def _stored(out: Path) -> int:
+    """Pairs stored so far; read-only, so that polling never creates the file (an empty store is refused)."""
     try:
-        with sqlite3.connect(out / "results.sqlite", timeout=1) as con:
+        with sqlite3.connect(f"{(out / 'results.sqlite').as_uri()}?mode=ro", uri=True, timeout=1) as con:
             return con.execute("SELECT count(*) FROM pairs").fetchone()[0]
     except sqlite3.Error:
         return 0
