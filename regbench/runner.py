@@ -19,6 +19,7 @@ from .errors import RegbenchError
 from .failures import to_rerun
 from .limits import check_seed
 from .recipe import Recipe
+from .reports.labels import LABEL_KEY, check_label
 from .runfolder import OwnerLock, check_same_data, pair_fingerprints, remove_temporaries, warn_changed_threads
 from .store import PairResult, Store, pairs_provenance
 
@@ -77,6 +78,8 @@ def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
     check_seed(opts.recipe.seed)
     progress = progress or Progress()
     recipe = opts.recipe
+    if recipe.label is not None:
+        check_label(recipe.label)  # a table row: one printable line
     method = recipe.build_method(opts.threads)  # loads the plugins; validates -o before any work
     split = recipe.build_split()
     fingerprint, identity = recipe.fingerprint(method, split)
@@ -153,7 +156,8 @@ def _meta(store: Store, opts: RunOptions, run_dir: Path, fingerprint: str, ident
     if store.done_ids():
         warn_changed_threads(run_dir, before, opts.threads)
     sessions = before + [session]
-    label = {"label": opts.recipe.label} if opts.recipe.label else {}  # absent, not null, in unlabelled runs
+    # absent, not null, in unlabelled runs (a resume without --label keeps the stored one)
+    label = {LABEL_KEY: check_label(opts.recipe.label)} if opts.recipe.label else {}
     return {"run_id": run_dir.name, "fingerprint": fingerprint, **identity, "split": split.name, **label,
             "split_config": split.resolved(), "split_description": split.description,
             "gt_provenance": split.gt_provenance, "method_description": type(method).description,

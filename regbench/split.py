@@ -3,7 +3,8 @@ preparation and perturbations; it is not a dataset). A split is a versioned reci
 
 Built-in splits live in ``regbench/datasets/splits/*.toml``; a path to any ``.toml`` file works as a split name.
 Sections: ``[dataset]`` (name + the dataset's parameters), ``[protocol]`` (name + its parameters), ``[gt]``
-(ground-truth refinement, refine.py), ``[scans]`` (voxel grid / crop, cached, scan_cache.py) and ``[[perturb]]``.
+(ground-truth refinement, refine.py), ``[scans]`` (voxel grid / crop, cached, scan_cache.py), ``[input]`` (points per
+cloud every method is given, input.py) and ``[[perturb]]``.
 ``-s key=value`` overrides any of their parameters (``-s sequences=08,09``, ``-s stride=2``, ``-s voxel_m=0.3``),
 a perturbation's (``-s gaussian.sigma=0.5``), or the protocol itself (``-s protocol=distance``);
 ``SECTION.KEY`` disambiguates, and ``-s gt_refine=icp`` is short for ``-s gt.refine=icp``.
@@ -22,6 +23,8 @@ import numpy as np
 
 from . import config as cfg
 from .core import Pair
+from .datasets import input as method_input
+from .datasets.input import InputParams
 from .datasets.pairlist import PairEntry
 from .datasets.protocols import PROTOCOLS, pair_id
 from .datasets.refine import GtParams, provenance, refine_entries
@@ -75,6 +78,9 @@ class PairSpec:
     source_frame: int
     T_gt: np.ndarray = field(compare=False)
     gt_provenance: str = ""
+    # facts about the pair that go into its stored meta: ``gt`` (a refined ground truth's residual and
+    # convergence, refine.py), ``missing`` (a listed pair whose scans are absent: scored as a miss, unread)
+    info: dict = field(default_factory=dict, compare=False)
 
 
 class Split:
@@ -98,6 +104,7 @@ class Split:
         dataset_raw = dict(raw.get("dataset", {}))
         protocol_raw = dict(raw.get("protocol", {"name": "consecutive"}))
         gt_raw, scans_raw = dict(raw.get("gt", {})), dict(raw.get("scans", {}))
+        input_raw = dict(raw.get("input", {}))
         perturb_raw = [dict(p) for p in raw.get("perturb", [])]
         for spec in extra_perturb or []:
             pname, params = parse_spec(spec)
@@ -121,7 +128,7 @@ class Split:
 
         perturb_names = [p.get("name", "") for p in perturb_raw]
         sections = {"dataset": (dataset_raw, dataset_cls.Params), "protocol": (protocol_raw, protocol_cls),
-                    "gt": (gt_raw, GtParams), "scans": (scans_raw, ScanParams)}
+                    "gt": (gt_raw, GtParams), "scans": (scans_raw, ScanParams), "input": (input_raw, InputParams)}
         _apply_overrides(overrides, sections, perturb_raw, perturb_names)
 
         self.dataset = dataset_cls(cfg.build(dataset_cls.Params, dataset_raw, what=f"{dataset_cls.name} parameter"),
@@ -130,9 +137,11 @@ class Split:
         self.protocol = cfg.build(protocol_cls, protocol_raw, what=f"{protocol_name} protocol parameter")
         self.gt = cfg.build(GtParams, gt_raw, what="gt parameter")
         self.scans = cfg.build(ScanParams, scans_raw, what="scans parameter")
+        self.input = cfg.build(InputParams, input_raw, what="input parameter")
         self.perturbations = [build_perturbation(p.pop("name"), p) for p in perturb_raw]
+        self._input_at = method_input.position(self.perturbations)
         base = self.dataset.gt_provenance
-        self.gt_provenance = provenance(self.gt, base) if self.gt.refine == "icp" else base
+        self.gt_provenance = provenance(self.gt, base) if self.gt.active else base
         self._scan_cache: ScanCache | None = None
 
     def resolved(self) -> dict[str, Any]:
@@ -146,16 +155,18 @@ class Split:
             "gt": cfg.as_dict(self.gt),
             "scans": cfg.as_dict(self.scans),
             "perturb": [{"name": p.name, **cfg.as_dict(p.params)} for p in self.perturbations],
+            # only when set: a full-scan split keeps the identity (and the stored runs) it had before [input]
+            **({"input": cfg.as_dict(self.input)} if self.input.active else {}),
         }
 
     def entries(self, progress=None, limit: int | None = None) -> list[PairEntry]:
         """The split's pairs (the first ``limit``) with their ground truth and its provenance, excluded pairs
-        dropped, refined when ``gt.refine = "icp"`` (which reads the scans of the pairs not refined before;
+        dropped, refined when ``gt.refine`` is ``icp`` or ``fcgf`` (which reads the scans of the pairs not refined before;
         ``progress(done, total)``)."""
         excluded = set(self.protocol.exclude)
         entries = [e for e in self._select() if pair_id(e.seq, e.target, e.source) not in excluded]
         entries = entries[:limit] if limit else entries
-        if self.gt.refine == "icp":
+        if self.gt.active:
             entries = refine_entries(self.dataset, entries, self.gt, progress)
         kinds = sorted({e.provenance for e in entries})
         if kinds:
@@ -164,7 +175,7 @@ class Split:
 
     def pairs(self, progress=None, limit: int | None = None) -> list[PairSpec]:
         """The pairs of the split (the first ``limit``); from poses alone unless the ground truth is refined."""
-        return [PairSpec(k, pair_id(e.seq, e.target, e.source), e.seq, e.target, e.source, e.T, e.provenance)
+        return [PairSpec(k, pair_id(e.seq, e.target, e.source), e.seq, e.target, e.source, e.T, e.provenance, e.info)
                 for k, e in enumerate(self.entries(progress, limit))]
 
     def _select(self) -> list[PairEntry]:
@@ -178,8 +189,13 @@ class Split:
         source = load_prepared(self.dataset, spec.seq, spec.source_frame, self.scans, self._scan_cache)
         pair = Pair(spec.pair_id, source, target, np.array(spec.T_gt),
                     gt_provenance=spec.gt_provenance or self.dataset.gt_provenance)
-        for perturbation in self.perturbations:
+        pair.meta.update({k: v for k, v in spec.info.items() if k != "missing"})
+        for k, perturbation in enumerate(self.perturbations):
+            if k == self._input_at:
+                pair = method_input.apply(pair, self.input, rng)
             pair = perturbation.apply(pair, rng)
+        if self._input_at == len(self.perturbations):
+            pair = method_input.apply(pair, self.input, rng)
         return pair
 
 

@@ -13,7 +13,7 @@ from typing import Any
 
 from .errors import ConfigError, UnknownNameError
 
-SECTIONS = ("dataset", "protocol", "gt", "scans")  # tables
+SECTIONS = ("dataset", "protocol", "gt", "scans", "input")  # tables (split.py builds each)
 TOP_LEVEL = ("description", "version", *SECTIONS, "perturb")
 
 

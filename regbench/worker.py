@@ -1,7 +1,9 @@
 """What a worker process does with one pair: read it, perturb it, register it, score it.
 
 Everything here runs inside the pool's child processes (and in-process for tests). Only the registration call
-is timed and measured; reading and perturbing the scans are not part of a method's cost.
+is timed and measured, in two parts: the method's per-pair preprocessing (``Method.prepare``, stored as
+``prep_s``) and its forward pass (``time_s``, the paper's compute figure); reading and perturbing the scans
+are not part of a method's cost.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import numpy as np
 
 from . import se3
 from .failures import METHOD
+from .methods.base import Method
 from .metric import ScoredPair, active_metrics, score_pair
 from .recipe import Recipe
 from .store import PairResult
@@ -61,6 +64,13 @@ class _PeakMemory:
             self.mb = max(0.0, (_status_kb("VmHWM") - self.before) / 1024.0) if self.supported else float("nan")
 
 
+def _synchronize(device: str) -> None:
+    if device.startswith("cuda"):
+        import torch
+
+        torch.cuda.synchronize()
+
+
 def _reset_peak() -> bool:
     try:
         with open("/proc/self/clear_refs", "w") as f:
@@ -89,6 +99,8 @@ class PairEvaluator:
         self.recipe = recipe
         self.method = recipe.build_method(threads)
         self.method.warm_up()
+        self.model_facts = _json_safe(self.method.model_facts())
+        self.prepares = type(self.method).prepare is not Method.prepare  # only those report a prep time
         self.split = recipe.build_split()
         self.metrics = active_metrics()
         self._torch_threads(threads)
@@ -107,6 +119,9 @@ class PairEvaluator:
         does wrong (raises, returns a non-finite or non-rigid T) becomes a failed pair."""
         from .split import pair_seed
 
+        missing = getattr(spec, "info", {}).get("missing")
+        if missing:  # a listed pair whose scans are absent: a miss over the published denominator, never read
+            return _missing_result(spec, missing)
         seq = pair_seed(self.recipe.seed, spec.pair_id)
         data_seq, method_seq = seq.spawn(2)
         pair = self.split.load_pair(spec, np.random.default_rng(data_seq))
@@ -123,21 +138,25 @@ class PairEvaluator:
         source = se3.apply(pair.T_init, pair.source.points) if not np.allclose(pair.T_init, np.eye(4)) \
             else pair.source.points
         T, status, error, info = pair.T_init, "ok", None, {}
-        elapsed = mem = float("nan")
+        elapsed = mem = prep = float("nan")
         try:
             with _PeakMemory(self.device) as peak:
+                begin = time.perf_counter()
+                prepared = self.method.prepare(source, pair.target.points)
+                _synchronize(self.device)
                 start = time.perf_counter()
-                estimate = self.method.register(source, pair.target.points)
-            elapsed = time.perf_counter() - start  # after the block: CUDA work is synchronised by then
+                estimate = self.method.register_prepared(source, pair.target.points, prepared)
+            elapsed = time.perf_counter() - start  # the forward pass; CUDA work is synchronised by then
             mem = peak.mb
             T = se3.check_rigid(estimate.T) @ pair.T_init
             info = _json_safe(estimate.info)
+            prep = start - begin if self.prepares else float("nan")
         except Exception as exc:  # noqa: BLE001 - a method's failure is data for the report
             status, error = "failed", f"{type(exc).__name__}: {exc}"[:2000]
             T = pair.T_init
             info = {"traceback": traceback.format_exc(limit=-3)[-1500:]}
         scores = score_pair(ScoredPair(spec.pair_id, T, pair.T_gt, pair.T_init, status == "ok", elapsed, mem, spec,
-                                       self.split.dataset), self.metrics)
+                                       self.split.dataset, prep, self.model_facts), self.metrics)
         result.T_est, result.status, result.error, result.info, result.scores = T, status, error, info, scores
         result.failure = METHOD if status == "failed" else None
         result.finished_at = time.time()
@@ -165,3 +184,12 @@ def score_failure(started: PairResult, error: str, failure: str = METHOD) -> Pai
     scores = score_pair(ScoredPair(started.pair_id, started.T_init, started.T_gt, started.T_init, False))
     return PairResult(started.pair_id, started.idx, started.T_gt, started.T_init, started.T_init, "failed", error,
                       started.gt_provenance, scores, {}, started.meta, time.time(), failure=failure)
+
+
+def _missing_result(spec, why: str) -> PairResult:
+    """The failed result of a listed pair whose scans are absent, scored at the identity (its initial guess)
+    without the dataset, so that metrics that need it (the indoor error) leave it a miss."""
+    eye = np.eye(4)
+    scores = score_pair(ScoredPair(spec.pair_id, eye, spec.T_gt, eye, False))
+    return PairResult(spec.pair_id, spec.index, spec.T_gt, eye, eye, "failed", f"not evaluated: {why}",
+                      spec.gt_provenance, scores, {}, {"missing": why}, time.time())

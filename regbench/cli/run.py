@@ -31,8 +31,9 @@ from .options import (at_least, data_root_option, method_overrides_option, pertu
 @data_root_option()
 @click.option("--checkpoint", type=click.Path(dir_okay=False), default=None,
               help="Weights for a learned method (short for -o checkpoint=PATH) [default: the shipped ones].")
-@click.option("--gt-refine", type=click.Choice(["none", "icp"]), default=None,
-              help="Ground truth: the dataset's own, or refined by ICP (cached) [default: the split's].")
+@click.option("--gt-refine", type=click.Choice(["none", "icp", "fcgf"]), default=None,
+              help="Ground truth: the dataset's own, refined by accurate ICP, or by FCGF's exact recipe (both "
+                   "cached) [default: the split's].")
 @click.option("--resume", is_flag=True,
               help="Continue an interrupted run in the same folder; pairs whose worker was killed from outside "
                    "(the machine's failures, not the method's) are evaluated again.")
@@ -40,13 +41,17 @@ from .options import (at_least, data_root_option, method_overrides_option, pertu
 @click.option("--max-memory", "max_memory_gb", type=float, default=None, metavar="GB",
               help="Memory each worker may allocate beyond its start-up size (address space); a method that "
                    "wants more fails its pair with MemoryError [default: no limit].")
+@click.option("--label", default=None, metavar="NAME",
+              help="The run's row name in reports (tells apart runs of one method on one split); not part of the "
+                   "run's identity. Change it later with `regbench label`.")
 @plugin_option()
 def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opts, split_opts, perturb, data_root,
-        checkpoint, gt_refine, resume, retry_failed, max_memory_gb, plugins) -> None:
+        checkpoint, gt_refine, resume, retry_failed, max_memory_gb, label, plugins) -> None:
     """Run METHOD over the pairs of SPLIT and store the results in a run folder."""
     from ..config import parse_assignments
     from ..limits import check_positive, check_seed
     from ..recipe import Recipe
+    from ..reports.labels import check_label
     from ..runner import RunOptions
     from ..runner import run as run_benchmark
     from .ui import RichProgress, print_summary
@@ -66,7 +71,7 @@ def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opt
     if checkpoint:
         method_overrides["checkpoint"] = str(Path(checkpoint).expanduser().resolve())
     recipe = Recipe(method, method_overrides, split, split_overrides, seed, tuple(perturb), tuple(plugins),
-                    data_root)
+                    data_root, None if label is None else check_label(label))
     opts = RunOptions(recipe, limit=limit, workers=workers, threads=threads, timeout_s=timeout_s, out=out,
                       resume=resume, retry_failed=retry_failed, max_memory_gb=max_memory_gb,
                       command=("regbench", *sys.argv[1:]))
