@@ -8,6 +8,7 @@ pipe; the parent waits on the pipes and the process sentinels together, with the
 from __future__ import annotations
 
 import contextlib
+import math
 import multiprocessing as mp
 import os
 import signal
@@ -20,19 +21,24 @@ from multiprocessing.connection import wait
 import numpy as np
 
 from .errors import DataWarning, RegbenchError
+from .failures import MACHINE, METHOD, kind_of_exit
+from .lifeline import die_with_parent, limit_memory
 from .recipe import Recipe
 from .store import PairResult
 from .worker import THREAD_VARS, PairEvaluator, score_failure
 
 STARTUP_TIMEOUT_S = 300.0
+MAX_RESTARTS = 3
 
 
-def _child(conn, recipe: Recipe, threads: int) -> None:
+def _child(conn, recipe: Recipe, threads: int, parent_pid: int, max_memory_gb: float | None) -> None:
+    die_with_parent(parent_pid)  # a worker outliving a killed parent would compute for nobody, forever
     # The parent handles Ctrl-C and stops its workers; a worker must not die half-way through a reply.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     warnings.simplefilter("ignore", DataWarning)  # the parent has already said it once
     try:
         evaluator = PairEvaluator(recipe, threads)
+        limit_memory(max_memory_gb)  # after the imports: the cap is for what the method allocates
     except Exception as exc:  # noqa: BLE001 - reported to the parent as a fatal, one-line error
         conn.send(("fatal", _one_line(exc)))
         return
@@ -56,9 +62,10 @@ def _one_line(exc: BaseException) -> str:
 
 
 class _Worker:
-    def __init__(self, ctx, recipe: Recipe, threads: int):
+    def __init__(self, ctx, recipe: Recipe, threads: int, max_memory_gb: float | None = None):
         self.conn, child_conn = ctx.Pipe()
-        self.process = ctx.Process(target=_child, args=(child_conn, recipe, threads), daemon=True)
+        self.process = ctx.Process(target=_child, args=(child_conn, recipe, threads, os.getpid(), max_memory_gb),
+                                   daemon=True)
         with _thread_limits(threads):
             self.process.start()
         child_conn.close()
@@ -119,13 +126,17 @@ def _exit_reason(code: int | None) -> str:
 class LocalPool:
     """Evaluate pair specs of ``recipe`` on ``workers`` processes (``threads`` each); yields one
     :class:`~regbench.store.PairResult` per spec, in completion order. The caller checks the counts
-    (``workers >= 1``, ``timeout_s > 0``); a ValueError here is a programming error."""
+    (``workers >= 1``, ``timeout_s > 0``); a ValueError here is a programming error. ``max_memory_gb``: what each
+    worker may allocate after its start-up (:func:`regbench.lifeline.limit_memory`)."""
 
-    def __init__(self, recipe: Recipe, threads: int = 1, workers: int = 1, timeout_s: float = 600.0):
-        if workers < 1 or threads < 1 or not timeout_s > 0:
-            raise ValueError(f"LocalPool needs workers >= 1, threads >= 1, timeout_s > 0; got {workers}, {threads}, "
-                             f"{timeout_s}")
+    def __init__(self, recipe: Recipe, threads: int = 1, workers: int = 1, timeout_s: float = 600.0,
+                 max_memory_gb: float | None = None):
+        if workers < 1 or threads < 1 or not (timeout_s > 0 and math.isfinite(timeout_s)):
+            raise ValueError(f"LocalPool needs workers >= 1, threads >= 1, finite timeout_s > 0; got {workers}, "
+                             f"{threads}, {timeout_s}")
         self.recipe, self.threads, self.workers, self.timeout_s = recipe, threads, workers, timeout_s
+        self.max_memory_gb = max_memory_gb
+        self.restarts = 0  # workers replaced after being killed from outside during their start-up
         self.ctx = mp.get_context("spawn")  # fork after OpenMP / TBB use can deadlock; spawn is safe everywhere
         self.pool: list[_Worker] = []
         self.retired: list[_Worker] = []
@@ -142,16 +153,21 @@ class LocalPool:
             worker.kill()
         self.pool, self.retired = [], []
 
-    def start(self) -> LocalPool:
-        """Start the workers now, so that they import their libraries while the caller prepares the data."""
+    def start(self, at_most: int | None = None) -> LocalPool:
+        """Start the workers now, so that they import their libraries while the caller prepares the data; no
+        more than ``at_most`` (the pairs there can be, e.g. ``--limit``)."""
         if not self.pool:
-            self.pool = [_Worker(self.ctx, self.recipe, self.threads) for _ in range(self.workers)]
+            count = self.workers if at_most is None else max(1, min(self.workers, at_most))
+            self.pool = [self._new_worker() for _ in range(count)]
         return self
+
+    def _new_worker(self) -> _Worker:
+        return _Worker(self.ctx, self.recipe, self.threads, self.max_memory_gb)
 
     def imap(self, specs: Iterable) -> Iterator[PairResult]:
         todo = deque(specs)
         if not self.pool:
-            self.pool = [_Worker(self.ctx, self.recipe, self.threads) for _ in range(min(self.workers, len(todo)))]
+            self.pool = [self._new_worker() for _ in range(min(self.workers, len(todo)))]
         while self.pool:
             for worker in list(self.pool):
                 if worker.spec is None and not todo:
@@ -179,7 +195,7 @@ class LocalPool:
                 if worker.dead:
                     self.pool.remove(worker)
                     if todo:
-                        self.pool.append(_Worker(self.ctx, self.recipe, self.threads))
+                        self.pool.append(self._new_worker())
 
     def _service(self, worker: _Worker, ready: list) -> PairResult | None:
         """Read what a worker said, or notice its death or timeout; returns a finished row, if any."""
@@ -202,24 +218,29 @@ class LocalPool:
             if kind != "died":
                 return None
         if worker.spec is not None and time.monotonic() > worker.deadline:
-            row = self._failed(worker, f"timeout: no result after {self.timeout_s:g} s")
+            row = self._failed(worker, f"timeout: no result after {self.timeout_s:g} s", METHOD)
             worker.kill()
             return row
         if not worker.ready and time.monotonic() > worker.deadline:
             raise RegbenchError(f"a worker did not start within {STARTUP_TIMEOUT_S:g} s")
         if not worker.process.is_alive() or worker.process.sentinel in ready:
             worker.process.join(5)
+            code = worker.process.exitcode
             if not worker.ready:
-                raise RegbenchError(f"a worker failed to start ({_exit_reason(worker.process.exitcode)})")
-            row = self._failed(worker, _exit_reason(worker.process.exitcode)) if worker.spec is not None else None
+                if kind_of_exit(code) == MACHINE and self.restarts < MAX_RESTARTS:
+                    self.restarts += 1  # killed from outside while importing: not its fault, start another
+                    worker.kill()
+                    return None
+                raise RegbenchError(f"a worker failed to start ({_exit_reason(code)})")
+            row = self._failed(worker, _exit_reason(code), kind_of_exit(code)) if worker.spec is not None else None
             worker.kill()
             return row
         return None
 
-    def _failed(self, worker: _Worker, reason: str) -> PairResult:
+    def _failed(self, worker: _Worker, reason: str, kind: str) -> PairResult:
         spec, started = worker.spec, worker.started
         worker.spec = None
         if started is None:  # died while reading the pair: scored at the protocol's ground truth from the identity
             started = PairResult(spec.pair_id, spec.index, np.array(spec.T_gt, dtype=np.float64), np.eye(4), np.eye(4),
                                  "failed", gt_provenance=spec.gt_provenance or None)
-        return score_failure(started, reason)
+        return score_failure(started, reason, kind)

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from . import config as cfg
+from .errors import RegbenchError
 
 
 def _items(value: Mapping[str, str] | Iterable[tuple[str, str]] | None) -> tuple[tuple[str, str], ...]:
@@ -73,7 +74,12 @@ class Recipe:
         cls = methods.get(self.method)
         config = cfg.build(cls.Config, dict(self.method_overrides if overrides is None else overrides),
                            what=f"{self.method} option")
-        return cls(config, threads=threads)
+        try:
+            return cls(config, threads=threads)
+        except RegbenchError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a plugin's bug in __init__: one line that names the method
+            raise RegbenchError(f"method {self.method!r} failed to start: {type(exc).__name__}: {exc}") from None
 
     def build_split(self, poses_only: bool = False, split: str | None = None):
         """The resolved :class:`~regbench.split.Split` (``split`` names another split with the same

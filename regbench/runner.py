@@ -16,8 +16,11 @@ from typing import Any
 
 from .environment import describe_environment
 from .errors import RegbenchError
+from .failures import to_rerun
+from .limits import check_seed
 from .recipe import Recipe
 from .reports.labels import LABEL_KEY, check_label
+from .runfolder import OwnerLock, check_same_data, pair_fingerprints, remove_temporaries, warn_changed_threads
 from .store import PairResult, Store, pairs_provenance
 
 DEFAULT_RUNS_DIR = Path("runs")
@@ -36,6 +39,8 @@ class RunOptions:
     out: Path | None = None
     resume: bool = False
     command: tuple[str, ...] = field(default=())
+    retry_failed: bool = False  # with resume: rerun every failed pair, not only the machine's failures
+    max_memory_gb: float | None = None  # per worker, beyond its start-up size (lifeline.limit_memory)
 
     @classmethod
     def make(cls, method: str, split: str, *, seed: int = 0, method_overrides=None, split_overrides=None,
@@ -92,28 +97,49 @@ def plan_run(opts: RunOptions, runs_dir: Path = DEFAULT_RUNS_DIR) -> RunPlan:
 
 
 class RunFolder:
-    """A planned run with its data prepared and its pairs listed: which are stored already (``done``) and which
-    are left (``todo``). :meth:`begin` opens the store for writing; this process is then its only writer."""
+    """A planned run with its data prepared and its pairs listed: which are stored already (``done``), which
+    failed pairs are evaluated again (``rerun``: the machine's failures, or all with ``retry_failed``) and which
+    are left (``todo``). :meth:`begin` takes the folder's owner lock and opens the store for writing; this process
+    is then its only writer, until :meth:`finish` or :meth:`abort`."""
 
     def __init__(self, plan: RunPlan, progress: Progress | None = None):
         self.plan, self.progress = plan, progress or Progress()
         self.store: Store | None = None
+        self.owner: OwnerLock | None = None
         self.new_folder = not plan.run_dir.exists()
-        self.done = stored_ids(plan.run_dir, plan.fingerprint)
+        outcomes = stored_outcomes(plan.run_dir, plan.fingerprint)
         plan.split.dataset.prepare(self.progress.preparing)
         # the limit goes in first so that ICP ground-truth refinement (when the split asks) covers only those pairs
         self.specs = _unique(plan.split.pairs(self.progress.refining, limit=plan.opts.limit), plan.split.name)
+        self.data = pair_fingerprints(plan.split.dataset, self.specs)
+        self._plan_todo(outcomes)
+
+    def _plan_todo(self, outcomes: list[tuple]) -> None:
+        check_same_data(self.plan.run_dir, {o[0]: o[4] for o in outcomes}, self.data)
+        self.rerun = to_rerun([o[:4] for o in outcomes], self.plan.opts.retry_failed)
+        self.done = {o[0] for o in outcomes} - self.rerun
         self.todo = [s for s in self.specs if s.pair_id not in self.done]
 
     def begin(self) -> None:
-        """Open the store, record this session in the run's metadata and start the progress display."""
+        """Own the folder, open the store, record this session in the run's metadata, start the progress display."""
         from .metric import active_metrics
 
-        self.store = Store(self.plan.run_dir, _metric_columns(active_metrics()))
-        self.store.write_meta(_meta(self.store, self.plan))
+        self.owner = OwnerLock(self.plan.run_dir)  # released by the kernel however this process ends
+        try:
+            remove_temporaries(self.plan.run_dir)
+            self.store = _open_store(self.plan.run_dir, self.plan.fingerprint, _metric_columns(active_metrics()))
+            outcomes = self.store.outcomes()
+            if {o[0] for o in outcomes} - self.rerun != self.done:  # another process wrote since the pairs were listed
+                raise RegbenchError(f"{self.plan.run_dir} changed while this run was being prepared (another "
+                                    f"regbench process?); run the command again")
+            self.store.write_meta(_meta(self.store, self.plan, retried=sum(s.pair_id in self.rerun for s in self.todo)))
+        except BaseException:
+            self.abort()
+            raise
         self.progress.start(len(self.specs), len(self.specs) - len(self.todo))
 
     def add(self, result: PairResult) -> None:
+        result.data_hash = self.data[result.pair_id]
         self.store.add(result)
         self.progress.advance(result)
 
@@ -122,22 +148,32 @@ class RunFolder:
         if self.store is not None:
             self.store.close()
             self.store = None
-        if self.new_folder and not _has_pairs(self.plan.run_dir):
+        if self.new_folder and self.owner is not None and not _has_pairs(self.plan.run_dir):
             shutil.rmtree(self.plan.run_dir, ignore_errors=True)
+        self._release()
 
     def finish(self) -> RunResult:
         if self.store is not None:
             self.store.close()
             self.store = None
-        summary = write_outputs(self.plan.run_dir)
+        try:
+            summary = write_outputs(self.plan.run_dir)
+        finally:
+            self._release()
         return RunResult(self.plan.run_dir, summary, len(self.todo), len(self.specs) - len(self.todo))
+
+    def _release(self) -> None:
+        if self.owner is not None:
+            self.owner.release()
+            self.owner = None
 
 
 def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
     """Run a method over a split; an existing run folder is continued only with ``resume``."""
     _check_counts(opts)
     pool = _pool(opts)
-    pool.start()  # the workers import their libraries while this process resolves the run and prepares the data
+    # the workers import their libraries while this process resolves the run and prepares the data
+    pool.start(at_most=opts.limit)
     folder = None
     try:
         plan = plan_run(opts)
@@ -158,6 +194,7 @@ def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
 def _check_counts(opts: RunOptions) -> None:
     if opts.workers < 1 or opts.threads < 1 or not opts.timeout_s > 0 or (opts.limit is not None and opts.limit < 1):
         raise ValueError(f"run needs workers, threads, limit >= 1 and timeout_s > 0: {opts}")
+    check_seed(opts.recipe.seed)
 
 
 def _metric_columns(metrics) -> tuple[str, ...]:
@@ -176,17 +213,20 @@ def _unique(specs: list, split_name: str) -> list:
     return specs
 
 
-def _meta(store: Store, plan: RunPlan) -> dict:
+def _meta(store: Store, plan: RunPlan, retried: int = 0) -> dict:
     """The run's metadata. Each invocation (the first and every --resume) is kept in ``sessions``, so a resumed
-    run still says which versions, threads and revision produced which pairs."""
+    run still says which versions, threads and revision produced which pairs (and a change of threads is said)."""
     from .worker import method_device
 
     opts, split = plan.opts, plan.split
     session = {"command": list(opts.command), "limit": opts.limit, "workers": opts.workers, "threads": opts.threads,
-               "timeout_s": opts.timeout_s, "data_root": opts.recipe.data_root,
-               "pairs_done_before": len(store.done_ids()),
+               "timeout_s": opts.timeout_s, "max_memory_gb": opts.max_memory_gb, "data_root": opts.recipe.data_root,
+               "pairs_done_before": len(store.done_ids()), "failed_pairs_retried": retried,
                **describe_environment(opts.threads, method_device(plan.method))}
-    sessions = store.read_meta().get("sessions", []) + [session]
+    before = store.read_meta().get("sessions", [])
+    if store.done_ids():
+        warn_changed_threads(plan.run_dir, before, opts.threads)
+    sessions = before + [session]
     # absent, not null, in unlabelled runs (a resume without --label keeps the stored one)
     label = {LABEL_KEY: check_label(opts.recipe.label)} if opts.recipe.label else {}
     return {"run_id": plan.run_dir.name, "fingerprint": plan.fingerprint, **plan.identity, "split": split.name,
@@ -202,19 +242,36 @@ def _has_pairs(run_dir: Path) -> bool:
         return bool(store.done_ids())
 
 
-def stored_ids(run_dir: Path, fingerprint: str) -> set[str]:
-    """The pair ids already stored in ``run_dir`` (none for a new folder); a folder holding another run is an error."""
+def stored_outcomes(run_dir: Path, fingerprint: str) -> list[tuple]:
+    """The stored pairs' (pair_id, status, failure, error, data_hash), read-only (none for a new folder); a
+    folder holding another run is an error."""
     if not (Path(run_dir) / "results.sqlite").is_file():
-        return set()
-    with Store(run_dir) as store:
-        meta, done = store.read_meta(), store.done_ids()
+        return []
+    with Store(run_dir, read_only=True) as store:
+        meta, outcomes = store.read_meta(), store.outcomes()
     if meta.get("fingerprint", fingerprint) != fingerprint:
         raise RegbenchError(f"{run_dir} holds a run with another method, split, config or seed; "
                             f"choose another --out")
-    return done
+    return outcomes
+
+
+def stored_ids(run_dir: Path, fingerprint: str) -> set[str]:
+    """The pair ids already stored in ``run_dir`` (none for a new folder); a folder holding another run is an error."""
+    return {o[0] for o in stored_outcomes(run_dir, fingerprint)}
+
+
+def _open_store(run_dir: Path, fingerprint: str, metric_columns: tuple[str, ...]) -> Store:
+    """The store for writing, by its folder's owner (the identity is checked again: the folder is ours now)."""
+    store = Store(run_dir, metric_columns)
+    if store.read_meta().get("fingerprint", fingerprint) != fingerprint:
+        store.close()
+        raise RegbenchError(f"{run_dir} holds a run with another method, split, config or seed; choose another --out")
+    return store
 
 
 def _check_resume(plan: RunPlan, resume: bool) -> None:
+    if plan.run_dir.is_dir():  # a folder in use is refused first, naming its owner, whatever it holds
+        OwnerLock(plan.run_dir).release()
     n = len(stored_ids(plan.run_dir, plan.fingerprint))
     if n and not resume:
         raise RegbenchError(f"{plan.run_dir} already holds {n} finished pairs: add --resume to continue it, "
@@ -224,7 +281,8 @@ def _check_resume(plan: RunPlan, resume: bool) -> None:
 def _pool(opts: RunOptions):
     from .pool import LocalPool
 
-    return LocalPool(opts.recipe, threads=opts.threads, workers=opts.workers, timeout_s=opts.timeout_s)
+    return LocalPool(opts.recipe, threads=opts.threads, workers=opts.workers, timeout_s=opts.timeout_s,
+                     max_memory_gb=opts.max_memory_gb)
 
 
 def write_outputs(run_dir: Path) -> dict[str, Any]:

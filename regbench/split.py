@@ -53,11 +53,17 @@ def split_path(name: str) -> Path:
 
 def read_split_file(name: str) -> tuple[str, dict[str, Any]]:
     """(split name, parsed TOML) for a built-in name or a path to a .toml file."""
+    from .split_schema import validate
+
     path = split_path(name)
     try:
-        return path.stem, tomllib.loads(path.read_text())
+        return path.stem, validate(tomllib.loads(path.read_text(encoding="utf-8")), path)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"split file {path} is not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"split file {path} is not UTF-8 text (byte {exc.start}): TOML files are UTF-8") from None
+    except OSError as exc:
+        raise ConfigError(f"cannot read split file {path}: {exc.strerror or exc}") from None
 
 
 @dataclass(frozen=True)
@@ -226,8 +232,11 @@ def _apply_overrides(overrides: dict[str, str], sections: dict[str, tuple[dict, 
 
 
 def pair_seed(seed: int, pair_id: str) -> np.random.SeedSequence:
-    """The random stream of one pair: a function of (run seed, pair id) only, never of worker or order."""
-    return np.random.SeedSequence([int(seed) & 0xFFFFFFFF, zlib.crc32(pair_id.encode())])
+    """The random stream of one pair: a function of (run seed, pair id) only, never of worker or order. Seeds are
+    32-bit (limits.check_seed): a wider one would collide with the seed it folds onto."""
+    from .limits import check_seed
+
+    return np.random.SeedSequence([check_seed(seed), zlib.crc32(pair_id.encode())])
 
 
 __all__ = ["Split", "PairSpec", "builtin_splits", "pair_seed"]

@@ -13,6 +13,7 @@ queries over this file (:func:`read_run`).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -34,7 +35,10 @@ MATRIX_COLUMNS = tuple(f"est_{k}" for k in range(12)) + tuple(f"gt_{k}" for k in
 _REAL_COLUMNS = MATRIX_COLUMNS + PAIR_ERROR_COLUMNS + ("time_s", "mem_mb", "indoor_err_m2")
 _KEY_COLUMNS = ("pair_id", "idx", "status", "error", "gt_provenance")
 _TAIL_COLUMNS = ("info", "meta", "finished_at")
-COLUMNS = _KEY_COLUMNS + _REAL_COLUMNS + _TAIL_COLUMNS
+# failure: "method" or "machine" for a failed pair (failures.py); data_hash: what the pair was computed from
+# (runfolder.pair_fingerprints). Both NULL in stores written before they existed.
+_TEXT_COLUMNS = ("failure", "data_hash")
+COLUMNS = _KEY_COLUMNS + _REAL_COLUMNS + _TAIL_COLUMNS + _TEXT_COLUMNS
 # pairs.csv starts with these; the other columns follow in store order
 CSV_FIRST = ("pair_id",) + MATRIX_COLUMNS + ("rte_m", "rre_deg", "time_s", "status")
 
@@ -56,22 +60,25 @@ class PairResult:
     info: dict[str, Any] = field(default_factory=dict)
     meta: dict[str, Any] = field(default_factory=dict)
     finished_at: float | None = None
+    failure: str | None = None  # of a failed pair: "method" or "machine" (failures.py)
+    data_hash: str | None = None  # what the pair was computed from (runfolder.pair_fingerprints)
 
     def values(self) -> dict[str, Any]:
         """The row as the store's columns (the one place a transform becomes 12 numbers)."""
         return {"pair_id": self.pair_id, "idx": self.idx, "status": self.status, "error": self.error,
                 "gt_provenance": self.gt_provenance, "info": self.info, "meta": self.meta,
-                "finished_at": self.finished_at, **_flat(self.T_est, "est"), **_flat(self.T_gt, "gt"),
-                **self.scores}
+                "finished_at": self.finished_at, "failure": self.failure, "data_hash": self.data_hash,
+                **_flat(self.T_est, "est"), **_flat(self.T_gt, "gt"), **self.scores}
 
     @classmethod
     def from_values(cls, row: dict[str, Any]) -> PairResult:
         """The inverse of :meth:`values`: a stored (or exported) row back as a result. ``T_init`` is not
         stored; it comes back as the identity."""
-        scores = {k: v for k, v in row.items() if k not in COLUMNS[:5] + _TAIL_COLUMNS + MATRIX_COLUMNS}
+        scores = {k: v for k, v in row.items()
+                  if k not in COLUMNS[:5] + _TAIL_COLUMNS + _TEXT_COLUMNS + MATRIX_COLUMNS}
         return cls(str(row["pair_id"]), int(row["idx"]), _matrix(row, "gt"), np.eye(4), _matrix(row, "est"),
                    row["status"], row.get("error"), row.get("gt_provenance"), scores, row.get("info"),
-                   row.get("meta"), row.get("finished_at"))
+                   row.get("meta"), row.get("finished_at"), row.get("failure"), row.get("data_hash"))
 
 
 def _matrix(row: dict[str, Any], prefix: str) -> np.ndarray:
@@ -92,40 +99,109 @@ CREATE TABLE IF NOT EXISTS pairs (
     {", ".join(f"{c} REAL" for c in _REAL_COLUMNS)},
     info TEXT,
     meta TEXT,
-    finished_at REAL
+    finished_at REAL,
+    {", ".join(f"{c} TEXT" for c in _TEXT_COLUMNS)}
 );
 """
 
 
 class Store:
-    """A run's SQLite file. Open one per process; writes happen only in the run's main process."""
+    """A run's SQLite file. Open one per process; writes happen only in the run folder's owner (runfolder.py).
 
-    def __init__(self, run_dir: Path | str, metric_columns: tuple[str, ...] = ()):
+    ``read_only`` (reports, exports) never changes the file: a missing, empty or damaged store is an error, never
+    an empty table, and columns an older store lacks read as NULL. A writable store is created complete (schema
+    first, then moved into place), so an existing file without the tables is damage: refused, not restarted.
+    """
+
+    def __init__(self, run_dir: Path | str, metric_columns: tuple[str, ...] = (), read_only: bool = False):
         """``metric_columns``: REAL columns of plugin metrics this run stores (added when missing)."""
         self.path = Path(run_dir) / DB_NAME
+        self.read_only = read_only
+        self.db: sqlite3.Connection | None = None
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._connect(metric_columns)
+        except sqlite3.DatabaseError as exc:
+            self._close_quietly()
+            raise RegbenchError(f"results store {self.path} is unreadable ({exc}): it may be damaged; keep a copy, "
+                                f"and rerun into another --out") from None
+        except OSError as exc:
+            self._close_quietly()
+            raise RegbenchError(f"cannot open results store {self.path}: {exc.strerror or exc}") from None
+        except BaseException:
+            self._close_quietly()
+            raise
+
+    def _connect(self, metric_columns: tuple[str, ...]) -> None:
+        if self.read_only:
+            if not self.path.is_file():
+                raise RegbenchError(f"{self.path.parent} has no results store ({DB_NAME})")
+            self.db = sqlite3.connect(f"{self.path.resolve().as_uri()}?mode=ro", uri=True, timeout=30)
+        else:
+            if not self.path.exists():
+                self._create()
             self.db = sqlite3.connect(self.path, timeout=30)
-            self.db.execute("PRAGMA journal_mode=WAL")
             self.db.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable against process death
-            self.db.executescript(_SCHEMA)
-            self._add_missing_columns(metric_columns)
-        except (OSError, sqlite3.DatabaseError) as exc:
-            raise RegbenchError(f"cannot open results store {self.path}: {exc}") from None
+        self._check_tables()
+        self._add_missing_columns(metric_columns)
+
+    def _close_quietly(self) -> None:
+        if self.db is not None:
+            self.db.close()
+
+    def _create(self) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(f"{DB_NAME}.tmp{os.getpid()}")
+        tmp.unlink(missing_ok=True)
+        db = sqlite3.connect(tmp)
+        try:
+            db.execute("PRAGMA journal_mode=WAL")
+            db.executescript(_SCHEMA)
+        finally:
+            db.close()
+        os.replace(tmp, self.path)
+
+    def _check_tables(self) -> None:
+        tables = {row[0] for row in self.db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        if not {"run", "pairs"} <= tables:
+            size = self.path.stat().st_size
+            what = "is empty (0 bytes)" if size == 0 else f"has no regbench tables ({size} bytes)"
+            raise RegbenchError(f"results store {self.path} {what}: it is not a regbench run, or it was damaged; "
+                                f"keep it as it is, and rerun into another --out")
+        if self.read_only:
+            problems = [row[0] for row in self.db.execute("PRAGMA quick_check")]
+            if problems != ["ok"]:
+                raise RegbenchError(f"results store {self.path} is damaged ({problems[0]}); keep a copy, and rerun "
+                                    f"into another --out")
 
     def _add_missing_columns(self, metric_columns: tuple[str, ...]) -> None:
         """A store written by an older regbench lacks columns added since, and a plugin metric brings its own;
-        they are nullable, so add them. ``self.columns``: every column, plugin ones before the tail."""
+        they are nullable, so add them (read-only: they read as NULL). ``self.columns``: every column, plugin
+        ones before the tail."""
         have = [row[1] for row in self.db.execute("PRAGMA table_info(pairs)")]
-        with self.db:
-            for column in dict.fromkeys(_REAL_COLUMNS + tuple(metric_columns)):
-                if column not in have:
-                    _check_identifier(column)
-                    self.db.execute(f'ALTER TABLE pairs ADD COLUMN "{column}" REAL')
-                    have.append(column)
+        if not self.read_only:
+            with self.db:
+                for column in dict.fromkeys(_REAL_COLUMNS + tuple(metric_columns) + _TEXT_COLUMNS):
+                    if column not in have:
+                        _check_identifier(column)
+                        kind = "TEXT" if column in _TEXT_COLUMNS else "REAL"
+                        self.db.execute(f'ALTER TABLE pairs ADD COLUMN "{column}" {kind}')
+                        have.append(column)
+        self._have = set(have)
         extra = tuple(c for c in have if c not in COLUMNS)
         self.real_columns = _REAL_COLUMNS + extra
-        self.columns = _KEY_COLUMNS + self.real_columns + _TAIL_COLUMNS
+        self.columns = _KEY_COLUMNS + self.real_columns + _TAIL_COLUMNS + _TEXT_COLUMNS
+
+    def _select(self, columns: tuple[str, ...]) -> str:
+        """A select list of ``columns``; those an older store lacks (opened read-only, so not added) are NULL."""
+        return ", ".join(f'"{c}"' if c in self._have else f'NULL AS "{c}"' for c in columns)
+
+    @contextlib.contextmanager
+    def _reading(self):
+        try:
+            yield
+        except sqlite3.DatabaseError as exc:
+            raise RegbenchError(f"results store {self.path} is damaged ({exc}); keep a copy, and rerun into "
+                                f"another --out") from None
 
     def close(self) -> None:
         self.db.close()
@@ -146,13 +222,27 @@ class Store:
             self.db.execute("DELETE FROM run WHERE key = ?", (key,))
 
     def read_meta(self) -> dict[str, Any]:
-        return {k: json.loads(v) for k, v in self.db.execute("SELECT key, value FROM run")}
+        with self._reading():
+            items = self.db.execute("SELECT key, value FROM run").fetchall()
+        try:
+            return {k: json.loads(v) for k, v in items}
+        except (TypeError, ValueError) as exc:
+            raise RegbenchError(f"results store {self.path} holds run metadata that is not JSON ({exc}): it was "
+                                f"damaged or written by another program; rerun into another --out") from None
 
     def done_ids(self) -> set[str]:
-        return {row[0] for row in self.db.execute("SELECT pair_id FROM pairs")}
+        with self._reading():
+            return {row[0] for row in self.db.execute("SELECT pair_id FROM pairs")}
+
+    def outcomes(self) -> list[tuple[str, str, str | None, str | None, str | None]]:
+        """(pair_id, status, failure, error, data_hash) of every stored pair: what a resume decides from."""
+        with self._reading():
+            columns = ("pair_id", "status", "failure", "error", "data_hash")
+            return self.db.execute(f"SELECT {self._select(columns)} FROM pairs").fetchall()
 
     def add(self, result: PairResult) -> None:
-        """Commit one finished pair (metric columns it has no value for are NULL)."""
+        """Commit one finished pair (metric columns it has no value for are NULL). A pair already stored as
+        failed is replaced (a retry); one stored as ok never is."""
         row = result.values()
         values = []
         for column in self.columns:
@@ -163,13 +253,18 @@ class Store:
                 value = float(value)
             values.append(value)
         names = ", ".join(f'"{c}"' for c in self.columns)
+        updates = ", ".join(f'"{c}" = excluded."{c}"' for c in self.columns if c != "pair_id")
         with self.db:
-            self.db.execute(f"INSERT INTO pairs ({names}) VALUES ({', '.join('?' * len(self.columns))})", values)
+            changed = self.db.execute(f"INSERT INTO pairs ({names}) VALUES ({', '.join('?' * len(self.columns))}) "
+                                      f"ON CONFLICT (pair_id) DO UPDATE SET {updates} WHERE pairs.status = 'failed'",
+                                      values).rowcount
+        if changed != 1:
+            raise RegbenchError(f"pair {result.pair_id} is already stored in {self.path} as finished")
 
     def rows(self) -> list[tuple]:
         """All pairs as tuples in ``self.columns`` order, in pair order (no pandas: the run path stays light)."""
-        names = ", ".join(f'"{c}"' for c in self.columns)
-        return self.db.execute(f"SELECT {names} FROM pairs ORDER BY idx").fetchall()
+        with self._reading():
+            return self.db.execute(f"SELECT {self._select(self.columns)} FROM pairs ORDER BY idx").fetchall()
 
     def frame(self):
         """All pairs as a pandas DataFrame, in pair order."""
@@ -220,7 +315,7 @@ def frame_columns(df):
 
     from .metric import RunColumns
 
-    skip = set(_KEY_COLUMNS + _TAIL_COLUMNS)
+    skip = set(_KEY_COLUMNS + _TAIL_COLUMNS + _TEXT_COLUMNS)
     values = {name: pd.to_numeric(df[name], errors="coerce").to_numpy(dtype=np.float64)
               for name in df.columns if name not in skip}
     return RunColumns([str(p) for p in df["pair_id"]], (df["status"] == "ok").to_numpy(), values)
@@ -249,7 +344,7 @@ def read_run(run_dir: Path | str) -> tuple[dict[str, Any], Any]:
     run_dir = Path(run_dir)
     if not (run_dir / DB_NAME).is_file():
         raise RegbenchError(f"{run_dir} is not a regbench run folder (no {DB_NAME}); make one with `regbench run`")
-    with Store(run_dir) as store:
+    with Store(run_dir, read_only=True) as store:
         meta = store.read_meta()
         if not all(key in meta for key in ("run_id", "method", "split")):
             raise RegbenchError(f"{run_dir} holds no run yet: its `regbench run` stopped before it listed the pairs; "

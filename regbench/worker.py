@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from . import se3
+from .failures import METHOD
 from .methods.base import Method
 from .metric import ScoredPair, active_metrics, score_pair
 from .recipe import Recipe
@@ -185,6 +186,7 @@ class PairEvaluator:
                                        self.split.dataset if with_dataset else None, prep, self.model_facts),
                            self.metrics)
         result.T_est, result.status, result.error, result.info, result.scores = T, status, error, info, scores
+        result.failure = METHOD if status == "failed" else None
         result.finished_at = time.time()
         return result
 
@@ -222,12 +224,13 @@ def _json_safe(info: dict[str, Any]) -> dict[str, Any]:
     return json.loads(json.dumps(info, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v)))
 
 
-def score_failure(started: PairResult, error: str) -> PairResult:
+def score_failure(started: PairResult, error: str, failure: str = METHOD) -> PairResult:
     """A failed result for a pair whose worker died or timed out: scored at its initial guess (in the parent,
-    without the dataset: metrics that need it leave their columns NULL)."""
+    without the dataset: metrics that need it leave their columns NULL). ``failure``: the method's doing or
+    the machine's (failures.py)."""
     scores = score_pair(ScoredPair(started.pair_id, started.T_init, started.T_gt, started.T_init, False))
     return PairResult(started.pair_id, started.idx, started.T_gt, started.T_init, started.T_init, "failed", error,
-                      started.gt_provenance, scores, {}, started.meta, time.time())
+                      started.gt_provenance, scores, {}, started.meta, time.time(), failure=failure)
 
 
 def _missing_result(spec, why: str) -> PairResult:

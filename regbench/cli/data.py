@@ -23,9 +23,12 @@ def data() -> None:
 @data.command()
 @click.argument("name")
 @data_root_option("The dataset's root [default: $REGBENCH_<NAME>_ROOT, then the user config].")
-def check(name, data_root) -> None:
+@click.option("--deep", is_flag=True,
+              help="Also read every scan as a run would (NaN points, empty or unreadable files): slower.")
+def check(name, data_root, deep) -> None:
     """Count the scans and poses of dataset NAME (kitti, boreas, 3dmatch, generic), report mismatches and
-    corrupt files, and say what is missing against the expected layout. Exit code 1 when something is wrong."""
+    corrupt files, and say what is missing against the expected layout. Exit code 1 when something is wrong.
+    Without --deep, scans are judged by name and size only."""
     from rich.console import Console
     from rich.table import Table
 
@@ -39,6 +42,11 @@ def check(name, data_root) -> None:
     report = cls.check(root, source)
     if report is None:
         raise RegbenchError(f"dataset {name!r} is not read from a folder; there is nothing to check")
+    read = None
+    if deep:
+        from ..datasets.deep_check import read_every_scan
+
+        read = read_every_scan(cls, report)
     out = Console()
     out.print(f"{name} at {report.root} (from {report.root_source})")
     if report.rows:
@@ -49,7 +57,8 @@ def check(name, data_root) -> None:
                           "; ".join(row["notes"]))
         out.print(table)
     if report.ok:
-        out.print("no problems found")
+        out.print("no problems found" + (f" (every scan read: {read})" if read is not None else
+                                         " (scans judged by name and size; --deep reads them)"))
         return
     for problem in report.problems:
         click.echo(f"problem: {problem}", err=True)

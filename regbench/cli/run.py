@@ -34,15 +34,22 @@ from .options import (at_least, data_root_option, method_overrides_option, pertu
 @click.option("--gt-refine", type=click.Choice(["none", "icp", "fcgf"]), default=None,
               help="Ground truth: the dataset's own, refined by accurate ICP, or by FCGF's exact recipe (both "
                    "cached) [default: the split's].")
-@click.option("--resume", is_flag=True, help="Continue an interrupted run in the same folder.")
+@click.option("--resume", is_flag=True,
+              help="Continue an interrupted run in the same folder; pairs whose worker was killed from outside "
+                   "(the machine's failures, not the method's) are evaluated again.")
+@click.option("--retry-failed", is_flag=True, help="With --resume: evaluate every failed pair again.")
+@click.option("--max-memory", "max_memory_gb", type=float, default=None, metavar="GB",
+              help="Memory each worker may allocate beyond its start-up size (address space); a method that "
+                   "wants more fails its pair with MemoryError [default: no limit].")
 @click.option("--label", default=None, metavar="NAME",
               help="The run's row name in reports (tells apart runs of one method on one split); not part of the "
                    "run's identity. Change it later with `regbench label`.")
 @plugin_option()
 def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opts, split_opts, perturb, data_root,
-        checkpoint, gt_refine, resume, label, plugins) -> None:
+        checkpoint, gt_refine, resume, retry_failed, max_memory_gb, label, plugins) -> None:
     """Run METHOD over the pairs of SPLIT and store the results in a run folder."""
     from ..config import parse_assignments
+    from ..limits import check_positive, check_seed
     from ..recipe import Recipe
     from ..reports.labels import check_label
     from ..runner import RunOptions
@@ -52,8 +59,11 @@ def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opt
     at_least("--workers", workers, 1)
     at_least("--threads", threads, 1)
     at_least("--limit", limit, 1)
-    if not timeout_s > 0:
-        raise RegbenchError(f"--timeout must be > 0 seconds, got {timeout_s}")
+    check_seed(seed)
+    check_positive(timeout_s, "--timeout")
+    check_positive(max_memory_gb, "--max-memory")
+    if retry_failed and not resume:
+        raise RegbenchError("--retry-failed continues a run: add --resume")
     split_overrides = parse_assignments(split_opts, "-s")
     if gt_refine:
         split_overrides["gt.refine"] = gt_refine
@@ -63,7 +73,8 @@ def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opt
     recipe = Recipe(method, method_overrides, split, split_overrides, seed, tuple(perturb), tuple(plugins),
                     data_root, None if label is None else check_label(label))
     opts = RunOptions(recipe, limit=limit, workers=workers, threads=threads, timeout_s=timeout_s, out=out,
-                      resume=resume, command=("regbench", *sys.argv[1:]))
+                      resume=resume, retry_failed=retry_failed, max_memory_gb=max_memory_gb,
+                      command=("regbench", *sys.argv[1:]))
     with RichProgress(f"{method} on {split}") as progress:
         try:
             result = run_benchmark(opts, progress)
