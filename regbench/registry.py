@@ -107,6 +107,8 @@ methods = Registry(
         "posdiffnet-nobeltramiemb": "regbench.methods.posdiffnet.method:PosDiffNetNoBeltramiEmb",
         "posdiffnet-noode": "regbench.methods.posdiffnet.method:PosDiffNetNoODE",
         "posdiffnet-geoemb": "regbench.methods.posdiffnet.method:PosDiffNetGeoEmb",
+        "geotransformer": "regbench.methods.geotransformer.method:GeoTransformer",
+        "dcp": "regbench.methods.dcp.method:DCP",
     },
     "regbench.methods.base:Method",
 )

@@ -1,0 +1,198 @@
+"""What the learned baselines (``geotransformer``, ``dcp``) share: preset configurations, checkpoints and the
+method shell that builds a network, loads its weights and implements the training protocol.
+
+Importing this module loads no heavy library; torch is imported by the functions that need it.
+
+- :class:`PresetConfig`: a frozen dataclass whose ``None`` fields are filled from ``PRESETS[preset]``; its
+  ``ARCH_FIELDS`` decide the weights (a checkpoint must agree on all of them).
+- Checkpoints: plain dicts ``{"format", "arch", "preset", "state_dict", "extra"}`` read with
+  ``torch.load(weights_only=True)``; one made for another architecture is refused before any weight is touched.
+- :class:`LearnedMethod`: ``register()`` with the network from ``-o checkpoint=PATH``, else the shipped weights of
+  the ``mini`` preset (when the configuration is the one they were trained for), else the seeded random
+  initialisation, which ``Estimate.info["weights"]`` reports as ``"random (untrained)"``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..core import Estimate
+from ..errors import ConfigError
+from .base import Method
+
+UNTRAINED = "random (untrained)"
+RANDOM_CHECKPOINTS = ("random", "none")
+
+
+class PresetConfig:
+    """Mixin of the frozen config dataclasses: unset (``None``) fields come from ``PRESETS[self.preset]``.
+
+    Subclasses define ``PRESETS`` (name -> field defaults), ``ARCH_FIELDS`` and ``_validate()``.
+    """
+
+    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {}
+    ARCH_FIELDS: ClassVar[tuple[str, ...]] = ()
+    #: Fields that change no weight but that the shipped weights were trained with (info says when they differ).
+    INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = ()
+
+    def __post_init__(self) -> None:
+        if self.preset not in self.PRESETS:
+            raise ConfigError(f"unknown preset {self.preset!r}; choose one of {', '.join(self.PRESETS)}")
+        defaults = self.PRESETS[self.preset]
+        for f in dataclasses.fields(self):
+            if getattr(self, f.name) is None:
+                object.__setattr__(self, f.name, defaults[f.name])
+        if not (self.device == "cpu" or self.device == "cuda" or self.device.startswith("cuda:")):
+            raise ConfigError(f"device must be cpu, cuda or cuda:N, got {self.device!r}")
+        self._validate()
+
+    def _validate(self) -> None:  # pragma: no cover - every subclass overrides it
+        pass
+
+    def arch(self) -> dict[str, Any]:
+        return {name: getattr(self, name) for name in self.ARCH_FIELDS}
+
+
+# Checkpoints
+
+
+def checkpoint_dict(model, fmt: str, config, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The weights of ``model`` with the architecture fields of ``config`` (a trainer adds its own keys)."""
+    state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+    return {"format": fmt, "arch": config.arch(), "preset": config.preset, "state_dict": state,
+            "extra": dict(extra or {})}
+
+
+def read_checkpoint(path: str | Path, fmt: str, what: str) -> dict[str, Any]:
+    """The checkpoint dict of ``path`` (``weights_only=True``), checked to be of format ``fmt``."""
+    import torch
+
+    path = Path(path).expanduser()
+    if not path.is_file():
+        raise ConfigError(f"checkpoint not found: {path}")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's configuration problem
+        raise ConfigError(f"cannot read checkpoint {path}: {type(exc).__name__}: {exc}") from None
+    if not isinstance(data, dict) or data.get("format") != fmt:
+        raise ConfigError(f"{path} is not a {what} checkpoint (expected format {fmt!r})")
+    return data
+
+
+def arch_differences(data: dict[str, Any], config) -> list[str]:
+    """The architecture fields on which checkpoint ``data`` and ``config`` disagree (empty: it fits)."""
+    saved = data.get("arch", {})
+    return [f"{k}={saved.get(k)!r} (this run: {v!r})" for k, v in config.arch().items() if saved.get(k) != v]
+
+
+def apply_checkpoint(data: dict[str, Any], model, config, origin: str | Path = "checkpoint") -> None:
+    """Load ``data`` into ``model`` (built from ``config``), refusing a checkpoint of another architecture."""
+    diffs = arch_differences(data, config)
+    if diffs:
+        raise ConfigError(f"checkpoint {origin} was made for another configuration (preset "
+                          f"{data.get('preset')!r}): " + ", ".join(diffs))
+    result = model.load_state_dict(data["state_dict"], strict=False)
+    if result.missing_keys or result.unexpected_keys:
+        raise ConfigError(f"checkpoint {origin} does not fit the model: missing {result.missing_keys[:5]}, "
+                          f"unexpected {result.unexpected_keys[:5]}")
+
+
+class LearnedMethod(Method):
+    """A registry method around a torch network; subclasses set the class attributes and implement
+    ``_network(config)``, :meth:`training_losses` and :meth:`estimate` (the training protocol, regbench.train).
+    """
+
+    FORMAT: ClassVar[str] = ""
+    WEIGHTS_DIR: ClassVar[Path] = Path()
+    SHIPPED: ClassVar[str] = ""  # file name in WEIGHTS_DIR, for the ``mini`` preset without overrides
+    libraries = ("torch",)
+
+    def __init__(self, config: Any | None = None, threads: int = 1):
+        super().__init__(config, threads)
+        if self.config.device != "cpu":
+            from .posdiffnet.method import resolve_device
+
+            resolve_device(self.config.device)  # fail at construction, before any pair runs
+        self._model = None
+        self._weights = UNTRAINED
+        self._note = ""
+
+    def _network(self):  # pragma: no cover - every subclass overrides it
+        raise NotImplementedError
+
+    def shipped_weights(self) -> tuple[Path | None, str]:
+        """(path of the shipped weights that fit this configuration, note) or (None, why there are none)."""
+        path = self.WEIGHTS_DIR / self.SHIPPED
+        if not path.is_file():
+            return None, f"shipped weights {self.SHIPPED} are missing from this installation"
+        if self.config.preset != "mini":
+            return None, f"the shipped weights are for preset 'mini', this run uses {self.config.preset!r}"
+        diffs = arch_differences(read_checkpoint(path, self.FORMAT, self.name), self.config)
+        if diffs:
+            return None, f"the shipped weights {self.SHIPPED} are for another configuration: " + ", ".join(diffs)
+        trained = type(self.config)(preset="mini")
+        changed = [f"{f}={getattr(self.config, f)!r} (trained with {getattr(trained, f)!r})"
+                   for f in self.config.INFERENCE_FIELDS if getattr(self.config, f) != getattr(trained, f)]
+        note = f"shipped {self.SHIPPED} used with other inference settings: " + ", ".join(changed) if changed else ""
+        return path, note
+
+    @property
+    def model(self):
+        """The network, built (and loaded) on first use, in eval mode on the configured device."""
+        if self._model is None:
+            from .posdiffnet.method import resolve_device
+
+            model = self.build_model()
+            checkpoint = self.config.checkpoint
+            self._note = ""
+            if checkpoint.lower() in RANDOM_CHECKPOINTS:
+                self._note = f"checkpoint={checkpoint} asks for the random initialisation (seed {self.config.seed})"
+            elif checkpoint:
+                self.load_state(model, read_checkpoint(checkpoint, self.FORMAT, self.name), checkpoint)
+                self._weights = f"checkpoint {checkpoint}"
+            else:
+                path, self._note = self.shipped_weights()
+                if path is not None:
+                    self.load_state(model, read_checkpoint(path, self.FORMAT, self.name), str(path))
+                    self._weights = f"shipped {path.name}"
+            self._model = model.to(resolve_device(self.config.device)).eval()
+        return self._model
+
+    def warm_up(self) -> None:
+        super().warm_up()
+        _ = self.model
+
+    def register(self, source: np.ndarray, target: np.ndarray) -> Estimate:
+        import torch
+
+        torch.set_num_threads(self.threads)
+        estimate = self.estimate(self.model, source, target)
+        estimate.info["weights"] = self._weights
+        if self._note:
+            estimate.info["weights_note"] = self._note
+        return estimate
+
+    # The training protocol (regbench/train/protocol.py)
+
+    def build_model(self):
+        """A freshly initialised network (seeded by ``config.seed``), on the CPU, in training mode."""
+        import torch
+
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.config.seed)
+            return self._network()
+
+    def checkpoint_state(self, model) -> dict[str, Any]:
+        return checkpoint_dict(model, self.FORMAT, self.config, {"method": self.name})
+
+    def load_state(self, model, data: dict[str, Any], origin: str = "checkpoint") -> None:
+        if not isinstance(data, dict) or data.get("format") != self.FORMAT:
+            raise ConfigError(f"{origin} is not a {self.name} checkpoint (expected format {self.FORMAT!r})")
+        apply_checkpoint(data, model, self.config, origin)
+
+    def device(self, model):
+        return next(model.parameters()).device
