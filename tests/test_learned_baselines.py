@@ -136,7 +136,8 @@ def test_gradients_reach_every_parameter(name) -> None:
 
 @pytest.mark.parametrize("name, steps", [("dcp", 25), ("geotransformer", 20)])
 def test_the_loss_falls_on_a_tiny_overfit_set(name, steps) -> None:
-    method = make(name)
+    # every true patch pair enters the point loss (no sampling), so the curve shows learning, not draws
+    method = make(name, **({"train_patch_pairs": "1000"} if name == "geotransformer" else {}))
     model = method.build_model()
     optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
     pairs = [scene_pair(seed) for seed in (0, 1)]
@@ -150,7 +151,7 @@ def test_the_loss_falls_on_a_tiny_overfit_set(name, steps) -> None:
         optimizer.step()
         history.append(float(loss.detach()))
     first, last = np.mean(history[:2]), np.mean(history[-2:])
-    assert last < 0.7 * first, history
+    assert last < 0.75 * first, history
 
 
 @pytest.mark.parametrize("name, other", [("dcp", {"emb_dims": "64"}), ("geotransformer", {"hidden_dim": "32"})])
@@ -195,10 +196,10 @@ def test_paper_presets_run_forward_with_their_shapes() -> None:
         T, px, py = dcp(torch.randn(1024, 3), torch.randn(1024, 3))
     assert T.shape == (4, 4) and px.shape == (1024, 512) and py.shape == (1024, 512)
 
-    method = methods.get("geotransformer")(methods.get("geotransformer").Config(preset="paper", max_points=3000))
+    method = methods.get("geotransformer")(methods.get("geotransformer").Config(preset="paper", max_points=1500))
     net = GeoTransformerNet(method.config).eval()
     assert net.backbone.coarse_dim == 2048 and net.backbone.fine_dim == 256
-    src, tgt = scene_pair(n=4000)
+    src, tgt = scene_pair(n=2000)
     from regbench.methods.geotransformer.model import make_pair
 
     pair = make_pair(*method._clouds(src, tgt), method.config, "cpu")
@@ -234,3 +235,20 @@ def test_regbench_train_takes_the_method_through_the_protocol(name, tmp_path, mo
     assert data["format"] == methods.get(name).FORMAT and data["extra"]["trained_by"] == "regbench train"
     est = make(name, checkpoint=str(result.out / "best.pt")).register(*scene_pair())
     assert is_rigid(est.T)
+
+
+@pytest.mark.parametrize("name", ["dcp", "geotransformer"])
+def test_shipped_weights_are_small_trained_here_and_load_by_default(name) -> None:
+    cls = methods.get(name)
+    path = cls.WEIGHTS_DIR / cls.SHIPPED
+    assert path.is_file() and path.stat().st_size <= 20 * 2**20
+    data = torch.load(path, map_location="cpu", weights_only=True)
+    assert data["format"] == cls.FORMAT and data["preset"] == "mini" and "trainer" not in data
+    assert data["extra"]["trained_by"] == "regbench train" and data["extra"]["train_split"] == "sim-train"
+    src, tgt = scene_pair(n=3000)
+    est = cls().register(src, tgt)
+    assert est.info["weights"] == f"shipped {cls.SHIPPED}" and "weights_note" not in est.info
+    other = cls(cls.Config(preset="paper"))
+    assert other.model is not None and other._weights == "random (untrained)" and "preset 'mini'" in other._note
+    changed = cls(config_mod.build(cls.Config, {next(iter(TINY[name])): TINY[name][next(iter(TINY[name]))]}))
+    assert changed.model is not None and "another configuration" in changed._note

@@ -2,11 +2,11 @@
 
     embedding   F_X = DGCNN(X), F_Y = DGCNN(Y)                      (regbench's DGCNN of posdiffnet/window.py)
     pointer     Phi_X = F_X + phi(F_X, F_Y),  Phi_Y = F_Y + phi(F_Y, F_X)
-                phi(a, b) = Decoder(a, Encoder(b)): pre-norm transformer, shared by both directions (eq. 6)
-    soft map    m(x_i, Y) = softmax(Phi_Y Phi_{x_i}^T / sqrt(d));  y^_i = Y^T m(x_i, Y)   (eq. 7)
-    SVD head    R, t = argmin sum_i |R x_i + t - y^_i|^2 (Kabsch, posdiffnet/registration.weighted_svd; eq. 8-11)
-    loss        ||R^T R_gt - I||^2 + ||t - t_gt||^2 (means over the entries; eq. 12 without the weight decay,
-                which the optimiser applies) [+ cycle_weight * cycle consistency of the Y -> X estimate]
+                phi(a, b) = Decoder(a, Encoder(b)): pre-norm transformer, shared by both directions
+    soft map    m(x_i, Y) = softmax(Phi_Y Phi_{x_i}^T / sqrt(d));  y^_i = Y^T m(x_i, Y)
+    SVD head    R, t = argmin sum_i |R x_i + t - y^_i|^2 (Kabsch, posdiffnet/registration.weighted_svd)
+    loss        ||R^T R_gt - I||^2 + ||t - t_gt||^2 (means over the entries; the paper's weight decay
+                is the optimiser's) [+ cycle_weight * cycle consistency of the Y -> X estimate]
 """
 
 from __future__ import annotations

@@ -4,8 +4,8 @@ Registration"); the equations and where each lives are in docs/baselines.md.
     backbone     KPConv-FPN (posdiffnet/kpconv.py): superpoint features (last level) and dense point features
     patches      every dense point joins the patch of its nearest superpoint (point-to-node partition), at most
                  ``patch_points`` per patch, nearest first (:func:`node_partition`)
-    embedding    r_ij = W_D g_D(rho_ij / sigma_d) + max_x W_A g_A(alpha^x_ijk / sigma_a)   (eq. 3-5, sinusoidal g)
-    transformer  ``blocks`` x [geometric self-attention (eq. 2: e_ij = (x_i W_Q)(x_j W_K + r_ij W_R)^T / sqrt(d)),
+    embedding    r_ij = W_D g_D(rho_ij / sigma_d) + max_x W_A g_A(alpha^x_ijk / sigma_a)   (sinusoidal g)
+    transformer  ``blocks`` x [geometric self-attention (e_ij = (x_i W_Q)(x_j W_K + r_ij W_R)^T / sqrt(d)),
                  feature cross-attention], each followed by a two-layer FFN with residual and LayerNorm
     matching     superpoints: dual-normalised exp(-||h_i - h_j||^2), top-k (posdiffnet/matching.py); points:
                  Sinkhorn with a dustbin on F_i F_j^T / sqrt(d), mutual top-k; LGR (posdiffnet/registration.py)
