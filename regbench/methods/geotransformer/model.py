@@ -108,9 +108,11 @@ class GeometricStructureEmbedding(nn.Module):
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         d_index, a_index = self.indices(points)
+        distances = self.proj_d(sinusoid(d_index, self.hidden))
+        if a_index.shape[2] == 0:  # a single superpoint has no neighbour to measure angles against
+            return distances
         angles = self.proj_a(sinusoid(a_index, self.hidden))
-        angles = angles.max(dim=2).values if self.reduction == "max" else angles.mean(dim=2)
-        return self.proj_d(sinusoid(d_index, self.hidden)) + angles
+        return distances + (angles.max(dim=2).values if self.reduction == "max" else angles.mean(dim=2))
 
 
 class FeedForward(nn.Module):
