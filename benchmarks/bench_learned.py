@@ -43,14 +43,13 @@ def prepared(name: str, method, src: np.ndarray, tgt: np.ndarray, device):
     model = method.model
     start = time.perf_counter()
     if name == "dcp":
-        x, y = method._inputs(model, src, tgt, np.random.default_rng(0))
+        x, y = method._inputs(model, method.prepare(src, tgt))
         prep = time.perf_counter() - start
         return prep, lambda: model(x, y), f"{len(x)}/{len(y)}"
     if name == "geotransformer":
         from regbench.methods.geotransformer.model import make_pair
 
-        method._cache = type(method._cache)()  # uncached
-        ps, pt = method._clouds(src, tgt)
+        ps, pt = method.prepare(src, tgt)  # uncached
         prep = time.perf_counter() - start
         pair = make_pair(ps, pt, method.config, device)
         return prep, lambda: model(pair), f"{len(ps.points[0])}/{len(pt.points[0])}"

@@ -202,7 +202,7 @@ def test_paper_presets_run_forward_with_their_shapes() -> None:
     src, tgt = scene_pair(n=2000)
     from regbench.methods.geotransformer.model import make_pair
 
-    pair = make_pair(*method._clouds(src, tgt), method.config, "cpu")
+    pair = make_pair(*method.prepare(src, tgt), method.config, "cpu")
     with torch.inference_mode():
         fs, ft, ds, dt = net.encode(pair)
         T, info = net(pair)
@@ -252,3 +252,13 @@ def test_shipped_weights_are_small_trained_here_and_load_by_default(name) -> Non
     assert other.model is not None and other._weights == "random (untrained)" and "preset 'mini'" in other._note
     changed = cls(config_mod.build(cls.Config, {next(iter(TINY[name])): TINY[name][next(iter(TINY[name]))]}))
     assert changed.model is not None and "another configuration" in changed._note
+
+
+@pytest.mark.parametrize("name", ["dcp", "geotransformer"])
+def test_the_compute_hooks_time_preparation_apart_with_the_same_result(name) -> None:
+    method = make(name)
+    src, tgt = scene_pair()
+    prepared = method.prepare(src, tgt)
+    assert np.array_equal(method.register_prepared(src, tgt, prepared).T, method.register(src, tgt).T)
+    facts = method.model_facts()
+    assert facts["parameters"] == sum(p.numel() for p in method.model.parameters()) and facts["checkpoint_mb"] == 0

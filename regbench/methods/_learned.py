@@ -103,7 +103,9 @@ def apply_checkpoint(data: dict[str, Any], model, config, origin: str | Path = "
 
 class LearnedMethod(Method):
     """A registry method around a torch network; subclasses set the class attributes and implement
-    ``_network(config)``, :meth:`training_losses` and :meth:`estimate` (the training protocol, regbench.train).
+    ``_network()``, ``_prepare(source, target, cached)`` (the CPU preprocessing of a pair),
+    :meth:`training_losses` and ``estimate(model, source, target, prepared=None)`` (the training protocol,
+    regbench.train; ``prepared`` is :meth:`prepare`'s output, which the compute table times apart).
     """
 
     FORMAT: ClassVar[str] = ""
@@ -119,6 +121,7 @@ class LearnedMethod(Method):
             resolve_device(self.config.device)  # fail at construction, before any pair runs
         self._model = None
         self._weights = UNTRAINED
+        self._weights_path: Path | None = None
         self._note = ""
 
     def _network(self):  # pragma: no cover - every subclass overrides it
@@ -153,12 +156,12 @@ class LearnedMethod(Method):
                 self._note = f"checkpoint={checkpoint} asks for the random initialisation (seed {self.config.seed})"
             elif checkpoint:
                 self.load_state(model, read_checkpoint(checkpoint, self.FORMAT, self.name), checkpoint)
-                self._weights = f"checkpoint {checkpoint}"
+                self._weights, self._weights_path = f"checkpoint {checkpoint}", Path(checkpoint).expanduser()
             else:
                 path, self._note = self.shipped_weights()
                 if path is not None:
                     self.load_state(model, read_checkpoint(path, self.FORMAT, self.name), str(path))
-                    self._weights = f"shipped {path.name}"
+                    self._weights, self._weights_path = f"shipped {path.name}", path
             self._model = model.to(resolve_device(self.config.device)).eval()
         return self._model
 
@@ -167,14 +170,30 @@ class LearnedMethod(Method):
         _ = self.model
 
     def register(self, source: np.ndarray, target: np.ndarray) -> Estimate:
+        return self.register_prepared(source, target, None)
+
+    def _prepare(self, source: np.ndarray, target: np.ndarray, cached: bool = True) -> Any:
+        raise NotImplementedError  # pragma: no cover - every subclass overrides it
+
+    def prepare(self, source: np.ndarray, target: np.ndarray) -> Any:
+        """The pair's CPU preprocessing, made afresh (no cache), so that its time is the pair's own."""
+        return self._prepare(source, target, cached=False)
+
+    def register_prepared(self, source: np.ndarray, target: np.ndarray, prepared: Any) -> Estimate:
         import torch
 
         torch.set_num_threads(self.threads)
-        estimate = self.estimate(self.model, source, target)
+        estimate = self.estimate(self.model, source, target, prepared)
         estimate.info["weights"] = self._weights
         if self._note:
             estimate.info["weights_note"] = self._note
         return estimate
+
+    def model_facts(self) -> dict[str, Any]:
+        """The network's parameter count and the size of the weights file it loaded (0 when none was)."""
+        path = self._weights_path
+        return {"parameters": int(sum(p.numel() for p in self.model.parameters())),
+                "checkpoint_mb": path.stat().st_size / 2**20 if path is not None and path.is_file() else 0.0}
 
     # The training protocol (regbench/train/protocol.py)
 

@@ -110,25 +110,31 @@ class DCP(LearnedMethod):
 
         return DCPNet(self.config)
 
-    def _inputs(self, model, source, target, rng):
+    def _prepare(self, source: np.ndarray, target: np.ndarray, cached: bool = True,
+                 rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Both network inputs; inference draws from a generator seeded with ``seed`` (deterministic)."""
+        rng = rng if rng is not None else np.random.default_rng(self.config.seed)
+        return sample_cloud(source, self.config, rng), sample_cloud(target, self.config, rng)
+
+    def _inputs(self, model, prepared):
         import torch
 
-        device = self.device(model)
-        return tuple(torch.as_tensor(sample_cloud(p, self.config, rng), device=device) for p in (source, target))
+        return tuple(torch.as_tensor(p, device=self.device(model)) for p in prepared)
 
     def training_losses(self, model, source: np.ndarray, target: np.ndarray, T_gt: np.ndarray) -> dict:
         """DCP's loss: ||R^T R_gt - I||^2 + ||t - t_gt||^2 (means, t in network units) [+ cycle term]."""
         import torch
 
         rng = np.random.default_rng(int(torch.randint(0, 2**31 - 1, (1,))))  # the step's seeded torch stream
-        src, tgt = self._inputs(model, source, target, rng)
+        src, tgt = self._inputs(model, self._prepare(source, target, rng=rng))
         T_net = se3.make_T(T_gt[:3, :3], T_gt[:3, 3] / self.config.scale)
         return model.losses(src, tgt, torch.as_tensor(T_net, device=src.device), self.config.cycle_weight)
 
-    def estimate(self, model, source: np.ndarray, target: np.ndarray) -> Estimate:
+    def estimate(self, model, source: np.ndarray, target: np.ndarray, prepared=None) -> Estimate:
+        """Register with ``model`` (e.g. one being trained), from :meth:`prepare`'s inputs when given."""
         import torch
 
-        src, tgt = self._inputs(model, source, target, np.random.default_rng(self.config.seed))
+        src, tgt = self._inputs(model, prepared if prepared is not None else self._prepare(source, target))
         with torch.inference_mode():
             T_net = model(src, tgt)[0].cpu().numpy()
         T = se3.make_T(T_net[:3, :3], T_net[:3, 3] * self.config.scale)

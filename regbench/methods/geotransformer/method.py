@@ -186,25 +186,29 @@ class GeoTransformer(LearnedMethod):
 
         return GeoTransformerNet(self.config)
 
-    def _clouds(self, source: np.ndarray, target: np.ndarray):
+    def _prepare(self, source: np.ndarray, target: np.ndarray, cached: bool = True):
+        """Both clouds' voxel pyramids with the point-to-node patches (from the scan cache when ``cached``)."""
+        from ..posdiffnet.preprocess import build_pyramid
         from .model import node_partition
 
-        return tuple(node_partition(self._cache.get(np.asarray(p, dtype=np.float64), self._params), self.config)
+        pyramid = self._cache.get if cached else build_pyramid
+        return tuple(node_partition(pyramid(np.asarray(p, dtype=np.float64), self._params), self.config)
                      for p in (source, target))
 
     def training_losses(self, model, source: np.ndarray, target: np.ndarray, T_gt: np.ndarray) -> dict:
         """Overlap-aware circle loss on superpoints + Sinkhorn NLL on the points of sampled true patch pairs."""
         from .model import make_pair
 
-        src, tgt = self._clouds(source, target)
+        src, tgt = self._prepare(source, target)
         return model.losses(make_pair(src, tgt, self.config, self.device(model), np.asarray(T_gt, np.float64)))
 
-    def estimate(self, model, source: np.ndarray, target: np.ndarray) -> Estimate:
+    def estimate(self, model, source: np.ndarray, target: np.ndarray, prepared=None) -> Estimate:
+        """Register with ``model`` (e.g. one being trained), from :meth:`prepare`'s pyramids when given."""
         import torch
 
         from .model import make_pair
 
-        src, tgt = self._clouds(source, target)
+        src, tgt = prepared if prepared is not None else self._prepare(source, target)
         with torch.inference_mode():
             T, facts = model(make_pair(src, tgt, self.config, self.device(model)))
         info: dict[str, Any] = {"preset": self.config.preset, "weights": self._weights,
