@@ -21,6 +21,18 @@ def _isolated_cache(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("REGBENCH_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
 
 
+@pytest.fixture(autouse=True)
+def _isolated_registries():
+    """Plugins a test registers in this process (a --plugin file run through CliRunner, say) end with the test:
+    a plugin metric left registered would add its column to every later run in the session."""
+    from regbench.registry import _REGISTRIES
+
+    saved = [(r._builtins.copy(), r._classes.copy(), r._entry_points_loaded) for r in _REGISTRIES]
+    yield
+    for registry, (builtins, classes, loaded) in zip(_REGISTRIES, saved):
+        registry._builtins, registry._classes, registry._entry_points_loaded = builtins, classes, loaded
+
+
 def missing(requirement: str, what: str) -> None:
     """Skip the test for lack of ``what``, or fail it where CI requires it (the variable ``requirement`` is 1)."""
     if os.environ.get(requirement) == "1":
