@@ -1,4 +1,11 @@
-"""FPFH features matched by RANSAC (Open3D), optionally refined by point-to-plane ICP: the classical global baseline.
+"""The FPFH front end shared by every correspondence-based estimator, and FPFH + RANSAC on top of it.
+
+One front end, so that a table of ``fpfh-ransac``, ``fpfh-sc2pcr`` and ``fpfh-mac`` compares estimators and not
+features: each method's config inherits :class:`FpfhFeaturesConfig`, and :func:`fpfh_correspondences` turns a
+pair into the same correspondences for all of them (same keypoints, same descriptors, same matches, same seed).
+Its defaults are the FPFH set-up of the published KITTI rows (PointDSC's pre-processing, reused by SC2-PCR and
+MAC): 0.3 m voxels, normals within 0.6 m, descriptors within 1.5 m, 8000 keypoints drawn from each cloud, each
+source keypoint matched to its nearest target descriptor. ``-o voxel_size=...`` etc. change it for all three.
 
 Open3D's RANSAC draws from its own global generator, seeded here from ``seed`` before every call; its parallel
 loop is a TBB deterministic reduction, so a run is repeatable for a given seed and thread count (its chunks, and
@@ -27,49 +34,119 @@ from .open3d_icp import refine
 
 
 @dataclass(frozen=True)
-class FpfhRansacConfig:
-    """Options of FPFH + RANSAC (distances in metres).
+class FpfhFeaturesConfig:
+    """The shared FPFH front end (distances in metres).
 
     Attributes:
-        voxel_size: voxel edge of the downsampling applied to both clouds; features and RANSAC run on it.
-        normal_radius: neighbourhood radius for normals (about 2 voxels).
+        voxel_size: voxel edge of the downsampling applied to both clouds; keypoints are the voxel centroids.
+        normal_radius: neighbourhood radius for normals (2 voxels).
         normal_max_nn: at most this many neighbours per normal.
-        feature_radius: neighbourhood radius of the FPFH descriptor (about 5 voxels).
+        feature_radius: neighbourhood radius of the FPFH descriptor (5 voxels).
         feature_max_nn: at most this many neighbours per descriptor.
-        mutual_filter: keep only feature matches that are each other's nearest neighbour.
-        distance_threshold: RANSAC inlier distance, also the distance checker's bound (about 1.5 voxels).
+        max_keypoints: draw at most this many keypoints from each cloud (SC2-PCR's ``num_node``), 0 for all.
+        mutual_filter: keep only matches that are each other's nearest neighbour (off in the KITTI set-up).
+        seed: seeds the keypoint draw (and RANSAC's generator in ``fpfh-ransac``).
+    """
+
+    voxel_size: float = 0.3
+    normal_radius: float = 0.6
+    normal_max_nn: int = 30
+    feature_radius: float = 1.5
+    feature_max_nn: int = 100
+    max_keypoints: int = 8000
+    mutual_filter: bool = False
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        check_positive(self, "voxel_size", "normal_radius", "normal_max_nn", "feature_radius", "feature_max_nn")
+        check_non_negative(self, "max_keypoints", "seed")
+
+
+@dataclass(frozen=True)
+class Correspondences:
+    """Putative matches: ``source[i]`` is matched to ``target[i]`` (both (K, 3) float64)."""
+
+    source: np.ndarray
+    target: np.ndarray
+    info: dict
+
+
+def _keypoints_and_features(points: np.ndarray, cfg: FpfhFeaturesConfig, rng: np.random.Generator):
+    import open3d as o3d
+
+    cloud = open3d_cloud(points, cfg.voxel_size)
+    estimate_normals(cloud, cfg.normal_radius, cfg.normal_max_nn)
+    features = o3d.pipelines.registration.compute_fpfh_feature(
+        cloud, search_param(cfg.feature_radius, cfg.feature_max_nn)
+    )
+    xyz = np.asarray(cloud.points)
+    descriptors = np.asarray(features.data).T
+    if cfg.max_keypoints and len(xyz) > cfg.max_keypoints:
+        keep = rng.choice(len(xyz), cfg.max_keypoints, replace=False)  # in draw order: a prefix is a random subset
+        xyz, descriptors = xyz[keep], descriptors[keep]
+    # Unit descriptors, as the published pipelines match them (nearest by cosine = nearest by L2 on the sphere).
+    descriptors = descriptors / (np.linalg.norm(descriptors, axis=1, keepdims=True) + 1e-6)
+    return xyz, descriptors, len(cloud.points)
+
+
+def _nearest(queries: np.ndarray, database: np.ndarray) -> np.ndarray:
+    """Index of the nearest unit descriptor in ``database`` for each query: the largest dot product, exact."""
+    nearest = np.empty(len(queries), dtype=np.int64)
+    for start in range(0, len(queries), 1024):
+        nearest[start:start + 1024] = np.argmax(queries[start:start + 1024] @ database.T, axis=1)
+    return nearest
+
+
+def fpfh_correspondences(
+    source: np.ndarray, target: np.ndarray, cfg: FpfhFeaturesConfig, threads: int = 1
+) -> Correspondences:
+    """Keypoints, FPFH descriptors and nearest-descriptor matches for one pair (source -> target)."""
+    limit_open3d_threads(threads)
+    rng = np.random.default_rng(cfg.seed)
+    src_xyz, src_desc, src_points = _keypoints_and_features(source, cfg, rng)
+    tgt_xyz, tgt_desc, tgt_points = _keypoints_and_features(target, cfg, rng)
+    if len(src_xyz) < 3 or len(tgt_xyz) < 3:
+        raise ValueError(f"too few keypoints after {cfg.voxel_size} m voxels: {len(src_xyz)} / {len(tgt_xyz)}")
+    nearest = _nearest(src_desc, tgt_desc)
+    rows = np.arange(len(src_xyz))
+    if cfg.mutual_filter:
+        rows = rows[_nearest(tgt_desc, src_desc)[nearest] == rows]
+    info = {
+        "source_points": src_points,
+        "target_points": tgt_points,
+        "correspondences": len(rows),
+    }
+    return Correspondences(src_xyz[rows], tgt_xyz[nearest[rows]], info)
+
+
+@dataclass(frozen=True)
+class FpfhRansacConfig(FpfhFeaturesConfig):
+    """Options of FPFH + RANSAC: the front end's (above), then RANSAC's (distances in metres).
+
+    Attributes:
+        distance_threshold: RANSAC inlier distance, also the distance checker's bound (2 voxels, the KITTI
+            inlier threshold of SC2-PCR and MAC).
         edge_length_ratio: the edge-length checker keeps a sample only if each edge between its points has about
             the same length in source and target: shorter / longer >= this (1 asks for equality, smaller is laxer).
         ransac_n: correspondences per RANSAC hypothesis.
         max_iterations: RANSAC iteration cap.
         confidence: RANSAC stops early once it is this sure of its best hypothesis.
-        seed: seed of Open3D's random generator, set before every RANSAC call.
         refine: polish the RANSAC result with point-to-plane ICP (``icp-p2l`` with its defaults).
         refine_max_correspondence_distance: the refinement's correspondence bound.
     """
 
-    voxel_size: float = 0.5
-    normal_radius: float = 1.0
-    normal_max_nn: int = 30
-    feature_radius: float = 2.5
-    feature_max_nn: int = 100
-    mutual_filter: bool = True
-    distance_threshold: float = 0.75
+    distance_threshold: float = 0.6
     edge_length_ratio: float = 0.9
     ransac_n: int = 3
     max_iterations: int = 100_000
     confidence: float = 0.999
-    seed: int = 0
     refine: bool = True
     refine_max_correspondence_distance: float = 1.0
 
     def __post_init__(self) -> None:
-        check_positive(
-            self, "voxel_size", "normal_radius", "normal_max_nn", "feature_radius", "feature_max_nn",
-            "distance_threshold", "max_iterations", "refine_max_correspondence_distance",
-        )
+        super().__post_init__()
+        check_positive(self, "distance_threshold", "max_iterations", "refine_max_correspondence_distance")
         check_fraction(self, "edge_length_ratio", "confidence")
-        check_non_negative(self, "seed")
         if self.ransac_n < 3:
             raise ConfigError(f"FpfhRansacConfig.ransac_n must be >= 3 (a rigid fit needs 3), got {self.ransac_n}")
 
@@ -77,7 +154,7 @@ class FpfhRansacConfig:
 class FpfhRansac(Method):
     name = "fpfh-ransac"
     libraries = ("open3d",)
-    description = "Open3D FPFH features + RANSAC (global), refined by point-to-plane ICP."
+    description = "FPFH correspondences (shared front end) + Open3D RANSAC (global), refined by point-to-plane ICP."
     Config = FpfhRansacConfig
 
     def register(self, source: np.ndarray, target: np.ndarray) -> Estimate:
@@ -85,18 +162,14 @@ class FpfhRansac(Method):
 
         reg = o3d.pipelines.registration
         cfg = self.config
-        limit_open3d_threads(self.threads)
-        clouds, features = [], []
-        for points in (source, target):
-            cloud = open3d_cloud(points, cfg.voxel_size)
-            estimate_normals(cloud, cfg.normal_radius, cfg.normal_max_nn)
-            clouds.append(cloud)
-            features.append(reg.compute_fpfh_feature(cloud, search_param(cfg.feature_radius, cfg.feature_max_nn)))
-        src, tgt = clouds
+        matches = fpfh_correspondences(source, target, cfg, self.threads)
+        src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(matches.source))
+        tgt = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(matches.target))
+        pairs = np.repeat(np.arange(len(matches.source), dtype=np.int32)[:, None], 2, axis=1)
 
         o3d.utility.random.seed(cfg.seed)
-        result = reg.registration_ransac_based_on_feature_matching(
-            src, tgt, features[0], features[1], cfg.mutual_filter, cfg.distance_threshold,
+        result = reg.registration_ransac_based_on_correspondence(
+            src, tgt, o3d.utility.Vector2iVector(pairs), cfg.distance_threshold,
             reg.TransformationEstimationPointToPoint(False), cfg.ransac_n,
             [
                 reg.CorrespondenceCheckerBasedOnEdgeLength(cfg.edge_length_ratio),
@@ -105,13 +178,8 @@ class FpfhRansac(Method):
             reg.RANSACConvergenceCriteria(cfg.max_iterations, cfg.confidence),
         )
         T = np.array(result.transformation, dtype=np.float64)
-        info = {
-            "ransac_fitness": float(result.fitness),
-            "ransac_inlier_rmse": float(result.inlier_rmse),
-            "ransac_inliers": len(result.correspondence_set),
-            "source_points": len(src.points),
-            "target_points": len(tgt.points),
-        }
+        info = dict(matches.info)
+        info.update(ransac_fitness=float(result.fitness), ransac_inliers=len(result.correspondence_set))
         if cfg.refine:
             T, refined = refine(source, target, T, cfg.refine_max_correspondence_distance, self.threads)
             info.update(refined)
