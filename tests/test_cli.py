@@ -119,7 +119,8 @@ def test_example_plugin_runs_through_the_cli(tiny_kitti, tmp_path):
 def test_listings_name_the_builtins():
     code, out = _run("list", "methods")
     assert code == 0
-    for name in ("icp", "icp-p2l", "gicp", "small-gicp", "vgicp", "kiss-icp", "fpfh-ransac", "kiss-matcher"):
+    for name in ("icp", "icp-p2l", "gicp", "small-gicp", "vgicp", "kiss-icp", "fpfh-ransac", "kiss-matcher",
+                 "fpfh-sc2pcr", "fpfh-mac", "genz-icp"):
         assert name in out
     code, out = _run("list", "splits")
     assert code == 0 and all(s in out for s in ("sim", "sim-noise", "sim-synthetic", "sim-10m"))

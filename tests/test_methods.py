@@ -19,8 +19,11 @@ from regbench.errors import ConfigError
 from regbench.registry import methods
 from regbench.se3 import apply, euler_zyx_to_R, inv, make_T
 
-LOCAL = ["icp", "icp-p2l", "gicp", "small-gicp", "vgicp", "kiss-icp"]
-GLOBAL = ["fpfh-ransac", "kiss-matcher"]
+LOCAL = ["icp", "icp-p2l", "gicp", "small-gicp", "vgicp", "kiss-icp", "genz-icp"]
+GLOBAL = ["fpfh-ransac", "fpfh-sc2pcr", "fpfh-mac", "kiss-matcher"]
+# The FPFH front end at 0.5 m voxels and fewer keypoints keep the suite fast (the defaults are KITTI's 0.3 m).
+FPFH_FAST = {"voxel_size": 0.5, "normal_radius": 1.0, "feature_radius": 2.5, "max_keypoints": 2500}
+FAST = {name: FPFH_FAST for name in ("fpfh-ransac", "fpfh-sc2pcr", "fpfh-mac")}
 ALL = LOCAL + GLOBAL
 
 # For each method, a field that must be > 0.
@@ -31,7 +34,10 @@ POSITIVE_FIELD = {
     "small-gicp": "downsampling_resolution",
     "vgicp": "voxel_resolution",
     "kiss-icp": "voxel_size",
+    "genz-icp": "voxel_size",
     "fpfh-ransac": "feature_radius",
+    "fpfh-sc2pcr": "d_thre",
+    "fpfh-mac": "inlier_threshold",
     "kiss-matcher": "voxel_size",
 }
 
@@ -88,6 +94,7 @@ def errors(T: np.ndarray, T_gt: np.ndarray) -> tuple[float, float]:
 
 def run(name: str, source: np.ndarray, target: np.ndarray, **overrides):
     cls = methods.get(name)
+    overrides = {**FAST.get(name, {}), **overrides}
     return cls(config_mod.build(cls.Config, overrides), threads=2).register(source, target)
 
 
@@ -187,9 +194,11 @@ def test_importing_the_methods_loads_no_native_library() -> None:
         "import sys\n"
         "import regbench.methods._common, regbench.methods.open3d_icp, regbench.methods.small_gicp\n"
         "import regbench.methods.kiss_icp, regbench.methods.fpfh, regbench.methods.kiss_matcher\n"
+        "import regbench.methods.sc2pcr, regbench.methods.mac, regbench.methods.genz_icp\n"
         "from regbench.registry import methods\n"
         f"[methods.get(name) for name in {ALL!r}]\n"
-        "loaded = [m for m in ('open3d', 'small_gicp', 'kiss_icp', 'kiss_matcher') if m in sys.modules]\n"
+        "loaded = [m for m in ('open3d', 'small_gicp', 'kiss_icp', 'kiss_matcher', 'igraph', 'genz_icp')"
+        " if m in sys.modules]\n"
         "assert not loaded, loaded\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
