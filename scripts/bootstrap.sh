@@ -18,7 +18,7 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   echo "installing regbench and its pinned dependencies into $VENV"
   "$VENV/bin/python" -m pip install -q --upgrade pip
   # constraints.txt pins every transitive version we test with; torch==2.13.0 is the CPU build on disk here.
-  "$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[learned,ray,test,browser]"
+  "$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[learned,ray,test,browser,baselines]"
   echo "$want" > "$stamp"
 fi
 
