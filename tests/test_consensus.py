@@ -105,15 +105,18 @@ def test_otsu_splits_two_modes():
     assert 0.8 <= mac.otsu_threshold(values) < 9.0
 
 
-def test_node_guided_selection_against_brute_force():
-    rng = np.random.default_rng(5)
-    n = 12
-    upper = np.triu(rng.integers(1, 5, (n, n)) * (rng.random((n, n)) < 0.6), 1).astype(float)
-    graph = sparse.csr_matrix(upper + upper.T)
+def test_cliques_weights_and_node_guided_selection_against_brute_force():
     import igraph
 
+    rng = np.random.default_rng(5)
+    n = 14
+    upper = np.triu(rng.integers(1, 5, (n, n)) * (rng.random((n, n)) < 0.6), 1).astype(float)
+    graph = sparse.csr_matrix(upper + upper.T)
     cliques = igraph.Graph(n=n, edges=list(zip(*np.nonzero(upper)))).maximal_cliques(min=3)
+    sizes, members = mac.maximal_cliques(graph, 3, 10_000)
+    assert list(sizes) == [len(c) for c in cliques] and list(members) == [v for c in cliques for v in c]
     weight = [sum(graph[a, b] for a, b in itertools.combinations(c, 2)) for c in cliques]
+    np.testing.assert_allclose(mac.clique_weights(sizes, members, graph), weight)
     expected = []
     for v in range(n):
         having = [k for k, c in enumerate(cliques) if v in c]
@@ -121,7 +124,9 @@ def test_node_guided_selection_against_brute_force():
             best = max(having, key=lambda k: (weight[k], -k))  # the greatest weight, the earliest among equals
             if best not in expected:
                 expected.append(best)
-    assert mac.node_guided_selection(cliques, graph, n) == expected
+    assert list(mac.node_guided_selection(sizes, members, np.array(weight))) == expected
+    with pytest.raises(ValueError, match="exceed max_cliques=2"):
+        mac.maximal_cliques(graph, 3, 2)
 
 
 def test_sc2pcr_seeds_are_local_maxima():
@@ -156,12 +161,13 @@ def test_the_three_fpfh_methods_share_one_front_end():
 
 def test_front_end_is_deterministic_for_a_seed_and_mutual_filter_is_symmetric():
     (source, target), _ = _street()
-    cfg = FpfhFeaturesConfig(max_keypoints=1000, seed=7)
+    coarse = {"voxel_size": 0.5, "normal_radius": 1.0, "feature_radius": 2.5, "max_keypoints": 1000}
+    cfg = FpfhFeaturesConfig(**coarse, seed=7)
     a, b = fpfh_correspondences(source, target, cfg), fpfh_correspondences(source, target, cfg)
     np.testing.assert_array_equal(a.source, b.source)
-    other = fpfh_correspondences(source, target, FpfhFeaturesConfig(max_keypoints=1000, seed=8))
+    other = fpfh_correspondences(source, target, FpfhFeaturesConfig(**coarse, seed=8))
     assert not np.array_equal(a.source, other.source)
-    mutual = fpfh_correspondences(source, target, FpfhFeaturesConfig(max_keypoints=1000, seed=7, mutual_filter=True))
+    mutual = fpfh_correspondences(source, target, FpfhFeaturesConfig(**coarse, seed=7, mutual_filter=True))
     assert 0 < mutual.info["correspondences"] < a.info["correspondences"]
 
 
@@ -169,9 +175,9 @@ def test_front_end_is_deterministic_for_a_seed_and_mutual_filter_is_symmetric():
 def test_methods_are_deterministic_for_a_seed(name):
     (source, target), _ = _street(seed=1)
     cls = methods.get(name)
-    from .test_methods import FPFH_FAST
+    from .test_methods import FAST
 
-    cfg = config_mod.build(cls.Config, {**FPFH_FAST, "seed": 3})
+    cfg = config_mod.build(cls.Config, {**FAST[name], "seed": 3})
     first, second = cls(cfg).register(source, target), cls(cfg).register(source, target)
     np.testing.assert_array_equal(first.T, second.T)
     assert first.info == second.info

@@ -24,6 +24,7 @@ GLOBAL = ["fpfh-ransac", "fpfh-sc2pcr", "fpfh-mac", "kiss-matcher"]
 # The FPFH front end at 0.5 m voxels and fewer keypoints keep the suite fast (the defaults are KITTI's 0.3 m).
 FPFH_FAST = {"voxel_size": 0.5, "normal_radius": 1.0, "feature_radius": 2.5, "max_keypoints": 2500}
 FAST = {name: FPFH_FAST for name in ("fpfh-ransac", "fpfh-sc2pcr", "fpfh-mac")}
+FAST["fpfh-mac"] = {**FPFH_FAST, "max_correspondences": 1000}  # 2500 matches of the street: 1.5 M cliques
 ALL = LOCAL + GLOBAL
 
 # For each method, a field that must be > 0.

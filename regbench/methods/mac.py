@@ -42,6 +42,8 @@ class MacConfig(FpfhFeaturesConfig):
         max_correspondences: use a random subset (seeded by ``seed``) of at most this many correspondences. The
             number of maximal cliques grows steeply with it: on a ``sim-10m`` pair, 0.5 k cliques from 1000
             matches, 63 k from 4000, 8.5 million (1.3 GB) from the front end's 8000.
+        max_cliques: more maximal cliques than this fail the pair (their list is read into memory: ~16 bytes a
+            member; a 2500-match street scene of the tests already holds 1.5 million).
         refine_iterations: rounds of the final re-weighted refinement (0 scores the best clique's SVD alone, as
             the published KITTI numbers do: the authors' code evaluates before it refines).
     """
@@ -50,11 +52,12 @@ class MacConfig(FpfhFeaturesConfig):
     compatibility_cutoff: float = 0.9
     min_clique_size: int = 4
     max_correspondences: int = 4000
+    max_cliques: int = 2_000_000
     refine_iterations: int = 20
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        check_positive(self, "inlier_threshold", "max_correspondences")
+        check_positive(self, "inlier_threshold", "max_correspondences", "max_cliques")
         check_fraction(self, "compatibility_cutoff")
         check_non_negative(self, "refine_iterations")
         if self.min_clique_size < 3:
@@ -134,33 +137,77 @@ def reduce_graph(graph, factors: np.ndarray, otsu: float, total: float):
                              shape=graph.shape)
 
 
-def node_guided_selection(cliques: list[tuple[int, ...]], graph, n: int) -> list[int]:
+def maximal_cliques(graph, min_size: int, limit: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every maximal clique of at least ``min_size`` nodes, by igraph, as (sizes (C,), members (sum sizes,)).
+
+    igraph streams them to a file, read back into two integer arrays: a Python list of tuples takes ~100 bytes a
+    member, and a graph of a few thousand matches can hold millions of cliques. More than ``limit`` is an error.
+    """
+    import tempfile
+    from pathlib import Path
+
+    import igraph
+
+    upper = graph.tocoo()
+    keep = upper.row < upper.col
+    g = igraph.Graph(n=graph.shape[0], edges=np.c_[upper.row[keep], upper.col[keep]].tolist())
+    with tempfile.TemporaryDirectory(prefix="regbench-mac-") as folder:
+        path = Path(folder) / "cliques.txt"
+        g.maximal_cliques(min=min_size, file=str(path))
+        lines = 0
+        with path.open("rb") as stream:  # count before loading: the file can be gigabytes
+            while block := stream.read(1 << 24):
+                lines += block.count(b"\n")
+        if lines > limit:
+            raise ValueError(f"MAC: {lines} maximal cliques exceed max_cliques={limit}; lower max_correspondences")
+        text = np.fromfile(path, dtype=np.uint8)
+    digit = (text >= ord("0")) & (text <= ord("9"))
+    starts = np.flatnonzero(digit & ~np.r_[False, digit[:-1]])
+    ends = np.flatnonzero(digit & ~np.r_[digit[1:], False]) + 1
+    members = np.zeros(len(starts), dtype=np.int64)
+    for k in range(int((ends - starts).max(initial=0))):  # read each number from its digits, most significant first
+        has = ends - starts > k
+        members[has] = members[has] * 10 + (text[starts[has] + k] - ord("0"))
+    sizes = np.bincount(np.searchsorted(np.flatnonzero(text == ord("\n")), starts), minlength=lines)
+    return sizes, members
+
+
+def clique_weights(sizes: np.ndarray, members: np.ndarray, graph) -> np.ndarray:
+    """Each clique's total edge weight (sum over its node pairs), (C,) float64, by size group and chunk."""
+    nodes = np.unique(members)
+    local = np.searchsorted(nodes, members)
+    dense = graph[nodes][:, nodes].toarray()  # only the nodes in some clique
+    weights = np.empty(len(sizes))
+    offsets = np.r_[0, np.cumsum(sizes)]
+    for size in np.unique(sizes):
+        which = np.flatnonzero(sizes == size)
+        for chunk in row_chunks(len(which), max(1, 4_000_000 // (size * size))):
+            ids = which[chunk]
+            idx = local[offsets[ids][:, None] + np.arange(size)]
+            weights[ids] = 0.5 * dense[idx[:, :, None], idx[:, None, :]].sum(axis=(1, 2))
+    return weights
+
+
+def node_guided_selection(sizes: np.ndarray, members: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """For each node, the first clique (in igraph's order) of greatest total edge weight that contains it; the
     distinct winners in node order."""
-    from scipy import sparse
-
-    sizes = np.fromiter((len(c) for c in cliques), dtype=np.int64, count=len(cliques))
-    members = np.fromiter((v for c in cliques for v in c), dtype=np.int64, count=int(sizes.sum()))
-    owner = np.repeat(np.arange(len(cliques)), sizes)
-    incidence = sparse.csr_matrix((np.ones(len(members)), (owner, members)), shape=(len(cliques), n))
-    weights = 0.5 * np.asarray((incidence @ graph).multiply(incidence).sum(axis=1)).ravel()
+    owner = np.repeat(np.arange(len(sizes)), sizes)
     # Per node: the highest weight, the earliest clique among equals (the authors update on a strict >).
     order = np.lexsort((owner, -weights[owner], members))
     first = np.ones(len(order), dtype=bool)
     first[1:] = members[order][1:] != members[order][:-1]
     winners = owner[order][first]  # one per node that is in any clique, in node order
     _, where = np.unique(winners, return_index=True)
-    return [int(c) for c in winners[np.sort(where)]]
+    return winners[np.sort(where)]
 
 
-def _hypotheses(cliques, selected, source, target) -> np.ndarray:
+def _hypotheses(sizes, members, selected, source, target) -> np.ndarray:
     """One unweighted SVD fit per selected clique, batched by size: (H, 4, 4) in ``selected`` order."""
     T = np.empty((len(selected), 4, 4))
-    by_size: dict[int, list[int]] = {}
-    for slot, c in enumerate(selected):
-        by_size.setdefault(len(cliques[c]), []).append(slot)
-    for slots in by_size.values():
-        idx = np.array([cliques[selected[s]] for s in slots])
+    offsets = np.r_[0, np.cumsum(sizes)]
+    for size in np.unique(sizes[selected]):
+        slots = np.flatnonzero(sizes[selected] == size)
+        idx = members[offsets[selected[slots]][:, None] + np.arange(size)]
         T[slots] = weighted_rigid_fit(source[idx], target[idx])
     return T
 
@@ -179,8 +226,6 @@ def _refine(T, score, source, target, threshold: float, iterations: int) -> np.n
 
 def mac(source: np.ndarray, target: np.ndarray, cfg: MacConfig) -> tuple[np.ndarray, dict]:
     """MAC on correspondences ``source[i] <-> target[i]`` ((N, 3) each): the transform and its facts."""
-    import igraph
-
     source = np.asarray(source, dtype=np.float32)
     target = np.asarray(target, dtype=np.float32)
     if len(source) > cfg.max_correspondences:
@@ -195,14 +240,11 @@ def mac(source: np.ndarray, target: np.ndarray, cfg: MacConfig) -> tuple[np.ndar
     reduced = min(otsu, mean, total) > 3 and n > 50
     if reduced:
         graph = reduce_graph(graph, factors, otsu, total)
-    upper = graph.tocoo()
-    keep = upper.row < upper.col
-    g = igraph.Graph(n=n, edges=np.c_[upper.row[keep], upper.col[keep]].tolist())
-    cliques = g.maximal_cliques(min=cfg.min_clique_size)
-    if not cliques:
+    sizes, members = maximal_cliques(graph, cfg.min_clique_size, cfg.max_cliques)
+    if not len(sizes):
         raise ValueError(f"MAC: no maximal clique of {cfg.min_clique_size} or more matches")
-    selected = node_guided_selection(cliques, graph, n)
-    hypotheses = _hypotheses(cliques, selected, source, target)
+    selected = node_guided_selection(sizes, members, clique_weights(sizes, members, graph))
+    hypotheses = _hypotheses(sizes, members, selected, source, target)
     scores = score_hypotheses(hypotheses, source, target, cfg.inlier_threshold, "mae")
     best = int(np.argmax(scores))
     T = _refine(hypotheses[best], scores[best], source, target, cfg.inlier_threshold, cfg.refine_iterations)
@@ -210,9 +252,9 @@ def mac(source: np.ndarray, target: np.ndarray, cfg: MacConfig) -> tuple[np.ndar
     info = {
         "graph_edges": int(graph.nnz // 2),
         "graph_reduced": bool(reduced),
-        "cliques": len(cliques),
+        "cliques": len(sizes),
         "selected_cliques": len(selected),
-        "best_clique_size": len(cliques[selected[best]]),
+        "best_clique_size": int(sizes[selected[best]]),
         "inliers": inliers,
     }
     return T, info
