@@ -64,7 +64,7 @@ def synthetic(n: int, inlier_fraction: float, seed: int):
 
 
 def sim_pairs(count: int, max_points: int):
-    from regbench.datasets.split import Split, pair_seed
+    from regbench.split import Split, pair_seed
     from regbench.methods.fpfh import FpfhFeaturesConfig, fpfh_correspondences
 
     split = Split("sim-10m")
