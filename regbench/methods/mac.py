@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core import Estimate
+from ..errors import ConfigError
 from ._common import check_fraction, check_non_negative, check_positive
 from .base import Method
 from .consensus import pairwise_distances, residuals, row_chunks, score_hypotheses, weighted_rigid_fit
@@ -61,8 +62,6 @@ class MacConfig(FpfhFeaturesConfig):
         check_fraction(self, "compatibility_cutoff")
         check_non_negative(self, "refine_iterations")
         if self.min_clique_size < 3:
-            from ..errors import ConfigError
-
             raise ConfigError(f"MacConfig.min_clique_size must be >= 3 (a rigid fit needs 3), got {self.min_clique_size}")
 
 

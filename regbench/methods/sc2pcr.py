@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core import Estimate
+from ..errors import ConfigError
 from ._common import check_fraction, check_non_negative, check_positive
 from .base import Method
 from .consensus import (
@@ -72,8 +73,6 @@ class Sc2PcrConfig(FpfhFeaturesConfig):
         check_fraction(self, "ratio")
         check_non_negative(self, "refine_iterations")
         if self.k2 > self.k1:
-            from ..errors import ConfigError
-
             raise ConfigError(f"Sc2PcrConfig.k2 ({self.k2}) must not exceed k1 ({self.k1})")
 
 
