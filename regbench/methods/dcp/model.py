@@ -1,4 +1,4 @@
-"""DCP-v2's network (Wang & Solomon, ICCV 2019, "Deep Closest Point"); equations in docs/baselines.md.
+"""DCP-v2's network (Wang & Solomon, ICCV 2019, "Deep Closest Point"); equations in docs/learned-baselines.md.
 
     embedding   F_X = DGCNN(X), F_Y = DGCNN(Y)                      (regbench's DGCNN of posdiffnet/window.py)
     pointer     Phi_X = F_X + phi(F_X, F_Y),  Phi_Y = F_Y + phi(F_Y, F_X)

@@ -1,5 +1,5 @@
 """GeoTransformer's network (Qin et al., CVPR 2022, "Geometric Transformer for Fast and Robust Point Cloud
-Registration"); the equations and where each lives are in docs/baselines.md.
+Registration"); the equations and where each lives are in docs/learned-baselines.md.
 
     backbone     KPConv-FPN (posdiffnet/kpconv.py): superpoint features (last level) and dense point features
     patches      every dense point joins the patch of its nearest superpoint (point-to-node partition), at most
