@@ -41,16 +41,9 @@ def load_checkpoint(path: str | Path, model: nn.Module, config) -> dict[str, Any
 
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
     """The raw checkpoint dict of ``path`` (read with ``weights_only=True``), checked to be a PosDiffNet one."""
-    path = Path(path).expanduser()
-    if not path.is_file():
-        raise ConfigError(f"checkpoint not found: {path}")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's configuration problem
-        raise ConfigError(f"cannot read checkpoint {path}: {type(exc).__name__}: {exc}") from None
-    if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise ConfigError(f"{path} is not a PosDiffNet checkpoint (expected format {FORMAT!r})")
-    return data
+    from .._learned import read_checkpoint as read_learned
+
+    return read_learned(path, FORMAT, "PosDiffNet")
 
 
 def arch_differences(data: dict[str, Any], config) -> list[str]:
