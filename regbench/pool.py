@@ -25,14 +25,15 @@ from .failures import MACHINE, METHOD, kind_of_exit
 from .lifeline import die_with_parent, limit_memory
 from .recipe import Recipe
 from .store import PairResult
-from .worker import THREAD_VARS, PairEvaluator, score_failure
+from .worker import THREAD_VARS, PairEvaluator, pin_cpus, score_failure
 
 STARTUP_TIMEOUT_S = 300.0
 MAX_RESTARTS = 3
 
 
-def _child(conn, recipe: Recipe, threads: int, parent_pid: int, max_memory_gb: float | None) -> None:
+def _child(conn, recipe: Recipe, threads: int, parent_pid: int, max_memory_gb: float | None, slot: int = 0) -> None:
     die_with_parent(parent_pid)  # a worker outliving a killed parent would compute for nobody, forever
+    pin_cpus(threads, slot)  # before any native library starts its thread pool
     # The parent handles Ctrl-C and stops its workers; a worker must not die half-way through a reply.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     warnings.simplefilter("ignore", DataWarning)  # the parent has already said it once
@@ -62,10 +63,11 @@ def _one_line(exc: BaseException) -> str:
 
 
 class _Worker:
-    def __init__(self, ctx, recipe: Recipe, threads: int, max_memory_gb: float | None = None):
+    def __init__(self, ctx, recipe: Recipe, threads: int, max_memory_gb: float | None = None, slot: int = 0):
+        self.slot = slot
         self.conn, child_conn = ctx.Pipe()
-        self.process = ctx.Process(target=_child, args=(child_conn, recipe, threads, os.getpid(), max_memory_gb),
-                                   daemon=True)
+        self.process = ctx.Process(target=_child, args=(child_conn, recipe, threads, os.getpid(), max_memory_gb,
+                                                        slot), daemon=True)
         with _thread_limits(threads):
             self.process.start()
         child_conn.close()
@@ -158,16 +160,16 @@ class LocalPool:
         more than ``at_most`` (the pairs there can be, e.g. ``--limit``)."""
         if not self.pool:
             count = self.workers if at_most is None else max(1, min(self.workers, at_most))
-            self.pool = [self._new_worker() for _ in range(count)]
+            self.pool = [self._new_worker(slot) for slot in range(count)]
         return self
 
-    def _new_worker(self) -> _Worker:
-        return _Worker(self.ctx, self.recipe, self.threads, self.max_memory_gb)
+    def _new_worker(self, slot: int) -> _Worker:
+        return _Worker(self.ctx, self.recipe, self.threads, self.max_memory_gb, slot)
 
     def imap(self, specs: Iterable) -> Iterator[PairResult]:
         todo = deque(specs)
         if not self.pool:
-            self.pool = [self._new_worker() for _ in range(min(self.workers, len(todo)))]
+            self.pool = [self._new_worker(slot) for slot in range(min(self.workers, len(todo)))]
         while self.pool:
             for worker in list(self.pool):
                 if worker.spec is None and not todo:
@@ -195,7 +197,7 @@ class LocalPool:
                 if worker.dead:
                     self.pool.remove(worker)
                     if todo:
-                        self.pool.append(self._new_worker())
+                        self.pool.append(self._new_worker(worker.slot))
 
     def _service(self, worker: _Worker, ready: list) -> PairResult | None:
         """Read what a worker said, or notice its death or timeout; returns a finished row, if any."""

@@ -36,6 +36,20 @@ def limit_threads(threads: int) -> None:
         os.environ[var] = str(threads)
 
 
+def pin_cpus(threads: int, slot: int) -> None:
+    """Hold this process to ``threads`` of the CPUs it may use (worker ``slot`` takes the next ``threads`` of them,
+    round robin). Some native pools size themselves from the CPU affinity and ignore OMP_NUM_THREADS: Open3D's TBB
+    ran ICP on every core whatever ``--threads`` said (1.85 cores busy at ``--threads 1`` on a 2-core machine), so
+    workers fought over the cores and a result's last digits depended on the machine's core count. Call it in a
+    worker process before the native libraries are imported; never in the user's own process."""
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux: OMP_NUM_THREADS and friends are all there is
+        return
+    if threads < len(cpus):
+        os.sched_setaffinity(0, {cpus[(slot * threads + k) % len(cpus)] for k in range(threads)})
+
+
 def skip_open3d_viewer_import() -> None:
     """Put a stand-in for open3d's plotly viewer before open3d is imported: open3d's ``__init__`` imports it, and it
     imports dash and plotly, about 0.7 s of each worker's start-up (two thirds of ``import open3d``) for a viewer no

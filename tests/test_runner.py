@@ -349,3 +349,20 @@ def test_the_recipe_hash_is_the_run_identity_and_a_label_leaves_it_alone(tiny_ki
     assert result.summary["meta"]["label"] == "baseline"
     assert "label" not in run(RunOptions(plain.with_(method="identity", method_overrides={}), limit=1,
                                          out=tmp_path / "plain")).summary["meta"]
+
+
+AFFINITY = str(Path(__file__).parent / "plugins" / "affinity.py")
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs Linux and at least 2 CPUs")
+def test_a_worker_is_held_to_its_threads_cpus_and_workers_share_them_out(tiny_kitti, tmp_path):
+    # Open3D's TBB sizes its pool from the affinity and ignores OMP_NUM_THREADS: without the mask a --threads 1
+    # worker ran ICP on every core, and its last digits depended on the machine's core count.
+    root, split, _ = tiny_kitti
+    run(_opts(root, split, tmp_path, method="test-affinity", plugins=[AFFINITY], workers=2))
+    cpus = [tuple(json.loads(info)["cpus"]) for info in read_run(tmp_path / "run")[1]["info"]]
+    assert all(len(c) == 1 for c in cpus), cpus
+    available = len(os.sched_getaffinity(0))
+    assert len(set(cpus)) == min(2, available), cpus  # the two workers were given different CPUs
+    assert len(os.sched_getaffinity(0)) == available  # the user's own process is never pinned

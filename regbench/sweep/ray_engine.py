@@ -44,9 +44,11 @@ def _evaluate(key: str, recipe, threads: int, spec, clouds):
 
     from ..errors import DataWarning
     from ..pool import _one_line
-    from ..worker import PairEvaluator
+    from ..worker import PairEvaluator, pin_cpus
 
     warnings.simplefilter("ignore", DataWarning)  # the driver has said it once
+    if not _evaluators:  # a fresh Ray worker: held to its share of CPUs, as a pool worker is (which share: by pid)
+        pin_cpus(threads, os.getpid())
     try:
         evaluator = _evaluators.get(key)
         if evaluator is None:
