@@ -360,9 +360,9 @@ def test_a_worker_is_held_to_its_threads_cpus_and_workers_share_them_out(tiny_ki
     # Open3D's TBB sizes its pool from the affinity and ignores OMP_NUM_THREADS: without the mask a --threads 1
     # worker ran ICP on every core, and its last digits depended on the machine's core count.
     root, split, _ = tiny_kitti
+    available = len(os.sched_getaffinity(0))  # read before the run: it must not change the caller's own mask
     run(_opts(root, split, tmp_path, method="test-affinity", plugins=[AFFINITY], workers=2))
     cpus = [tuple(json.loads(info)["cpus"]) for info in read_run(tmp_path / "run")[1]["info"]]
     assert all(len(c) == 1 for c in cpus), cpus
-    available = len(os.sched_getaffinity(0))
     assert len(set(cpus)) == min(2, available), cpus  # the two workers were given different CPUs
     assert len(os.sched_getaffinity(0)) == available  # the user's own process is never pinned
