@@ -39,6 +39,13 @@ def check_fraction(config: Any, *names: str) -> None:
             raise ConfigError(f"{type(config).__qualname__}.{name} must be in (0, 1], got {value!r}")
 
 
+def check_below(config: Any, low: str, high: str) -> None:
+    """Raise ConfigError unless field ``low`` of ``config`` is below field ``high`` (a range's two ends)."""
+    a, b = getattr(config, low), getattr(config, high)
+    if not a < b:
+        raise ConfigError(f"{type(config).__qualname__}.{low} ({a}) must be below {high} {b}")
+
+
 def crop_range(points: np.ndarray, max_range: float) -> np.ndarray:
     """Keep the points (N, 3) within ``max_range`` metres of the sensor origin (all of them for ``0``).
 

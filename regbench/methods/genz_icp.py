@@ -20,8 +20,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..core import Estimate
-from ..errors import ConfigError
-from ._common import check_non_negative, check_positive, check_fraction
+from ._common import check_below, check_fraction, check_non_negative, check_positive
 from .base import Method
 
 
@@ -60,8 +59,7 @@ class GenZIcpConfig:
                        "map_cleanup_radius", "initial_threshold", "max_num_iterations")
         check_non_negative(self, "min_range", "min_motion_th", "convergence_criterion")
         check_fraction(self, "planarity_threshold")
-        if self.min_range >= self.max_range:
-            raise ConfigError(f"GenZIcpConfig.min_range ({self.min_range}) must be below max_range {self.max_range}")
+        check_below(self, "min_range", "max_range")
 
 
 class GenZICP(Method):

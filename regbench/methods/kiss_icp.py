@@ -16,8 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core import Estimate
-from ..errors import ConfigError
-from ._common import check_non_negative, check_positive
+from ._common import check_below, check_non_negative, check_positive
 from .base import Method
 
 
@@ -49,8 +48,7 @@ class KissIcpConfig:
     def __post_init__(self) -> None:
         check_positive(self, "voxel_size", "max_range", "max_points_per_voxel", "initial_threshold", "max_iterations")
         check_non_negative(self, "min_range", "convergence_criterion")
-        if self.min_range >= self.max_range:
-            raise ConfigError(f"KissIcpConfig.min_range ({self.min_range}) must be below max_range {self.max_range}")
+        check_below(self, "min_range", "max_range")
 
 
 class KissICP(Method):
