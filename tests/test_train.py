@@ -105,6 +105,42 @@ def test_resume_after_an_interruption_gives_the_same_weights(full_run, tmp_path)
     assert len(a["trainer"]["sessions"]) == 2
 
 
+class Notes(StopAfter):
+    def __init__(self):
+        super().__init__(0)
+        self.notes = []
+
+    def note(self, message: str) -> None:
+        self.notes.append(message)
+
+
+def test_resume_compares_the_data_not_the_splits_description(cache, tmp_path, monkeypatch) -> None:
+    """A newer regbench that describes the same split with one more field still resumes (with a note); a change that
+    alters the loaded arrays (here, the same pair ids with noisier clouds) is refused."""
+    from regbench.split import Split
+
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        train(options(out, epochs=2), StopAfter(1))
+    resolved = Split.resolved
+    monkeypatch.setattr(Split, "resolved", lambda self: {**resolved(self), "new_protocol_field": "its default"})
+    notes = Notes()
+    resumed = train(options(out, epochs=2, resume=True), notes)
+    assert [r["epoch"] for r in resumed.history] == [1, 2]
+    assert len(notes.notes) == 1 and "same data" in notes.notes[0] and "training and validation" in notes.notes[0]
+
+    load_pair = Split.load_pair
+
+    def noisier(self, spec, rng):
+        pair = load_pair(self, spec, rng)
+        pair.source.points[:] += np.float32(0.01)
+        return pair
+
+    monkeypatch.setattr(Split, "load_pair", noisier)
+    with pytest.raises(RegbenchError, match="other train_data, val_data"):
+        train(options(out, epochs=3, resume=True))
+
+
 def test_the_command_line_trains_and_reports(cache, tmp_path) -> None:
     args = ["train", "--method", "posdiffnet-nodiff", "--split", "sim-train", "--epochs", "1", "--limit", "1",
             "--out", str(tmp_path / "cli"), "--threads", "1"]

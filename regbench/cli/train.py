@@ -107,6 +107,9 @@ class RichTrainProgress:
         if self.started:
             self.bar.stop()
 
+    def note(self, message: str) -> None:
+        self.console.print(f"note: {message}")
+
     def start(self, epochs: int, first_epoch: int, pairs: int, val_pairs: int) -> None:
         self.bar.start()  # only now: an error before training is one line, without an empty bar above it
         self.started = True

@@ -69,6 +69,20 @@ class PairSource:
         facts = {"split": self.split.resolved(), "augment": self.augment_specs, "pairs": self.pair_ids}
         return hashlib.sha256(json.dumps(facts, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
+    def content_fingerprint(self, seed: int, probes: int = 3) -> str:
+        """A hash of the data itself: the pair ids, the augmentation, and the arrays of ``probes`` pairs spread
+        over the split (first, middle, last), loaded exactly as the first epoch (training) or a run (validation)
+        loads them. A resume compares this, not :meth:`fingerprint`: a new regbench that describes the same split
+        with more fields (a new protocol option at its default) still feeds the same data, and can continue."""
+        h = hashlib.sha256(json.dumps({"augment": self.augment_specs, "pairs": self.pair_ids}).encode())
+        n = len(self)
+        for index in sorted({round(k * (n - 1) / max(probes - 1, 1)) for k in range(probes)}):
+            pair = (self.training_pair(index, seed, 1)[0] if self.role == "training"
+                    else self.validation_pair(index, seed))
+            for array in (pair.source, pair.target, pair.T_gt, pair.T_init):
+                h.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
+        return h.hexdigest()[:16]
+
     def describe(self) -> dict:
         return {"name": self.split.name, "version": self.split.version, "pairs": len(self),
                 "augment": self.augment_specs, "fingerprint": self.fingerprint(), "resolved": self.split.resolved()}

@@ -84,6 +84,7 @@ class TrainProgress:
     def step(self, epoch: int, done: int, loss: float) -> None: ...
     def validation_step(self, epoch: int, done: int) -> None: ...
     def epoch_end(self, record: dict[str, Any]) -> None: ...
+    def note(self, message: str) -> None: ...
 
 
 def _check_options(opts: TrainOptions) -> None:
@@ -215,7 +216,7 @@ def train(opts: TrainOptions, progress: TrainProgress | None = None) -> TrainRes
     torch.set_num_threads(opts.threads)
     device = torch.device(getattr(method.config, "device", "cpu"))
     model, optimizer, scheduler = _model_and_optimiser(method, opts, device)
-    state = _resume(opts, out, existing, identity, method, model, optimizer, scheduler)
+    state = _resume(opts, out, existing, identity, method, model, optimizer, scheduler, progress)
     out.mkdir(parents=True, exist_ok=True)
 
     session = {"command": list(opts.command), "started": time.time(), "first_epoch": state.first_epoch,
@@ -266,7 +267,9 @@ def _identity(opts: TrainOptions, method, data: PairSource, val: PairSource | No
     """What a resumed run must share with the checkpoint it continues (the device may change)."""
     identity = {
         "method": opts.method, "method_config": cfg.as_dict(method.config), "seed": opts.seed,
-        "train_data": data.fingerprint(), "val_data": val.fingerprint() if val else None,
+        "train_data": data.content_fingerprint(opts.seed),
+        "val_data": val.content_fingerprint(opts.seed) if val else None,
+        "train_description": data.fingerprint(), "val_description": val.fingerprint() if val else None,
         "optimizer": {"name": "adam", "lr": opts.lr, "weight_decay": opts.weight_decay},
         "scheduler": {"name": "step", "step_epochs": opts.lr_step_epochs, "gamma": opts.lr_gamma},
     }
@@ -284,8 +287,29 @@ def _model_and_optimiser(method, opts: TrainOptions, device):
     return model, optimizer, scheduler
 
 
+# What only describes the data: a change there alone (the same pairs, loaded to the same arrays) is noted, not refused.
+DESCRIPTIONS = ("train_description", "val_description")
+
+
+def _check_same_run(out: Path, old: dict[str, Any], new: dict[str, Any], progress: TrainProgress) -> None:
+    """Refuses a resume whose method options, data, seed or optimiser differ from the checkpoint's."""
+    if "train_description" not in old:
+        # A checkpoint from before content fingerprints: its "train_data" was the description's hash.
+        old = {**old, "train_description": old.get("train_data"), "val_description": old.get("val_data"),
+               "train_data": new["train_data"] if old.get("train_data") == new["train_description"] else None,
+               "val_data": new["val_data"] if old.get("val_data") == new["val_description"] else None}
+    diffs = [k for k in new if k not in DESCRIPTIONS and old.get(k) != new[k]]
+    if diffs:
+        raise RegbenchError(f"cannot resume {out}: it was trained with other {', '.join(diffs)} "
+                            f"(same method options, split, augmentation, seed and optimiser needed)")
+    changed = [role for k, role in zip(DESCRIPTIONS, ("training", "validation")) if old.get(k) != new[k]]
+    if changed:
+        progress.note(f"the {' and '.join(changed)} split's description changed since the checkpoint, but its pairs "
+                      f"load to the same data (pair ids and a content probe match): resuming")
+
+
 def _resume(opts: TrainOptions, out: Path, existing: dict[int, Path], identity: dict[str, Any], method, model,
-            optimizer, scheduler) -> _State:
+            optimizer, scheduler, progress: TrainProgress) -> _State:
     """A fresh state, or the last epoch checkpoint's (weights, optimiser and scheduler loaded) with --resume."""
     import torch
 
@@ -298,10 +322,7 @@ def _resume(opts: TrainOptions, out: Path, existing: dict[int, Path], identity: 
     trainer = state.get("trainer", {}) if isinstance(state, dict) else {}
     if trainer.get("format") != TRAINER_FORMAT:
         raise RegbenchError(f"{last} is not a regbench training checkpoint")
-    diffs = [k for k in identity if trainer["identity"].get(k) != identity[k]]
-    if diffs:
-        raise RegbenchError(f"cannot resume {out}: it was trained with other {', '.join(diffs)} "
-                            f"(same method options, split, augmentation, seed and optimiser needed)")
+    _check_same_run(out, trainer["identity"], identity, progress)
     method.load_state(model, state, str(last))
     optimizer.load_state_dict(trainer["optimizer"])
     scheduler.load_state_dict(trainer["scheduler"])
