@@ -125,6 +125,11 @@ def test_cliques_weights_and_node_guided_selection_against_brute_force():
             if best not in expected:
                 expected.append(best)
     assert list(mac.node_guided_selection(sizes, members, np.array(weight))) == expected
+    # The streamed pass (chunks of a few lines, so winners change between chunks) selects the same cliques.
+    for chunk_bytes in (8, 40, 1 << 20):
+        g_sizes, g_members, count = mac.guided_cliques(graph, 3, 10_000, chunk_bytes)
+        assert count == len(cliques)
+        assert [list(c) for c in np.split(g_members, np.cumsum(g_sizes)[:-1])] == [list(cliques[k]) for k in expected]
     with pytest.raises(ValueError, match="exceed max_cliques=2"):
         mac.maximal_cliques(graph, 3, 2)
 

@@ -41,10 +41,10 @@ class MacConfig(FpfhFeaturesConfig):
             compatible when their lengths differ by less than t * sqrt(0.1) = 0.19 m).
         min_clique_size: smallest maximal clique searched (4 on KITTI, 3 elsewhere).
         max_correspondences: use a random subset (seeded by ``seed``) of at most this many correspondences. The
-            number of maximal cliques grows steeply with it: on a ``sim-10m`` pair, 0.5 k cliques from 1000
-            matches, 63 k from 4000, 8.5 million (1.3 GB) from the front end's 8000.
-        max_cliques: more maximal cliques than this fail the pair (their list is read into memory: ~16 bytes a
-            member; a 2500-match street scene of the tests already holds 1.5 million).
+            number of maximal cliques, and the time, grow steeply with it: on a ``sim-10m`` pair, 0.5 k cliques
+            from 1000 matches, 108 k from 4000 (3.5 s), 8.5 million from the front end's 8000 (290 s).
+        max_cliques: more maximal cliques than this fail the pair. A bound on time, not memory: the cliques stream
+            through node-guided selection in chunks (``guided_cliques``).
         refine_iterations: rounds of the final re-weighted refinement (0 scores the best clique's SVD alone, as
             the published KITTI numbers do: the authors' code evaluates before it refines).
     """
@@ -53,7 +53,7 @@ class MacConfig(FpfhFeaturesConfig):
     compatibility_cutoff: float = 0.9
     min_clique_size: int = 4
     max_correspondences: int = 4000
-    max_cliques: int = 2_000_000
+    max_cliques: int = 20_000_000
     refine_iterations: int = 20
 
     def __post_init__(self) -> None:
@@ -136,13 +136,8 @@ def reduce_graph(graph, factors: np.ndarray, otsu: float, total: float):
                              shape=graph.shape)
 
 
-def maximal_cliques(graph, min_size: int, limit: int) -> tuple[np.ndarray, np.ndarray]:
-    """Every maximal clique of at least ``min_size`` nodes, by igraph, as (sizes (C,), members (sum sizes,)).
-
-    igraph streams them to a file, read back into two integer arrays: a Python list of tuples takes ~100 bytes a
-    member, and a graph of a few thousand matches can hold millions of cliques. More than ``limit`` is an error.
-    """
-    import tempfile
+def _clique_file(graph, min_size: int, folder: str):
+    """igraph's maximal cliques of at least ``min_size`` nodes, streamed to a text file (one clique a line)."""
     from pathlib import Path
 
     import igraph
@@ -150,16 +145,13 @@ def maximal_cliques(graph, min_size: int, limit: int) -> tuple[np.ndarray, np.nd
     upper = graph.tocoo()
     keep = upper.row < upper.col
     g = igraph.Graph(n=graph.shape[0], edges=np.c_[upper.row[keep], upper.col[keep]].tolist())
-    with tempfile.TemporaryDirectory(prefix="regbench-mac-") as folder:
-        path = Path(folder) / "cliques.txt"
-        g.maximal_cliques(min=min_size, file=str(path))
-        lines = 0
-        with path.open("rb") as stream:  # count before loading: the file can be gigabytes
-            while block := stream.read(1 << 24):
-                lines += block.count(b"\n")
-        if lines > limit:
-            raise ValueError(f"MAC: {lines} maximal cliques exceed max_cliques={limit}; lower max_correspondences")
-        text = np.fromfile(path, dtype=np.uint8)
+    path = Path(folder) / "cliques.txt"
+    g.maximal_cliques(min=min_size, file=str(path))
+    return path
+
+
+def _parse(text: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Whole lines of igraph's clique file (uint8 bytes, ending in a newline) as (sizes, members)."""
     digit = (text >= ord("0")) & (text <= ord("9"))
     starts = np.flatnonzero(digit & ~np.r_[False, digit[:-1]])
     ends = np.flatnonzero(digit & ~np.r_[digit[1:], False]) + 1
@@ -167,15 +159,56 @@ def maximal_cliques(graph, min_size: int, limit: int) -> tuple[np.ndarray, np.nd
     for k in range(int((ends - starts).max(initial=0))):  # read each number from its digits, most significant first
         has = ends - starts > k
         members[has] = members[has] * 10 + (text[starts[has] + k] - ord("0"))
-    sizes = np.bincount(np.searchsorted(np.flatnonzero(text == ord("\n")), starts), minlength=lines)
+    newlines = np.flatnonzero(text == ord("\n"))
+    sizes = np.bincount(np.searchsorted(newlines, starts), minlength=len(newlines))
     return sizes, members
 
 
-def clique_weights(sizes: np.ndarray, members: np.ndarray, graph) -> np.ndarray:
+def _chunks(path, limit: int, chunk_bytes: int):
+    """The clique file as (sizes, members) chunks of whole lines, in igraph's order; more than ``limit`` cliques
+    is an error (raised before any chunk: counting first reads the file once more, but never holds it)."""
+    lines = 0
+    with path.open("rb") as stream:
+        while block := stream.read(1 << 24):
+            lines += block.count(b"\n")
+    if lines > limit:
+        raise ValueError(f"MAC: {lines} maximal cliques exceed max_cliques={limit}; lower max_correspondences")
+    with path.open("rb") as stream:
+        rest = b""
+        while block := stream.read(chunk_bytes):
+            block = rest + block
+            cut = block.rfind(b"\n") + 1
+            rest = block[cut:]
+            if cut:
+                yield _parse(np.frombuffer(block[:cut], dtype=np.uint8))
+        if rest.strip():
+            yield _parse(np.frombuffer(rest + b"\n", dtype=np.uint8))
+
+
+def maximal_cliques(graph, min_size: int, limit: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every maximal clique of at least ``min_size`` nodes, by igraph, as (sizes (C,), members (sum sizes,)).
+    More than ``limit`` is an error. (``guided_cliques`` keeps only the selected ones, for large graphs.)"""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="regbench-mac-") as folder:
+        parts = list(_chunks(_clique_file(graph, min_size, folder), limit, 1 << 26))
+    if not parts:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+
+def _dense_weights(graph) -> tuple[np.ndarray, np.ndarray]:
+    """The edge weights among the nodes that have an edge, dense, and each node's row in it (-1: no edge)."""
+    nodes = np.flatnonzero(graph.getnnz(axis=1))
+    local = np.full(graph.shape[0], -1, dtype=np.int64)
+    local[nodes] = np.arange(len(nodes))
+    return graph[nodes][:, nodes].toarray(), local
+
+
+def clique_weights(sizes: np.ndarray, members: np.ndarray, graph, dense=None) -> np.ndarray:
     """Each clique's total edge weight (sum over its node pairs), (C,) float64, by size group and chunk."""
-    nodes = np.unique(members)
-    local = np.searchsorted(nodes, members)
-    dense = graph[nodes][:, nodes].toarray()  # only the nodes in some clique
+    dense, local = dense if dense is not None else _dense_weights(graph)
+    local = local[members]
     weights = np.empty(len(sizes))
     offsets = np.r_[0, np.cumsum(sizes)]
     for size in np.unique(sizes):
@@ -187,17 +220,61 @@ def clique_weights(sizes: np.ndarray, members: np.ndarray, graph) -> np.ndarray:
     return weights
 
 
-def node_guided_selection(sizes: np.ndarray, members: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """For each node, the first clique (in igraph's order) of greatest total edge weight that contains it; the
-    distinct winners in node order."""
+def _node_bests(sizes: np.ndarray, members: np.ndarray, weights: np.ndarray, first_id: int = 0):
+    """For each node in some clique: (node, the id of its clique of greatest weight, the earliest among equals,
+    that weight), in node order; clique ids count from ``first_id``."""
     owner = np.repeat(np.arange(len(sizes)), sizes)
     # Per node: the highest weight, the earliest clique among equals (the authors update on a strict >).
     order = np.lexsort((owner, -weights[owner], members))
     first = np.ones(len(order), dtype=bool)
     first[1:] = members[order][1:] != members[order][:-1]
-    winners = owner[order][first]  # one per node that is in any clique, in node order
+    best = owner[order][first]
+    return members[order][first], best + first_id, weights[best]
+
+
+def _in_node_order(winners: np.ndarray) -> np.ndarray:
+    """The distinct winners (one per node, in node order), each where it first appears."""
     _, where = np.unique(winners, return_index=True)
     return winners[np.sort(where)]
+
+
+def node_guided_selection(sizes: np.ndarray, members: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """For each node, the first clique (in igraph's order) of greatest total edge weight that contains it; the
+    distinct winners in node order."""
+    return _in_node_order(_node_bests(sizes, members, weights)[1])
+
+
+def guided_cliques(graph, min_size: int, limit: int, chunk_bytes: int = 1 << 26):
+    """Maximal cliques and node-guided selection in one pass over igraph's clique file, holding one chunk of
+    cliques at a time: the selected cliques as (sizes, members), in ``node_guided_selection``'s order, and the
+    number of maximal cliques. The same selection as the three steps over the whole list, in bounded memory (a
+    ``sim-10m`` pair's 8000 matches have 8.5 million maximal cliques, a 1.3 GB list)."""
+    import tempfile
+
+    n = graph.shape[0]
+    dense = _dense_weights(graph)
+    best_w = np.full(n, -np.inf)
+    best_id = np.full(n, -1, dtype=np.int64)
+    kept: dict[int, np.ndarray] = {}  # clique id -> members, for the cliques that lead some node
+    count = 0
+    with tempfile.TemporaryDirectory(prefix="regbench-mac-") as folder:
+        for sizes, members in _chunks(_clique_file(graph, min_size, folder), limit, chunk_bytes):
+            weights = clique_weights(sizes, members, graph, dense)
+            nodes, ids, w = _node_bests(sizes, members, weights, count)
+            better = w > best_w[nodes]  # strict: an earlier chunk's clique wins a tie, as it comes first
+            best_w[nodes[better]], best_id[nodes[better]] = w[better], ids[better]
+            offsets = np.r_[0, np.cumsum(sizes)]
+            for k in np.unique(ids[better]):
+                local = k - count
+                kept[int(k)] = members[offsets[local]:offsets[local + 1]]
+            count += len(sizes)
+            leading = set(best_id[best_id >= 0].tolist())
+            kept = {k: v for k, v in kept.items() if k in leading}
+    selected = _in_node_order(best_id[best_id >= 0])
+    chosen = [kept[int(k)] for k in selected]
+    sizes = np.array([len(c) for c in chosen], dtype=np.int64)
+    members = np.concatenate(chosen) if chosen else np.zeros(0, dtype=np.int64)
+    return sizes, members, count
 
 
 def _hypotheses(sizes, members, selected, source, target) -> np.ndarray:
@@ -239,10 +316,10 @@ def mac(source: np.ndarray, target: np.ndarray, cfg: MacConfig) -> tuple[np.ndar
     reduced = min(otsu, mean, total) > 3 and n > 50
     if reduced:
         graph = reduce_graph(graph, factors, otsu, total)
-    sizes, members = maximal_cliques(graph, cfg.min_clique_size, cfg.max_cliques)
+    sizes, members, cliques = guided_cliques(graph, cfg.min_clique_size, cfg.max_cliques)
     if not len(sizes):
         raise ValueError(f"MAC: no maximal clique of {cfg.min_clique_size} or more matches")
-    selected = node_guided_selection(sizes, members, clique_weights(sizes, members, graph))
+    selected = np.arange(len(sizes))
     hypotheses = _hypotheses(sizes, members, selected, source, target)
     scores = score_hypotheses(hypotheses, source, target, cfg.inlier_threshold, "mae")
     best = int(np.argmax(scores))
@@ -251,7 +328,7 @@ def mac(source: np.ndarray, target: np.ndarray, cfg: MacConfig) -> tuple[np.ndar
     info = {
         "graph_edges": int(graph.nnz // 2),
         "graph_reduced": bool(reduced),
-        "cliques": len(sizes),
+        "cliques": cliques,
         "selected_cliques": len(selected),
         "best_clique_size": int(sizes[selected[best]]),
         "inliers": inliers,
