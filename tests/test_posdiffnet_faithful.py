@@ -167,3 +167,56 @@ def test_kdtree_knn_equals_the_dense_search_on_coordinate_embeddings(include_sel
     if not include_self:
         assert not (kd == torch.arange(700)[:, None]).any()
     assert graph.KDTREE_MIN_NODES <= 700
+
+
+@pytest.mark.parametrize("n,k", [(3000, 10), (1231, 15), (505, 10), (64, 5)])
+def test_smallest_k_returns_topks_neighbours(n: int, k: int) -> None:
+    """The grouped selection of the dense kNN (a learnt positional half: all channels in use) gives topk's
+    neighbours in topk's order; where distances tie exactly (duplicated nodes, a lattice) the same distances."""
+    from regbench.methods.posdiffnet import graph
+
+    torch.manual_seed(n)
+    x = torch.cat([torch.randn(n, 3) * 5, torch.randn(n, 29) * 0.3], 1)
+    d = torch.cdist(x, x)
+    ref = d.topk(k, dim=1, largest=False)
+    new = graph.smallest_k(d, k)
+    assert new.shape == (n, k) and torch.equal(new, ref.indices)
+    # ties: a lattice (many equal distances) plus a node repeated; the k smallest distances stay topk's
+    lattice = torch.stack(torch.meshgrid(*[torch.arange(float(m)) for m in (8, 8, 6)], indexing="ij"), -1)
+    lattice = torch.cat([lattice.reshape(-1, 3), lattice.reshape(-1, 3)[:20]])
+    d = torch.cdist(lattice, lattice)
+    new, ref = graph.smallest_k(d, k), d.topk(k, dim=1, largest=False)
+    assert torch.equal(d.gather(1, new), ref.values) and (new.sort(1).values.diff(dim=1) > 0).all()
+    # the same through knn_graph, with and without the node itself, against a float64 brute force
+    for include_self in (True, False):
+        x = torch.cat([torch.randn(n, 3) * 5, torch.randn(n, 29) * 0.3], 1)
+        d = torch.cdist(x.double(), x.double())
+        if not include_self:
+            d.fill_diagonal_(float("inf"))
+        brute = d.argsort(dim=1)[:, :min(k, n - (not include_self))]
+        assert torch.equal(knn_graph(x, k, include_self).sort(1).values, brute.sort(1).values)
+
+
+def test_smallest_k_falls_back_to_topk_on_nan() -> None:
+    from regbench.methods.posdiffnet import graph
+
+    d = torch.rand(50, 400)
+    d[3, 17] = float("nan")
+    assert torch.equal(graph.smallest_k(d, 6), d.topk(6, dim=1, largest=False).indices)
+
+
+@pytest.mark.parametrize("name", ["edgeconv", "dgcnn", "pointpn"])
+def test_graph_learners_compute_the_same_without_autograd(name: str) -> None:
+    """Under no_grad the learners take amax / index_select / max-then-activation: bit for bit the values of the
+    autograd path (which keeps max(dim).values and indexing, so that training gradients are unchanged)."""
+    torch.manual_seed(4)
+    learner = graph_learners.make_learner(name, 24, 32).eval()
+    z = torch.randn(600, 24)
+    z[10] = z[11]  # equal rows: ties in the max
+    g = knn_graph(z[:, 12:], 9)
+    with torch.no_grad():
+        fast = learner(z, g, z[:, 12:])
+    slow = learner(z.requires_grad_(), g, z[:, 12:])
+    assert torch.equal(fast, slow.detach())
+    slow.sum().backward()
+    assert z.grad is not None and torch.isfinite(z.grad).all()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 # Rows of the distance matrix computed at once: bounds the memory of a kNN search to CHUNK x N floats.
@@ -43,8 +45,40 @@ def knn_graph(positions: torch.Tensor, k: int, include_self: bool = True) -> tor
             d = torch.cdist(positions[start:start + CHUNK], positions)
             if skip:  # the node itself is dropped by index, not by rank, so duplicate positions cannot fool it
                 d[torch.arange(d.shape[0]), torch.arange(start, start + d.shape[0])] = float("inf")
-            rows.append(d.topk(k, dim=1, largest=False).indices[:, :k - skip])
+            rows.append(smallest_k(d, k)[:, :k - skip])
         return torch.cat(rows, dim=0)
+
+
+def smallest_k(d: torch.Tensor, k: int, groups: int = 0) -> torch.Tensor:
+    """``d.topk(k, dim=1, largest=False).indices`` of a contiguous (R, N) matrix, nearest first, in a few passes.
+
+    CPU topk keeps a heap per row (about 5 ns an element: most of a dense kNN). Here the columns are dealt into
+    g strided groups (column c*g + j is in group j) and only the k groups with the smallest minima are searched,
+    with the columns past the last full group: every one of the row's k smallest values is in one of them (a
+    value below the k-th smallest group minimum sits in a group whose minimum is below it, and a value that ties
+    the k-th group minimum ties the k-th smallest value). The k groups are found the same way among the group
+    minima. So the values found are exactly topk's values, nearest first; where the k-th value ties, which of
+    the tied columns is taken may differ (topk's choice among ties is unspecified too). The values are read,
+    never recomputed, so the result cannot depend on rounding. ``groups``: g (0: about sqrt(2 k N)).
+    """
+    r, n = d.shape
+    g = groups or max(k, math.isqrt(2 * k * n))
+    s = n // g
+    if d.device.type != "cpu" or s < 4 or not d.is_contiguous():
+        return d.topk(k, dim=1, largest=False).indices
+    g = n // s  # the columns past g * s (fewer than s) are candidates outright
+    blocks = d.as_strided((r, s, g), (n, g, 1))
+    minima = blocks.amin(dim=1)  # (R, g)
+    if bool(minima.isnan().any()):  # topk ranks NaN last; a group minimum would hide the group's other values
+        return d.topk(k, dim=1, largest=False).indices
+    chosen = smallest_k(minima, k)  # (R, k) groups
+    values = blocks.gather(2, chosen[:, None].expand(r, s, k)).view(r, s * k)
+    if g * s < n:
+        values = torch.cat([values, d[:, g * s:]], dim=1)
+    best = values.topk(k, dim=1, largest=False).indices  # position c * k + i: column c * g + chosen[i]
+    block, slot = best // k, best % k
+    columns = block * g + chosen.gather(1, slot.clamp(max=k - 1))
+    return torch.where(best < s * k, columns, best - s * k + g * s)
 
 
 def _spans_three_dims(positions: torch.Tensor) -> bool:

@@ -32,7 +32,7 @@ def edge_linear(linear: nn.Linear, x: torch.Tensor, graph: torch.Tensor,
         (N, k, C_out).
     """
     neighbour, centre = _edge_terms(linear, x, centre_extra)
-    return neighbour[graph] + centre[:, None]
+    return gather_rows(neighbour, graph) + centre[:, None]
 
 
 def edge_linear_max(linear: nn.Linear, x: torch.Tensor, graph: torch.Tensor,
@@ -40,7 +40,29 @@ def edge_linear_max(linear: nn.Linear, x: torch.Tensor, graph: torch.Tensor,
     """``edge_linear(...).max(dim=1).values``, bit for bit, without the (N, k, C_out) sum: the centre term is the
     same for all of a node's edges and rounding is monotonic, so max_j fl(n_j + c) = fl(max_j n_j + c)."""
     neighbour, centre = _edge_terms(linear, x, centre_extra)
-    return neighbour[graph].max(dim=1).values + centre
+    return max_over_edges(gather_rows(neighbour, graph)) + centre
+
+
+def gather_rows(x: torch.Tensor, graph: torch.Tensor) -> torch.Tensor:
+    """``x[graph]``: (N, C) rows at (M, k) indices -> (M, k, C). Without autograd by ``index_select``: the same
+    copy in about half the time on the CPU (with autograd, indexing as before: its backward sums in its order)."""
+    if not _grad_free(x):
+        return x[graph]
+    return x.index_select(0, graph.reshape(-1)).view(*graph.shape, x.shape[1])
+
+
+def max_over_edges(x: torch.Tensor, dim: int = 1) -> torch.Tensor:
+    """``x.max(dim).values``. Without autograd it is ``amax``: the same values (the maximum of the same
+    elements), but ``max`` also computes the argmax, by a scalar loop about 15 times slower on the CPU. With
+    autograd it stays ``max``, whose gradient goes to one maximum where ``amax`` would share it among ties."""
+    if torch.is_grad_enabled() and x.requires_grad:
+        return x.max(dim=dim).values
+    return x.amax(dim=dim)
+
+
+def _grad_free(*tensors: torch.Tensor) -> bool:
+    """True when no gradient is being recorded through ``tensors``."""
+    return not torch.is_grad_enabled() or not any(t.requires_grad for t in tensors)
 
 
 def _edge_terms(linear: nn.Linear, x: torch.Tensor, centre_extra: torch.Tensor | None
@@ -66,7 +88,11 @@ class EdgeConvLearner(nn.Module):
         self.second = nn.Linear(2 * hidden + state, state)
 
     def forward(self, z: torch.Tensor, graph: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
-        h = nn.functional.leaky_relu(self.norm(edge_linear(self.first, z, graph)), 0.2).max(dim=1).values
+        edges = self.norm(edge_linear(self.first, z, graph))
+        if _grad_free(edges):  # leaky ReLU is non-decreasing, so max_j lrelu(e_j) = lrelu(max_j e_j) exactly
+            h = nn.functional.leaky_relu(edges.amax(dim=1), 0.2)
+        else:
+            h = nn.functional.leaky_relu(edges, 0.2).max(dim=1).values
         return edge_linear_max(self.second, h, graph, centre_extra=z)
 
 
@@ -91,8 +117,8 @@ class DGCNNLearner(nn.Module):
         w = self.first.weight  # W1 [z_j, z_i] = W_a z_j + W_b z_i, without building the (N, k, 2s) tensor
         edges = (z @ w[:, :s].t())[graph] + (z @ w[:, s:].t())[:, None]
         n, k, _ = edges.shape
-        x1 = torch.relu(self.norm1(edges.reshape(n * k, s))).reshape(n, k, s).max(dim=1).values
-        x0 = torch.cat([z[graph].max(dim=1).values, z], dim=1)
+        x1 = max_over_edges(torch.relu(self.norm1(edges.reshape(n * k, s))).reshape(n, k, s))
+        x0 = torch.cat([max_over_edges(gather_rows(z, graph)), z], dim=1)
         return torch.relu(self.norm2(self.second(torch.cat([x0, x1], dim=1))))
 
 
@@ -181,7 +207,7 @@ class PointPNLearner(nn.Module):
         offsets = xyz[graph] - xyz[:, None]
         pe = trig_encoding(offsets / (offsets.std() + 1e-5), self.hidden)
         x = (edge_linear(self.first, z, graph) + pe) * pe
-        x = nn.functional.leaky_relu(self.norm(x.max(dim=1).values + x.mean(dim=1)), 0.2)
+        x = nn.functional.leaky_relu(self.norm(max_over_edges(x) + x.mean(dim=1)), 0.2)
         return self.second(x)
 
 
