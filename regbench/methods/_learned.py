@@ -1,4 +1,4 @@
-"""What the learned baselines (``geotransformer``, ``dcp``) share: preset configurations, checkpoints and the
+"""What the learned methods (``geotransformer``, ``dcp``, and the shell of ``posdiffnet``) share: preset configurations, checkpoints and the
 method shell that builds a network, loads its weights and implements the training protocol.
 
 Importing this module loads no heavy library; torch is imported by the functions that need it.
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import numpy as np
@@ -101,6 +102,42 @@ def apply_checkpoint(data: dict[str, Any], model, config, origin: str | Path = "
                           f"unexpected {result.unexpected_keys[:5]}")
 
 
+def resolve_device(name: str):
+    """The torch device for ``name``; a CUDA device that this machine lacks is a ConfigError."""
+    import torch
+
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise ConfigError(f"device={name!r} requested but CUDA is not available "
+                              f"(torch {torch.__version__}); use device=cpu")
+        index = int(name.split(":")[1]) if ":" in name else 0
+        if index >= torch.cuda.device_count():
+            raise ConfigError(f"device={name!r} requested but only {torch.cuda.device_count()} CUDA device(s) exist")
+    return torch.device(name)
+
+
+def check_shipped(path: Path, config, differences: Callable[[Path], list[str]],
+                  inference_fields: tuple[str, ...]) -> tuple[Path | None, str]:
+    """(``path``, a note or "") when the shipped weights at ``path`` fit ``config``, else (None, why not).
+
+    They fit when the file exists, the run uses the ``mini`` preset they were trained with and
+    ``differences(path)`` (the architecture fields that differ) is empty. Fields in ``inference_fields`` change no
+    weight, so the weights still load, but the note names the ones that differ from the trained values.
+    """
+    name = path.name
+    if not path.is_file():
+        return None, f"shipped weights {name} are missing from this installation"
+    if config.preset != "mini":
+        return None, f"the shipped weights are for preset 'mini', this run uses {config.preset!r}"
+    diffs = differences(path)
+    if diffs:
+        return None, f"the shipped weights {name} are for another configuration: " + ", ".join(diffs)
+    trained = type(config)(preset="mini")
+    changed = [f"{f}={getattr(config, f)!r} (trained with {getattr(trained, f)!r})"
+               for f in inference_fields if getattr(config, f) != getattr(trained, f)]
+    return path, (f"shipped {name} used with other inference settings: " + ", ".join(changed)) if changed else ""
+
+
 class LearnedMethod(Method):
     """A registry method around a torch network; subclasses set the class attributes and implement
     ``_network()``, ``_prepare(source, target, cached)`` (the CPU preprocessing of a pair),
@@ -116,8 +153,6 @@ class LearnedMethod(Method):
     def __init__(self, config: Any | None = None, threads: int = 1):
         super().__init__(config, threads)
         if self.config.device != "cpu":
-            from .posdiffnet.method import resolve_device
-
             resolve_device(self.config.device)  # fail at construction, before any pair runs
         self._model = None
         self._weights = UNTRAINED
@@ -129,38 +164,30 @@ class LearnedMethod(Method):
 
     def shipped_weights(self) -> tuple[Path | None, str]:
         """(path of the shipped weights that fit this configuration, note) or (None, why there are none)."""
-        path = self.WEIGHTS_DIR / self.SHIPPED
-        if not path.is_file():
-            return None, f"shipped weights {self.SHIPPED} are missing from this installation"
-        if self.config.preset != "mini":
-            return None, f"the shipped weights are for preset 'mini', this run uses {self.config.preset!r}"
-        diffs = arch_differences(read_checkpoint(path, self.FORMAT, self.name), self.config)
-        if diffs:
-            return None, f"the shipped weights {self.SHIPPED} are for another configuration: " + ", ".join(diffs)
-        trained = type(self.config)(preset="mini")
-        changed = [f"{f}={getattr(self.config, f)!r} (trained with {getattr(trained, f)!r})"
-                   for f in self.config.INFERENCE_FIELDS if getattr(self.config, f) != getattr(trained, f)]
-        note = f"shipped {self.SHIPPED} used with other inference settings: " + ", ".join(changed) if changed else ""
-        return path, note
+        return check_shipped(self.WEIGHTS_DIR / self.SHIPPED, self.config,
+                             lambda path: arch_differences(read_checkpoint(path, self.FORMAT, self.name), self.config),
+                             self.config.INFERENCE_FIELDS)
+
+    def _load_weights(self, model, source: str | Path) -> None:
+        """Load the checkpoint file ``source`` into ``model``, refusing one made for another configuration."""
+        self.load_state(model, read_checkpoint(source, self.FORMAT, self.name), str(source))
 
     @property
     def model(self):
         """The network, built (and loaded) on first use, in eval mode on the configured device."""
         if self._model is None:
-            from .posdiffnet.method import resolve_device
-
             model = self.build_model()
             checkpoint = self.config.checkpoint
             self._note = ""
             if checkpoint.lower() in RANDOM_CHECKPOINTS:
                 self._note = f"checkpoint={checkpoint} asks for the random initialisation (seed {self.config.seed})"
             elif checkpoint:
-                self.load_state(model, read_checkpoint(checkpoint, self.FORMAT, self.name), checkpoint)
+                self._load_weights(model, checkpoint)
                 self._weights, self._weights_path = f"checkpoint {checkpoint}", Path(checkpoint).expanduser()
             else:
                 path, self._note = self.shipped_weights()
                 if path is not None:
-                    self.load_state(model, read_checkpoint(path, self.FORMAT, self.name), str(path))
+                    self._load_weights(model, path)
                     self._weights, self._weights_path = f"shipped {path.name}", path
             self._model = model.to(resolve_device(self.config.device)).eval()
         return self._model

@@ -7,9 +7,11 @@ its variant when the configuration is the one they were trained for (``weights/p
 random initialisation that ``Estimate.info["weights"]`` reports as ``"random (untrained)"`` (with the reason in
 ``info["weights_note"]``). ``-o checkpoint=random`` asks for the random initialisation explicitly.
 
-The methods are trainable (``regbench train``, :mod:`regbench.train`): they implement the training protocol
-``build_model()``, ``training_losses(model, pair)``, ``estimate(model, source, target)``,
-``checkpoint_state(model)`` and ``load_state(model, data)``.
+The method shell (network built on first use, checkpoint / shipped / random weights, device, weights-only load,
+the training protocol ``build_model()``, ``training_losses(model, pair)``, ``estimate(model, source, target)``,
+``checkpoint_state(model)`` and ``load_state(model, data)``) is the learned baselines' one,
+:class:`~regbench.methods._learned.LearnedMethod`; PosDiffNet adds its choice of shipped weights per ablation and
+per pair (:func:`shipped_weights`) and its own checkpoint format (checkpoint.py).
 """
 
 from __future__ import annotations
@@ -23,12 +25,10 @@ import numpy as np
 from ... import se3
 from ...core import Estimate
 from ...errors import ConfigError
-from ..base import Method
+from .._learned import UNTRAINED, LearnedMethod, check_shipped  # noqa: F401 - UNTRAINED: also this module's name
 from .config import VARIANTS, PosDiffNetConfig
 from .preprocess import PyramidCache, PyramidParams, build_pyramid, frame_origin
 
-UNTRAINED = "random (untrained)"
-RANDOM_CHECKPOINTS = ("random", "none")  # -o checkpoint=random: the seeded random initialisation, on purpose
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 # The weights shipped in the package, per ablation; each is for the ``mini`` preset without overrides, trained on
 # full scans (the 4096-point budget) or in the paper's setting (1024 points per cloud: ``-o max_points=1024``, or
@@ -57,107 +57,49 @@ def shipped_weights(config: PosDiffNetConfig, input_points: int | None = None) -
     paper_name = PAPER_SETTING_WEIGHTS.get(config.ablation)
     if paper_setting(config, input_points) and paper_name and (WEIGHTS_DIR / paper_name).is_file():
         name = paper_name
-    path = WEIGHTS_DIR / name
-    if not path.is_file():
-        return None, f"shipped weights {name} are missing from this installation"
-    if config.preset != "mini":
-        return None, f"the shipped weights are for preset 'mini', this run uses {config.preset!r}"
-    from .checkpoint import arch_differences, read_checkpoint
-
-    diffs = arch_differences(read_checkpoint(path), config)
-    if diffs:
-        return None, f"the shipped weights {name} are for another configuration: " + ", ".join(diffs)
     # Solver and matching settings change no weight's shape, so the weights still load; but they were trained
     # with the preset's values, and the estimate should say when a run integrates or matches differently.
-    trained = type(config)(preset="mini")
-    changed = [f"{field}={getattr(config, field)!r} (trained with {getattr(trained, field)!r})"
-               for field in INFERENCE_FIELDS if getattr(config, field) != getattr(trained, field)]
-    return path, (f"shipped {name} used with other inference settings: " + ", ".join(changed)) if changed else ""
+    return check_shipped(WEIGHTS_DIR / name, config, _shipped_differences(config), INFERENCE_FIELDS)
 
 
-def resolve_device(name: str):
-    """The torch device for ``name``; a CUDA device that this machine lacks is a ConfigError."""
-    import torch
+def _shipped_differences(config: PosDiffNetConfig):
+    """The architecture fields on which the checkpoint at a path and ``config`` disagree (loads torch)."""
 
-    if name.startswith("cuda"):
-        if not torch.cuda.is_available():
-            raise ConfigError(f"device={name!r} requested but CUDA is not available "
-                              f"(torch {torch.__version__}); use device=cpu")
-        index = int(name.split(":")[1]) if ":" in name else 0
-        if index >= torch.cuda.device_count():
-            raise ConfigError(f"device={name!r} requested but only {torch.cuda.device_count()} CUDA device(s) exist")
-    return torch.device(name)
+    def differences(path: Path) -> list[str]:
+        from .checkpoint import arch_differences, read_checkpoint
+
+        return arch_differences(read_checkpoint(path), config)
+
+    return differences
 
 
-class PosDiffNet(Method):
+class PosDiffNet(LearnedMethod):
+    """The shell of :class:`~regbench.methods._learned.LearnedMethod` with PosDiffNet's own weights: per ablation,
+    and per pair the full-scan or the paper-setting (1024-point) ones; its own checkpoint format."""
+
     name = "posdiffnet"
     description = "PosDiffNet (AAAI 2024): Beltrami diffusion, feature-position ODE transformer, hierarchical matching."
     Config = PosDiffNetConfig
     libraries = ("torch", "torchdiffeq", "scipy.spatial")
+    WEIGHTS_DIR = WEIGHTS_DIR
 
     def __init__(self, config: PosDiffNetConfig | None = None, threads: int = 1):
         super().__init__(config, threads)
-        if self.config.device != "cpu":
-            resolve_device(self.config.device)  # fail at construction, before any pair runs
-        self._model = None
         self._input_points: int | None = None  # the current pair's size: it chooses between shipped weights
-        self._weights = UNTRAINED
-        self._note = ""
         self._cache = PyramidCache()
         self._params = PyramidParams.from_config(self.config)
-        self._weights_path: Path | None = None
 
-    @property
-    def model(self):
-        """The network, built (and loaded) on first use, in eval mode on the configured device."""
-        if self._model is None:
-            from .checkpoint import load_checkpoint
+    def shipped_weights(self) -> tuple[Path | None, str]:
+        return shipped_weights(self.config, self._input_points)
 
-            model = self.build_model()
-            checkpoint = self.config.checkpoint
-            self._note = ""
-            if checkpoint.lower() in RANDOM_CHECKPOINTS:
-                self._note = f"checkpoint={checkpoint} asks for the random initialisation (seed {self.config.seed})"
-            elif checkpoint:
-                load_checkpoint(checkpoint, model, self.config)
-                self._weights = f"checkpoint {checkpoint}"
-                self._weights_path = Path(checkpoint)
-            else:
-                path, self._note = shipped_weights(self.config, self._input_points)
-                if path is not None:
-                    load_checkpoint(path, model, self.config)
-                    self._weights = f"shipped {path.name}"
-                    self._weights_path = path
-            self._model = model.to(resolve_device(self.config.device)).eval()
-        return self._model
+    def _load_weights(self, model, source: str | Path) -> None:
+        from .checkpoint import load_checkpoint
 
-    def warm_up(self) -> None:
-        """Import torch and friends and build the network (loading the checkpoint): no pair's time pays for it."""
-        super().warm_up()
-        _ = self.model  # the property builds the network and loads the checkpoint
-
-    def register(self, source: np.ndarray, target: np.ndarray) -> Estimate:
-        return self.register_prepared(source, target, None)
-
-    def prepare(self, source: np.ndarray, target: np.ndarray):
-        """Both voxel pyramids, built afresh (not from the cache), so that the time is the pair's own."""
-        return self._prepare(source, target, cached=False)
+        load_checkpoint(source, model, self.config)
 
     def register_prepared(self, source: np.ndarray, target: np.ndarray, prepared) -> Estimate:
-        import torch
-
-        torch.set_num_threads(self.threads)
         self._choose_setting(max(len(source), len(target)))
-        estimate = self.estimate(self.model, source, target, prepared)
-        if self._note:
-            estimate.info["weights_note"] = self._note
-        return estimate
-
-    def model_facts(self) -> dict[str, Any]:
-        """The network's parameter count and the size of the weights file it loaded (0 when none was)."""
-        path = self._weights_path
-        return {"parameters": int(sum(p.numel() for p in self.model.parameters())),
-                "checkpoint_mb": path.stat().st_size / 2**20 if path is not None and path.is_file() else 0.0}
+        return super().register_prepared(source, target, prepared)
 
     def _choose_setting(self, points: int) -> None:
         """Per pair: inputs of the paper's size (<= 1024 points) get the weights trained in that setting, larger
@@ -173,15 +115,10 @@ class PosDiffNet(Method):
 
     # The training protocol (regbench.train): build, losses of one pair, estimate with a given network, state.
 
-    def build_model(self):
-        """A freshly initialised network (seeded by ``config.seed``), on the CPU, in training mode."""
-        import torch
-
+    def _network(self):
         from .model import PosDiffNetModel
 
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(self.config.seed)
-            return PosDiffNetModel(self.config)
+        return PosDiffNetModel(self.config)
 
     def _prepare(self, source: np.ndarray, target: np.ndarray, cached: bool = True):
         o_s, o_t = (frame_origin(p, self.config.position_origin) for p in (source, target))
