@@ -19,7 +19,7 @@ scene when the slice is absent. Per preset and method it reports:
   count with trained weights will differ).
 
 ``--profile`` adds, per preset, where the forward's CPU time goes (backbone, windows, diffusion: kNN graphs and
-graph learner, transformer, matching + LGR), from cProfile with a CPU-time clock.
+graph learner, patch and point level, transformer, matching + LGR), from cProfile with a CPU-time clock.
 
 Weights are random (the shipped ones come with the training issue); speed does not depend on them except through
 the adaptive solver's step count. With CUDA present every row is measured on the GPU too.
@@ -132,9 +132,13 @@ def profile(model, batch) -> dict[str, float]:
                    for (cf, _, _), (_, _, _, ct) in v[4].items() if cf.endswith(caller_file))
 
     total, encode = top("model.py", "forward"), top("model.py", "encode")
+    # the point diffusion runs in forward, after the patch matching (it skips the points no chosen patch holds)
+    points = sum(ct for (f, _, n), v in stats.items() if f.endswith("model.py") and n == "_point_features"
+                 for (cf, _, cn), (_, _, _, ct) in v[4].items() if cf.endswith("model.py") and cn == "forward")
     return {"forward": total, "backbone": top("kpconv.py", "forward"), "windows": top("window.py", "forward"),
-            "diffusion": top("model.py", "_diffuse"), "of which kNN": called_from("graph.py", "knn_graph", "beltrami.py"),
-            "transformer": top("model.py", "_transform"), "matching + LGR": total - encode}
+            "diffusion": top("model.py", "_diffuse") + points,
+            "of which kNN": called_from("graph.py", "knn_graph", "beltrami.py"),
+            "transformer": top("model.py", "_transform"), "matching + LGR": total - encode - points}
 
 
 def main() -> None:

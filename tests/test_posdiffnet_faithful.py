@@ -220,3 +220,57 @@ def test_graph_learners_compute_the_same_without_autograd(name: str) -> None:
     assert torch.equal(fast, slow.detach())
     slow.sum().backward()
     assert z.grad is not None and torch.isfinite(z.grad).all()
+
+
+def test_distance_keys_are_cdists_product_before_its_square_root() -> None:
+    """The dense kNN ranks the matrix product inside torch.cdist (before clamp and sqrt): it must be that
+    product bit for bit, or the graphs would move at near-ties. Fails if torch computes cdist otherwise."""
+    from regbench.methods.posdiffnet import graph
+
+    torch.manual_seed(5)
+    for n, c in ((3000, 32), (505, 64), (40, 7), (20, 3)):
+        x = torch.cat([torch.randn(n, 3) * 5, torch.randn(n, c - 3) * 0.3], 1)[:, :c]
+        keys = graph._distance_keys(x[:, :])
+        for a, b in ((0, min(n, graph.CHUNK)), (min(n, graph.CHUNK) // 2, n)):
+            want = torch.cdist(x[a:b], x)
+            got = keys(a, b)
+            assert torch.equal(got if n <= 25 else got.clamp_min(0).sqrt(), want)
+
+
+@pytest.mark.parametrize("include_self", [True, False])
+def test_edgeconv_at_some_rows_equals_the_whole_derivative(include_self: bool) -> None:
+    """The last Euler evaluation of an inference is made only at the points the matching reads: there the
+    derivative must be the whole one, bit for bit (the graph of those rows and of their neighbours)."""
+    torch.manual_seed(6)
+    learner = graph_learners.make_learner("edgeconv", 24, 32).eval()
+    z = torch.cat([torch.randn(700, 12), torch.randn(700, 3) * 4, torch.randn(700, 9) * 0.3], 1)
+    positions = z[:, 12:]
+    rows = torch.randperm(700)[:150].sort().values
+    with torch.no_grad():
+        whole = learner(z, knn_graph(positions, 9, include_self), positions)
+        part = learner.forward_rows(z, lambda index: knn_graph(positions, 9, include_self, index), rows)
+        assert torch.equal(knn_graph(positions, 9, include_self, rows), knn_graph(positions, 9, include_self)[rows])
+    assert torch.equal(part[rows], whole[rows])
+    others = torch.ones(700, dtype=torch.bool)
+    others[rows] = False
+    assert part[others].isnan().all()
+
+
+def test_inference_diffuses_only_the_points_it_matches_with_the_same_result() -> None:
+    """forward() runs the point diffusion after the patch matching, restricted to the matched patches' points:
+    the transform and every fact are those of the whole diffusion."""
+    from regbench.methods.posdiffnet import beltrami as beltrami_mod
+
+    config = tiny_config()
+    model, batch = build(config).eval(), pair_batch(config)
+    with torch.inference_mode():
+        T, info = model(batch)
+        calls = []
+        real = beltrami_mod.BeltramiDiffusion.forward
+        try:  # the same forward with the restriction switched off
+            beltrami_mod.BeltramiDiffusion.forward = lambda self, f, p, rows=None: calls.append(rows) or real(self, f, p)
+            T_whole, info_whole = model(batch)
+        finally:
+            beltrami_mod.BeltramiDiffusion.forward = real
+    assert any(r is not None for r in calls) and config.ode_method == "euler"
+    assert torch.equal(T, T_whole) and info == info_whole

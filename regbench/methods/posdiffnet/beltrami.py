@@ -35,13 +35,19 @@ class BeltramiFunc(nn.Module):
         self.dim, self.k, self.learner, self.include_self = dim, k, learner, include_self
         self.evaluations = 0
         self.graph_builds = 0
+        # set by BeltramiDiffusion: evaluation number ``restricted_at`` is needed at the nodes ``rows`` only
+        self.rows: torch.Tensor | None = None
+        self.restricted_at = 0
 
     def forward(self, t: torch.Tensor, state: State) -> State:
         (z,) = state
         positions = z[:, self.dim:]
-        graph = knn_graph(positions, self.k, self.include_self)
         self.graph_builds += 1
         self.evaluations += 1
+        if self.rows is not None and self.evaluations == self.restricted_at:
+            return (self.learner.forward_rows(z, lambda index: knn_graph(positions, self.k, self.include_self, index),
+                                              self.rows),)
+        graph = knn_graph(positions, self.k, self.include_self)
         return (self.learner(z, graph, positions),)
 
 
@@ -62,17 +68,42 @@ class BeltramiDiffusion(nn.Module):
             return self.scale * self.position_encoder(features)
         return seed_positions(points, self.dim, self.scale)
 
-    def forward(self, features: torch.Tensor, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, features: torch.Tensor, points: torch.Tensor,
+                rows: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Diffuse.
 
         Args:
             features: (N, d) H, from the backbone.
             points: (N, 3) coordinates of the nodes.
+            rows: (M,) the nodes whose embeddings will be read, or None (all). Inference with Euler steps then
+                evaluates the last step's derivative at those nodes only (its graph and edges only there and at
+                their neighbours): the embeddings of ``rows`` are the same, the others NaN.
 
         Returns:
             F (N, d) and E (N, d): the feature and position embeddings at T_f.
         """
         check_shape("features", features, points.shape[0], self.dim)
         z0 = torch.cat([features, self.initial_positions(features, points)], dim=1)
-        (z,) = integrate(self.func, (z0,), self.t_end, self.settings)
+        steps = self._euler_steps(z0) if rows is not None else 0
+        if not steps:
+            (z,) = integrate(self.func, (z0,), self.t_end, self.settings)
+            return z[:, :self.dim], z[:, self.dim:]
+        first = self.func.evaluations
+        self.func.rows, self.func.restricted_at = rows, first + steps
+        try:
+            (z,) = integrate(self.func, (z0,), self.t_end, self.settings)
+        finally:
+            self.func.rows = None
+        if self.func.evaluations != first + steps:  # not torchdiffeq's grid as foreseen: do it all again, in full
+            (z,) = integrate(self.func, (z0,), self.t_end, self.settings)
         return z[:, :self.dim], z[:, self.dim:]
+
+    def _euler_steps(self, z0: torch.Tensor) -> int:
+        """The Euler steps of an inference over [0, T_f] (torchdiffeq's grid: ceil(T / step) in the state's
+        dtype), or 0 where the last derivative is needed everywhere (another solver, autograd, a learner without
+        ``forward_rows``)."""
+        if self.settings.method != "euler" or torch.is_grad_enabled() or not hasattr(self.func.learner,
+                                                                                      "forward_rows"):
+            return 0
+        t = torch.tensor([0.0, self.t_end], dtype=z0.dtype)
+        return int(torch.ceil((t[1] - t[0]) / self.settings.step + 1).item()) - 1

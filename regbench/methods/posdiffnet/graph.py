@@ -20,7 +20,8 @@ def check_shape(name: str, tensor: torch.Tensor, *dims: int | None) -> None:
         raise ValueError(f"{name} has shape {tuple(tensor.shape)}, expected {want}")
 
 
-def knn_graph(positions: torch.Tensor, k: int, include_self: bool = True) -> torch.Tensor:
+def knn_graph(positions: torch.Tensor, k: int, include_self: bool = True,
+              rows: torch.Tensor | None = None) -> torch.Tensor:
     """The ``k`` nearest nodes of every node in the L2 metric of ``positions``.
 
     Args:
@@ -28,25 +29,52 @@ def knn_graph(positions: torch.Tensor, k: int, include_self: bool = True) -> tor
         k: neighbours per node; clipped to N (to N - 1 without the node itself).
         include_self: the node itself is one of its k (first); off: k *other* nodes (the released code's
             top-(k + 1) without the first).
+        rows: (M,) indices of the nodes whose neighbours are wanted (default: all); row i of the result is
+            row ``rows[i]`` of the whole graph.
 
     Returns:
-        (N, k') int64 neighbour indices, nearest first. Not differentiable (indices), by design: the
+        (N or M, k') int64 neighbour indices, nearest first. Not differentiable (indices), by design: the
         graph is rewired, the features flowing along it carry the gradient.
     """
     check_shape("positions", positions, None, None)
     n = positions.shape[0]
     skip = 0 if include_self or n == 1 else 1
     k = min(k + skip, n)
+    queries = torch.arange(n, device=positions.device) if rows is None else rows
+    if len(queries) == 0:
+        return queries.new_zeros((0, k - skip))
     if positions.device.type == "cpu" and n >= KDTREE_MIN_NODES and _spans_three_dims(positions):
-        return _kdtree_knn(positions[:, :3], k, skip)
+        return _kdtree_knn(positions[:, :3], k, skip, queries)
     with torch.no_grad():
-        rows = []
-        for start in range(0, n, CHUNK):
-            d = torch.cdist(positions[start:start + CHUNK], positions)
+        out = []
+        keys = _distance_keys(positions)
+        for start in range(0, len(queries), CHUNK):
+            chunk = queries[start:start + CHUNK]
+            d = keys(start, start + len(chunk)) if rows is None else keys(chunk)
             if skip:  # the node itself is dropped by index, not by rank, so duplicate positions cannot fool it
-                d[torch.arange(d.shape[0]), torch.arange(start, start + d.shape[0])] = float("inf")
-            rows.append(smallest_k(d, k)[:, :k - skip])
-        return torch.cat(rows, dim=0)
+                d[torch.arange(d.shape[0]), chunk] = float("inf")
+            out.append(smallest_k(d, k)[:, :k - skip])
+        return torch.cat(out, dim=0)
+
+
+def _distance_keys(x: torch.Tensor):
+    """``keys(a, b)``: a (b - a, N) matrix ordered as ``torch.cdist(x[a:b], x)`` (a non-decreasing map of it);
+    ``keys(index)``: the same for the rows ``x[index]``.
+
+    On the CPU with more than 25 rows or columns cdist computes ``sqrt(clamp(A B^T, 0))`` with
+    ``A = [-2 x, |x|^2, 1]`` and ``B = [x, 1, |x|^2]`` (ATen's ``_euclidean_dist``); the keys are that product
+    itself, computed by the same operations (bit for bit: tested), without the clamp and square root, which
+    cost as much as the product and change no order (they can only merge values into ties). The k smallest
+    keys are at the k smallest distances. Elsewhere the keys are cdist's distances.
+    """
+    n = x.shape[0]
+    if x.device.type != "cpu" or n <= 25:
+        return lambda a, b=None: torch.cdist(x[a:b] if b is not None else x[a], x)
+    norms = x.pow(2).sum(-1, True)
+    ones = torch.ones_like(norms)
+    left = torch.cat([x.mul(-2), norms, ones], -1)
+    right = torch.cat([x, ones, norms], -1).mT
+    return lambda a, b=None: (left[a:b] if b is not None else left[a]).matmul(right)
 
 
 def smallest_k(d: torch.Tensor, k: int, groups: int = 0) -> torch.Tensor:
@@ -87,19 +115,21 @@ def _spans_three_dims(positions: torch.Tensor) -> bool:
     return positions.shape[1] <= 3 or not bool(positions[:, 3:].any())
 
 
-def _kdtree_knn(xyz: torch.Tensor, k: int, skip: int) -> torch.Tensor:
-    """The same kNN as the dense search, by scipy's KD-tree in 3-D (O(N log N) instead of O(N^2) distances)."""
+def _kdtree_knn(xyz: torch.Tensor, k: int, skip: int, queries: torch.Tensor) -> torch.Tensor:
+    """The same kNN as the dense search, by scipy's KD-tree in 3-D (O(N log N) instead of O(N^2) distances), for
+    the nodes ``queries``."""
     from scipy.spatial import cKDTree
 
     pts = xyz.detach().to(torch.float64).numpy()
-    _, idx = cKDTree(pts).query(pts, k)
-    idx = torch.from_numpy(idx.reshape(len(pts), k)).to(torch.int64)
+    m = len(queries)
+    _, idx = cKDTree(pts).query(pts[queries.numpy()], k)
+    idx = torch.from_numpy(idx.reshape(m, k)).to(torch.int64)
     if skip:  # drop the node itself by index (with duplicate points it need not come first)
-        own = idx == torch.arange(len(pts))[:, None]
-        drop = torch.where(own.any(1), own.int().argmax(1), torch.full((len(pts),), k - 1))
+        own = idx == queries[:, None]
+        drop = torch.where(own.any(1), own.int().argmax(1), torch.full((m,), k - 1))
         keep = torch.ones_like(idx, dtype=torch.bool)
-        keep[torch.arange(len(pts)), drop] = False
-        idx = idx[keep].view(len(pts), k - 1)
+        keep[torch.arange(m), drop] = False
+        idx = idx[keep].view(m, k - 1)
     return idx
 
 

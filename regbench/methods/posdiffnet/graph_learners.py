@@ -32,7 +32,9 @@ def edge_linear(linear: nn.Linear, x: torch.Tensor, graph: torch.Tensor,
         (N, k, C_out).
     """
     neighbour, centre = _edge_terms(linear, x, centre_extra)
-    return gather_rows(neighbour, graph) + centre[:, None]
+    if _grad_free(neighbour, centre):  # the gathered copy is ours: add in place (the same sums)
+        return gather_rows(neighbour, graph).add_(centre[:, None])
+    return neighbour[graph] + centre[:, None]
 
 
 def edge_linear_max(linear: nn.Linear, x: torch.Tensor, graph: torch.Tensor,
@@ -94,6 +96,29 @@ class EdgeConvLearner(nn.Module):
         else:
             h = nn.functional.leaky_relu(edges, 0.2).max(dim=1).values
         return edge_linear_max(self.second, h, graph, centre_extra=z)
+
+    def forward_rows(self, z: torch.Tensor, graph_of, rows: torch.Tensor) -> torch.Tensor:
+        """``forward(z, graph, ...)`` at the nodes ``rows`` only (inference): the same values there, NaN elsewhere.
+
+        The second hop reads the first hop's output at the neighbours of ``rows``, so the graph is built for
+        ``rows`` and their neighbours only (``graph_of(index)``: the kNN rows of those nodes). Per-node terms are
+        computed for all nodes as in :meth:`forward` (the same matrix products), edge terms only where needed.
+        """
+        n = z.shape[0]
+        near = graph_of(rows)
+        support = torch.unique(torch.cat([rows, near.reshape(-1)]))
+        graph = near.new_empty((n, near.shape[1]))  # rows outside ``support`` are never read
+        graph[rows] = near
+        extra = support[~torch.isin(support, rows)]
+        graph[extra] = graph_of(extra)
+        neighbour, centre = _edge_terms(self.first, z, None)
+        edges = self.norm(gather_rows(neighbour, graph[support]).add_(centre[support, None]))
+        h = z.new_zeros((n, self.first.out_features))
+        h[support] = nn.functional.leaky_relu(edges.amax(dim=1), 0.2)
+        neighbour, centre = _edge_terms(self.second, h, z)
+        out = z.new_full((n, self.second.out_features), float("nan"))
+        out[rows] = gather_rows(neighbour, graph[rows]).amax(dim=1) + centre[rows]
+        return out
 
 
 class DGCNNLearner(nn.Module):

@@ -109,9 +109,10 @@ class PosDiffNetModel(nn.Module):
             return features, seed_positions(points, features.shape[1], self.config.position_scale)
         return diffusion(features, points)
 
-    def encode(self, batch: PairBatch, taps: dict[str, torch.Tensor] | None = None) -> Encoded:
+    def encode(self, batch: PairBatch, taps: dict[str, torch.Tensor] | None = None, points: bool = True) -> Encoded:
         """All embeddings of the pair; ``taps``, when given, receives the source cloud's features before and after
-        each module (``patch_in`` / ``patch_diffused`` / ``patch_out``, ``point_in`` / ``point_out``)."""
+        each module (``patch_in`` / ``patch_diffused`` / ``patch_out``, ``point_in`` / ``point_out``). Without
+        ``points`` the point embeddings are the backbone's, not yet diffused (see :meth:`_point_features`)."""
         src, tgt = batch.src, batch.tgt
         (coarse_s, fine_s), (coarse_t, fine_t) = self.backbone(src), self.backbone(tgt)
         if self.patch_proj is not None:
@@ -124,11 +125,24 @@ class PosDiffNetModel(nn.Module):
         if taps is not None:
             taps.update(patch_in=hs, patch_diffused=fs)
         fs, ft = self._transform(fs, es, ft, et, batch)
-        ps, _ = self._diffuse(self.point_diffusion, fine_s, src.points[self.fine])
-        pt, _ = self._diffuse(self.point_diffusion, fine_t, tgt.points[self.fine])
+        if not points:
+            return Encoded(fs, ft, fine_s, fine_t, ws, wt)
+        ps, pt = self._point_features(fine_s, src), self._point_features(fine_t, tgt)
         if taps is not None:
             taps.update(patch_out=fs, point_in=fine_s, point_out=ps)
         return Encoded(fs, ft, ps, pt, ws, wt)
+
+    def _point_features(self, features: torch.Tensor, cloud: CloudTensors,
+                        patches: torch.Tensor | None = None) -> torch.Tensor:
+        """The point-level embeddings (N_fine, d') of one cloud from its backbone features; with ``patches``, only
+        those of the points of these patches are guaranteed (the others may be NaN: the matching reads none)."""
+        if self.point_diffusion is None:
+            return features
+        rows = None
+        if patches is not None:
+            index = cloud.patch_points[patches].unique()
+            rows = index[index < features.shape[0]]
+        return self.point_diffusion(features, cloud.points[self.fine], rows)[0]
 
     def match_points(self, enc: Encoded, batch: PairBatch, rows: torch.Tensor, cols: torch.Tensor) -> PointMatches:
         """Sinkhorn point matching inside the patch pairs (rows[b], cols[b])."""
@@ -167,11 +181,15 @@ class PosDiffNetModel(nn.Module):
         """Register the pair: the (4, 4) float64 transform mapping the source into the target, and facts."""
         c = self.config
         before = self.ode_evaluations()
-        enc = self.encode(batch)
-        info: dict[str, Any] = {f"{k}_evaluations": v - before[k] for k, v in self.ode_evaluations().items()}
+        enc = self.encode(batch, points=False)
+        info: dict[str, Any] = {f"{k}_evaluations": 0 for k in before}
         mask = self._patch_mask(enc, batch, info)
         scores = matching.dual_normalized_scores(enc.patch_src, enc.patch_tgt)
         rows, cols, _ = matching.topk_pairs(scores, c.patch_topk, mask)
+        # the point diffusion after the patch matching, so that it can skip the points no chosen patch holds
+        enc.point_src = self._point_features(enc.point_src, batch.src, rows)
+        enc.point_tgt = self._point_features(enc.point_tgt, batch.tgt, cols)
+        info.update({f"{k}_evaluations": v - before[k] for k, v in self.ode_evaluations().items()})
         pm = self.match_points(enc, batch, rows, cols)
         corr, probs = matching.mutual_topk(pm.log_assign, pm.src_mask, pm.tgt_mask, c.point_topk, c.point_threshold)
         b, m, n = corr.shape
