@@ -8,7 +8,7 @@ scene when the slice is absent. Per preset and method it reports:
 
 - prep: the voxel pyramid and neighbourhoods of both scans (CPU, KD-tree), uncached: the data loader's work in
   the paper's timing, so *not* part of "forward";
-- forward: the network plus matching plus local-to-global registration, the paper's "inference time" (device
+- forward (the two methods' forwards alternate, so that the machine's load hits both alike): the network plus matching plus local-to-global registration, the paper's "inference time" (device
   synchronised before and after); median and best over ``--repeats`` after one warm-up (the ratio uses the
   best: on a shared machine it is the least disturbed) (the paper preset:
   ``--paper-repeats``, default one timed run without warm-up);
@@ -55,55 +55,68 @@ def load_pair(kitti: Path) -> tuple[np.ndarray, np.ndarray, str]:
     return src, src + np.float32([0.8, 0.1, 0.0]), "synthetic scene (shared KITTI slice not found)"
 
 
-def measure(name: str, overrides: dict[str, str], src: np.ndarray, tgt: np.ndarray, repeats: int, warmup: bool,
-            threads: int) -> dict:
-    import torch
+class Runner:
+    """One method's network and batch for the pair, and its timed forwards (wall, CPU, peak memory)."""
 
-    from regbench.methods.posdiffnet.batch import make_batch
-    from regbench.methods.posdiffnet.preprocess import build_pyramid
+    def __init__(self, name: str, overrides: dict[str, str], src: np.ndarray, tgt: np.ndarray, threads: int):
+        import torch
 
-    cls = methods.get(name)
-    method = cls(config_mod.build(cls.Config, overrides), threads=threads)
-    torch.set_num_threads(threads)
-    model, config = method.model, method.config
-    device = next(model.parameters()).device
-    cuda = device.type == "cuda"
-    start = time.perf_counter()
-    ps, pt = build_pyramid(src, method._params), build_pyramid(tgt, method._params)
-    prep = time.perf_counter() - start
-    batch = make_batch(ps, pt, config, device)
+        from regbench.methods.posdiffnet.batch import make_batch
+        from regbench.methods.posdiffnet.preprocess import build_pyramid
 
-    cpu_times: list[float] = []
+        cls = methods.get(name)
+        method = cls(config_mod.build(cls.Config, overrides), threads=threads)
+        torch.set_num_threads(threads)
+        self.model, config = method.model, method.config
+        self.device = next(self.model.parameters()).device
+        self.cuda = self.device.type == "cuda"
+        start = time.perf_counter()
+        ps, pt = build_pyramid(src, method._params), build_pyramid(tgt, method._params)
+        self.prep = time.perf_counter() - start
+        self.points = f"{len(ps.points[0])}/{len(pt.points[0])}"
+        self.batch = make_batch(ps, pt, config, self.device)
+        self.times: list[float] = []
+        self.cpu_times: list[float] = []
+        self.peak = 0.0
+        self.info: dict = {}
 
-    def forward() -> tuple[float, dict]:
-        if cuda:
+    def forward(self, timed: bool = True) -> None:
+        import torch
+
+        if self.cuda:
+            torch.cuda.reset_peak_memory_stats(self.device)
             torch.cuda.synchronize()
-        t0, c0 = time.perf_counter(), time.process_time()
-        with torch.inference_mode():
-            _, info = model(batch)
-        if cuda:
-            torch.cuda.synchronize()
-        cpu_times.append(time.process_time() - c0)
-        return time.perf_counter() - t0, info
+        with _PeakMemory() as mem:
+            t0, c0 = time.perf_counter(), time.process_time()
+            with torch.inference_mode():
+                _, self.info = self.model(self.batch)
+            if self.cuda:
+                torch.cuda.synchronize()
+            cpu, seconds = time.process_time() - c0, time.perf_counter() - t0
+        if timed:
+            self.times.append(seconds)
+            self.cpu_times.append(cpu)
+            self.peak = max(self.peak, torch.cuda.max_memory_allocated(self.device) / 2**20 if self.cuda else mem.mb)
 
-    if warmup:
-        forward()
-        cpu_times.clear()
-    times, peak = [], 0.0
+    def result(self) -> dict:
+        info = self.info
+        return {"points": self.points, "prep": self.prep, "forward": statistics.median(self.times),
+                "best": min(self.times), "cpu": min(self.cpu_times),
+                "profile": profile(self.model, self.batch) if PROFILE else None, "peak": self.peak,
+                "evals": f"{info['beltrami_evaluations']}/{info['transformer_evaluations']}",
+                "device": str(self.device)}
+
+
+def measure(names: tuple[str, ...], overrides: dict[str, str], src: np.ndarray, tgt: np.ndarray, repeats: int,
+            warmup: bool, threads: int) -> dict[str, dict]:
+    """The methods' forwards taken in turn (A B A B ...), so that a change in the machine's load hits all alike."""
+    runners = {name: Runner(name, overrides, src, tgt, threads) for name in names}
+    for runner in runners.values() if warmup else ():
+        runner.forward(timed=False)
     for _ in range(repeats):
-        if cuda:
-            torch.cuda.reset_peak_memory_stats(device)
-            seconds, info = forward()
-            peak = max(peak, torch.cuda.max_memory_allocated(device) / 2**20)
-        else:
-            with _PeakMemory() as mem:
-                seconds, info = forward()
-            peak = max(peak, mem.mb)
-        times.append(seconds)
-    return {"points": f"{len(ps.points[0])}/{len(pt.points[0])}", "prep": prep, "forward": statistics.median(times),
-            "best": min(times), "cpu": min(cpu_times), "profile": profile(model, batch) if PROFILE else None,
-            "peak": peak, "evals": f"{info['beltrami_evaluations']}/{info['transformer_evaluations']}",
-            "device": str(device)}
+        for runner in runners.values():
+            runner.forward()
+    return {name: runner.result() for name, runner in runners.items()}
 
 
 PROFILE = False
@@ -169,11 +182,9 @@ def main() -> None:
             overrides["max_points"] = str(args.paper_points)
         repeats = args.paper_repeats if preset == "paper" else args.repeats
         for device in devices:
-            rows = {}
-            for name in ("posdiffnet", "posdiffnet-nodiff"):
-                r = measure(name, {**overrides, "device": device}, src, tgt, repeats, warmup=repeats > 1,
-                            threads=args.threads)
-                rows[name] = r
+            rows = measure(("posdiffnet", "posdiffnet-nodiff"), {**overrides, "device": device}, src, tgt, repeats,
+                           warmup=repeats > 1, threads=args.threads)
+            for name, r in rows.items():
                 print(f"{preset:10s} {name:18s} {device:7s} {r['points']:>12s} {r['prep']:7.2f} {r['forward']:10.3f} "
                       f"{r['best']:8.3f} {r['cpu']:7.3f} {r['peak']:8.0f} {r['evals']:>10s}", flush=True)
                 if r["profile"]:
