@@ -8,10 +8,10 @@ scene when the slice is absent. Per preset and method it reports:
 
 - prep: the voxel pyramid and neighbourhoods of both scans (CPU, KD-tree), uncached: the data loader's work in
   the paper's timing, so *not* part of "forward";
-- forward (the two methods' forwards alternate, so that the machine's load hits both alike): the network plus matching plus local-to-global registration, the paper's "inference time" (device
-  synchronised before and after); median and best over ``--repeats`` after one warm-up (the ratio uses the
-  best: on a shared machine it is the least disturbed) (the paper preset:
-  ``--paper-repeats``, default one timed run without warm-up);
+- forward: the network plus matching plus local-to-global registration, the paper's "inference time" (device
+  synchronised before and after; the two methods' forwards alternate, so that the machine's load hits both
+  alike); median and best over ``--repeats`` after one warm-up (the ratio uses the best: on a shared machine it
+  is the least disturbed) (the paper preset: ``--paper-repeats``, default one timed run without warm-up);
 - peak: the resident-memory high-water mark during forward on the CPU, or the peak allocated CUDA memory;
 - cpu: the forward's CPU time of this process (best of the repeats): on a shared machine the wall time of one
   process follows the load of the others, its CPU time much less; the script prints both ratios;

@@ -268,7 +268,11 @@ def test_inference_diffuses_only_the_points_it_matches_with_the_same_result() ->
         calls = []
         real = beltrami_mod.BeltramiDiffusion.forward
         try:  # the same forward with the restriction switched off
-            beltrami_mod.BeltramiDiffusion.forward = lambda self, f, p, rows=None: calls.append(rows) or real(self, f, p)
+            def whole(self, f, p, rows=None):
+                calls.append(rows)
+                return real(self, f, p)
+
+            beltrami_mod.BeltramiDiffusion.forward = whole
             T_whole, info_whole = model(batch)
         finally:
             beltrami_mod.BeltramiDiffusion.forward = real

@@ -1,5 +1,6 @@
-"""What the learned methods (``geotransformer``, ``dcp``, and the shell of ``posdiffnet``) share: preset configurations, checkpoints and the
-method shell that builds a network, loads its weights and implements the training protocol.
+"""What the learned methods share (``geotransformer``, ``dcp``; ``posdiffnet`` the method shell): preset
+configurations, checkpoints and the method shell that builds a network, loads its weights and implements the
+training protocol.
 
 Importing this module loads no heavy library; torch is imported by the functions that need it.
 
