@@ -1,17 +1,19 @@
 """A local process pool that survives its workers: a pair whose worker raises, hangs past the timeout or dies
 (a segfault in native code) comes back as a failed row, the worker is replaced, and the run goes on.
 
+Single-threaded workers are forked from a fork server that has imported the heavy libraries once
+(:mod:`regbench.prefork`); workers with more threads are spawned (a fresh interpreter each), as every worker was.
+
 ``concurrent.futures`` cannot do this: one dead worker breaks the whole executor. Here each worker has its own
 pipe; the parent waits on the pipes and the process sentinels together, with the nearest deadline as timeout.
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
-import multiprocessing as mp
 import os
 import signal
+import sys
 import time
 import warnings
 from collections import deque
@@ -20,19 +22,26 @@ from multiprocessing.connection import wait
 
 import numpy as np
 
+from . import prefork
 from .errors import DataWarning, RegbenchError
 from .failures import MACHINE, METHOD, kind_of_exit
 from .lifeline import die_with_parent, limit_memory
 from .recipe import Recipe
 from .store import PairResult
-from .worker import THREAD_VARS, PairEvaluator, pin_cpus, score_failure
+from .worker import PairEvaluator, pin_cpus, score_failure
 
 STARTUP_TIMEOUT_S = 300.0
 MAX_RESTARTS = 3
 
 
-def _child(conn, recipe: Recipe, threads: int, parent_pid: int, max_memory_gb: float | None, slot: int = 0) -> None:
+def _child(conn, recipe: Recipe, threads: int, parent_pid: int, max_memory_gb: float | None, slot: int = 0,
+           parent_regbench: str = "", parent_env: dict[str, str] | None = None) -> None:
     die_with_parent(parent_pid)  # a worker outliving a killed parent would compute for nobody, forever
+    if parent_env is not None:  # forked from the fork server
+        if (problem := prefork.fork_problem(parent_regbench)) is not None:
+            conn.send(("unforkable", problem))  # the pool spawns a worker instead
+            return
+        prefork.adopt_environment(parent_env)
     pin_cpus(threads, slot)  # before any native library starts its thread pool
     # The parent handles Ctrl-C and stops its workers; a worker must not die half-way through a reply.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -63,12 +72,19 @@ def _one_line(exc: BaseException) -> str:
 
 
 class _Worker:
-    def __init__(self, ctx, recipe: Recipe, threads: int, max_memory_gb: float | None = None, slot: int = 0):
+    def __init__(self, recipe: Recipe, threads: int, max_memory_gb: float | None = None, slot: int = 0):
         self.slot = slot
+        ctx = prefork.context(threads)
+        self.forked = ctx.get_start_method() == "forkserver"
         self.conn, child_conn = ctx.Pipe()
+        # Native thread pools read their size from the environment when their library loads, so a spawned worker
+        # must be born with the limits (setting them inside it, after numpy is imported, would be too late); a
+        # forked one has them from the server (which its start starts again if it died), and takes this
+        # process's environment as a spawned one is born with it.
+        env = {**os.environ, **prefork.thread_limits(threads)} if self.forked else None
         self.process = ctx.Process(target=_child, args=(child_conn, recipe, threads, os.getpid(), max_memory_gb,
-                                                        slot), daemon=True)
-        with _thread_limits(threads):
+                                                        slot, sys.modules["regbench"].__file__, env), daemon=True)
+        with prefork.server_environment() if self.forked else prefork.environment(prefork.thread_limits(threads)):
             self.process.start()
         child_conn.close()
         self.ready = False
@@ -100,22 +116,6 @@ class _Worker:
         self.conn.close()
 
 
-@contextlib.contextmanager
-def _thread_limits(threads: int):
-    """Native thread pools read their size from the environment at import, so a spawned worker must be born with
-    the limits (setting them inside it, after numpy is imported, would be too late)."""
-    saved = {var: os.environ.get(var) for var in THREAD_VARS}
-    os.environ.update({var: str(threads) for var in THREAD_VARS})
-    try:
-        yield
-    finally:
-        for var, value in saved.items():
-            if value is None:
-                os.environ.pop(var, None)
-            else:
-                os.environ[var] = value
-
-
 def _exit_reason(code: int | None) -> str:
     if code is not None and code < 0:
         try:
@@ -139,7 +139,6 @@ class LocalPool:
         self.recipe, self.threads, self.workers, self.timeout_s = recipe, threads, workers, timeout_s
         self.max_memory_gb = max_memory_gb
         self.restarts = 0  # workers replaced after being killed from outside during their start-up
-        self.ctx = mp.get_context("spawn")  # fork after OpenMP / TBB use can deadlock; spawn is safe everywhere
         self.pool: list[_Worker] = []
         self.retired: list[_Worker] = []
 
@@ -155,16 +154,20 @@ class LocalPool:
             worker.kill()
         self.pool, self.retired = [], []
 
-    def start(self, at_most: int | None = None) -> LocalPool:
+    def start(self, at_most: int | None = None, lazy: bool = False) -> LocalPool:
         """Start the workers now, so that they import their libraries while the caller prepares the data; no
-        more than ``at_most`` (the pairs there can be, e.g. ``--limit``)."""
-        if not self.pool:
+        more than ``at_most`` (the pairs there can be, e.g. ``--limit``). ``lazy``: where the workers are forked
+        from the fork server, only start the server (its imports run while the caller prepares; forking a worker
+        waits for them), and fork the workers when :meth:`imap` needs them."""
+        if lazy and prefork.usable(self.threads):
+            prefork.start(self.threads)
+        elif not self.pool:
             count = self.workers if at_most is None else max(1, min(self.workers, at_most))
             self.pool = [self._new_worker(slot) for slot in range(count)]
         return self
 
     def _new_worker(self, slot: int) -> _Worker:
-        return _Worker(self.ctx, self.recipe, self.threads, self.max_memory_gb, slot)
+        return _Worker(self.recipe, self.threads, self.max_memory_gb, slot)
 
     def imap(self, specs: Iterable) -> Iterator[PairResult]:
         todo = deque(specs)
@@ -217,6 +220,11 @@ class LocalPool:
                 return payload
             elif kind == "fatal":
                 raise RegbenchError(payload)
+            elif kind == "unforkable":
+                prefork.disable(payload)  # this worker's replacement, and every later worker, is spawned
+                warnings.warn(f"workers are spawned, not forked: {payload}", RuntimeWarning, stacklevel=2)
+                worker.kill()
+                return None
             if kind != "died":
                 return None
         if worker.spec is not None and time.monotonic() > worker.deadline:

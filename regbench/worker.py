@@ -23,11 +23,10 @@ from . import se3
 from .failures import METHOD
 from .methods.base import Method
 from .metric import ScoredPair, active_metrics, score_pair
+from .prefork import THREAD_VARS
 from .recipe import Recipe
 from .store import PairResult
 
-THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
-               "VECLIB_MAXIMUM_THREADS", "TBB_NUM_THREADS")
 
 
 def limit_threads(threads: int) -> None:

@@ -82,16 +82,21 @@ def _wait_for(predicate, timeout_s: float = 300.0, what: str = "condition") -> N
     raise AssertionError(f"timed out waiting for {what}")
 
 
-def _children(pid: int) -> list[int]:
-    out = []
+def _descendants(pid: int) -> list[int]:
+    """Children, grandchildren, ...: single-threaded workers are the fork server's children."""
+    parents: dict[int, int] = {}
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit():
             try:
-                fields = (entry / "stat").read_text().rpartition(")")[2].split()
+                parents[int(entry.name)] = int((entry / "stat").read_text().rpartition(")")[2].split()[1])
             except OSError:
                 continue
-            if int(fields[1]) == pid:
-                out.append(int(entry.name))
+    out, todo = [], [pid]
+    while todo:
+        pid = todo.pop()
+        children = [child for child, parent in parents.items() if parent == pid]
+        out += children
+        todo += children
     return out
 
 
@@ -248,17 +253,18 @@ def test_a_worker_killed_from_outside_while_starting_is_replaced(tiny_kitti):
 
 # --- workers die with the main process --------------------------------------------------------------------------
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
-def test_workers_die_with_the_main_process(tiny_kitti, tmp_path, sig):
+@pytest.mark.parametrize("sig, threads", [(signal.SIGKILL, 1), (signal.SIGTERM, 1), (signal.SIGKILL, 2)])
+def test_workers_die_with_the_main_process(tiny_kitti, tmp_path, sig, threads):
+    # --threads 1: forked from the fork server (grandchildren); --threads 2: spawned (children)
     root, split, _ = tiny_kitti
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "regbench.cli", "run", "--method", "test-hang", "--plugin", FAULTY,
-           "--split", str(split), "--data-root", str(root), "--out", str(out), "--threads", "1"]
+           "--split", str(split), "--data-root", str(root), "--out", str(out), "--threads", str(threads)]
     main_proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         _wait_for(lambda: _stored(out) >= 2, what="two pairs stored (the worker is then on the long pair)")
-        workers = _children(main_proc.pid)
-        assert workers
+        workers = _descendants(main_proc.pid)  # the fork server, its workers, the resource tracker
+        assert len(workers) >= 2
         time.sleep(0.5)
         os.kill(main_proc.pid, sig)  # the main process only, not its group
         main_proc.wait(120)

@@ -44,11 +44,14 @@ def local_ray():
 
 
 def _ray_children(psutil) -> list:
-    """Ray's processes among this one's children (raylet, gcs_server, workers, agents), still running."""
+    """Ray's processes among this one's children (raylet, gcs_server, workers, agents), still running (not the
+    pool's fork server, which lives as long as this process and whose command line lists Ray's path too)."""
     alive = []
     for child in psutil.Process().children(recursive=True):
         try:
-            if child.status() != psutil.STATUS_ZOMBIE and "ray" in " ".join(child.cmdline()).lower():
+            cmdline = " ".join(child.cmdline())
+            if child.status() != psutil.STATUS_ZOMBIE and "ray" in cmdline.lower() \
+                    and "multiprocessing.forkserver" not in cmdline:
                 alive.append(child)
         except psutil.NoSuchProcess:
             pass

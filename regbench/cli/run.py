@@ -48,13 +48,8 @@ from .options import (at_least, data_root_option, method_overrides_option, pertu
 def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opts, split_opts, perturb, data_root,
         checkpoint, gt_refine, resume, retry_failed, max_memory_gb, label, plugins) -> None:
     """Run METHOD over the pairs of SPLIT and store the results in a run folder."""
-    from ..config import parse_assignments
+    from .. import prefork
     from ..limits import check_positive, check_seed
-    from ..recipe import Recipe
-    from ..reports.labels import check_label
-    from ..runner import RunOptions
-    from ..runner import run as run_benchmark
-    from .ui import RichProgress, print_summary
 
     at_least("--workers", workers, 1)
     at_least("--threads", threads, 1)
@@ -64,6 +59,15 @@ def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opt
     check_positive(max_memory_gb, "--max-memory")
     if retry_failed and not resume:
         raise RegbenchError("--retry-failed continues a run: add --resume")
+    prefork.start(threads)  # the workers' libraries load in the fork server while this process imports its own
+
+    from ..config import parse_assignments
+    from ..recipe import Recipe
+    from ..reports.labels import check_label
+    from ..runner import RunOptions
+    from ..runner import run as run_benchmark
+    from .ui import RichProgress, print_summary
+
     split_overrides = parse_assignments(split_opts, "-s")
     if gt_refine:
         split_overrides["gt.refine"] = gt_refine
