@@ -53,8 +53,10 @@ def sweep(sweep_file, engine, address, workers, limit, out, data_root, resume, d
         runner = RayEngine(address=address, num_cpus=None if address else workers, threads=spec.threads,
                            ship_data=ship_data)
     else:
+        from .. import prefork
         from ..sweep.local import LocalEngine
 
+        prefork.start(spec.threads)  # the workers' libraries load in the fork server while the cells are prepared
         runner = LocalEngine(workers or spec.workers)
     command = ("regbench", *sys.argv[1:])
     spec.cells = [replace(cell, opts=replace(cell.opts, command=command)) for cell in spec.cells]

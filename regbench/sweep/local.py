@@ -10,8 +10,9 @@ from ..runner import RunFolder
 
 
 class LocalEngine:
-    """Cells one after the other, each on ``workers`` processes; the next cell's workers start (and import their
-    libraries) while the current cell's last pairs run."""
+    """Cells one after the other, each on ``workers`` processes; the next cell's workers start while the current
+    cell's last pairs run. Single-threaded workers are forks of one fork server (:mod:`regbench.prefork`) for the
+    whole sweep, so a cell's new workers cost a few milliseconds, not an interpreter and its imports each."""
 
     name = "local"
 
