@@ -4,7 +4,9 @@
    calls (same scans, same thread count, same process start-up: both are fresh Python processes). Target <= 1.05.
    Two figures: whole command (start-up included) and steady state (time between the first and the last stored
    pair, from the store's own timestamps, against the bare loop's loop time).
-2. Throughput: `--workers 2 --threads 1` against `--workers 1 --threads 1` (whole command; medians of --repeats).
+2. Throughput: `--workers 2 --threads 1` against `--workers 1 --threads 1` (whole command; medians of --repeats;
+   target >= 1.8), and what it is made of: each side's steady state (time between stored pairs) and fixed cost
+   (the rest of the command: start-up, the first pair's wait, the tail, the summary, the exit).
 3. `regbench --help` wall time.
 
     python benchmarks/bench_harness.py [--pairs 40] [--repeats 3]
@@ -89,12 +91,14 @@ def main() -> None:
         bare_loop.append(float(text.split("LOOP")[1].split()[0]) / args.pairs)
 
     walls: dict[int, list[float]] = {1: [], 2: []}
+    steady: dict[int, list[float]] = {1: [], 2: []}
     for k in range(args.repeats):  # interleaved, as above
         for workers in (1, 2):
             out = tmp / f"w{workers}-{k}"
             wall, _ = _timed(REGBENCH + ["run", "--method", "icp-p2l", "--split", "sim", "-s", f"frames={frames}",
                                          "--workers", str(workers), "--threads", "1", "--out", str(out)], env)
             walls[workers].append(wall)
+            steady[workers].append(_steady_state(out))
     throughput = {workers: args.pairs / statistics.median(w) for workers, w in walls.items()}
 
     helps = [_timed(REGBENCH + ["--help"], env)[0] for _ in range(5)]
@@ -107,6 +111,12 @@ def main() -> None:
         "overhead_ratio_steady_state": med(harness_steady) / med(bare_loop),
         "pairs_per_s_workers1": throughput[1], "pairs_per_s_workers2": throughput[2],
         "throughput_ratio_2_vs_1": throughput[2] / throughput[1],
+        # what the ratio is made of: the time between stored pairs once running, and the rest of the command
+        # (interpreter, imports, worker start-up, the first pair's wait, the last pairs' tail, summary, exit)
+        "steady_s_per_pair_workers1": med(steady[1]), "steady_s_per_pair_workers2": med(steady[2]),
+        "steady_ratio_2_vs_1": med(steady[1]) / med(steady[2]),
+        "fixed_s_workers1": med([w - args.pairs * s for w, s in zip(walls[1], steady[1])]),
+        "fixed_s_workers2": med([w - args.pairs * s for w, s in zip(walls[2], steady[2])]),
         "help_s_median": med(helps),
     }
     print(json.dumps(report, indent=2))

@@ -6,7 +6,8 @@
    cluster (`ray start` once, then sweeps); its start-up is reported apart. The local engine's figure is the mean
    of one run before and one after the Ray runs, so that drifting machine load hits both sides alike.
 2. Ray's per-task overhead: a no-op method (identity) on tiny clouds, Ray with 1 CPU against the same pairs
-   evaluated in this process.
+   evaluated in this process. It includes the driver's own cost of a pair (part 3: the store's commit), which
+   every engine pays; the rest is Ray's (submit, schedule, fetch).
 3. The driver's own cost per pair (store write, bookkeeping, summaries) on a 10,000-pair grid of the no-op method
    (100 cells x 100 pairs), fed by an engine that answers instantly, as a cluster of unlimited size would;
    with the store's size and the driver's memory per pair.
