@@ -145,9 +145,11 @@ def test_local_icp_fails_on_a_large_yaw(large_yaw_pair) -> None:
 
 
 def test_fpfh_ransac_is_deterministic_for_a_seed(large_yaw_pair) -> None:
-    # Without refinement, so that it is RANSAC itself that must repeat.
-    first = run("fpfh-ransac", *large_yaw_pair, refine=False, seed=3)
-    second = run("fpfh-ransac", *large_yaw_pair, refine=False, seed=3)
+    # Without refinement, so that it is RANSAC itself that must repeat; at one thread (a run's default): with more,
+    # Open3D's threads draw their hypotheses from one shared generator in whatever order they get to it.
+    cls = methods.get("fpfh-ransac")
+    first, second = (cls(config_mod.build(cls.Config, {"refine": False, "seed": 3}), threads=1)
+                     .register(*large_yaw_pair) for _ in range(2))
     np.testing.assert_array_equal(first.T, second.T)
     assert first.info == second.info
 

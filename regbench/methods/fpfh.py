@@ -7,9 +7,10 @@ Its defaults are the FPFH set-up of the published KITTI rows (PointDSC's pre-pro
 MAC): 0.3 m voxels, normals within 0.6 m, descriptors within 1.5 m, 8000 keypoints drawn from each cloud, each
 source keypoint matched to its nearest target descriptor. ``-o voxel_size=...`` etc. change it for all three.
 
-Open3D's RANSAC draws from its own global generator, seeded here from ``seed`` before every call; its parallel
-loop is a TBB deterministic reduction, so a run is repeatable for a given seed and thread count (its chunks, and
-so the hypotheses drawn, depend on the thread count).
+Open3D's RANSAC draws from its own global generator, seeded here from ``seed`` before every call, so a run at one
+thread (``--threads 1``, the default) is repeatable for a given seed. With more threads, the threads of its
+parallel loop take their hypotheses from that one generator in whatever order they reach it: results can then
+differ between runs (seen once in a test process under heavy load).
 """
 
 from __future__ import annotations
