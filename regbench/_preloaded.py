@@ -19,8 +19,6 @@ try:
     import open3d  # noqa: F401, E402 - about 0.3 s, the most of a worker's start-up
 except ImportError:  # an install without it: methods that need it say so
     pass
-import scipy.spatial.transform  # noqa: F401, E402 - the rotation metrics, on every first pair otherwise
-
 from . import metric, metrics, pool, recipe, split  # noqa: F401, E402 - what a worker runs
 
 #: Threads this process runs after its imports; a worker forked from a server with more than one refuses to start.

@@ -48,13 +48,20 @@ def wrap_deg(angle: np.ndarray) -> np.ndarray:
 
 
 def euler_deg(R: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotations -> (..., 3) Euler angles in degrees, scipy order 'zyx' (as DCP's ``npmat2euler``)."""
-    from scipy.spatial.transform import Rotation
+    """(..., 3, 3) rotations -> (..., 3) Euler angles in degrees, scipy order 'zyx' (as DCP's ``npmat2euler``).
 
+    scipy's extrinsic 'zyx' reads ``R = Rx(c) Ry(b) Rz(a)`` as (a, b, c); here in closed form, with scipy's rule at
+    gimbal lock (|b| = 90 deg: c = 0). Equal to ``Rotation.from_matrix(R).as_euler('zyx', degrees=True)`` to 1e-9
+    deg on rotations (tested); scipy first projects a matrix onto the rotations, so on KITTI's 10-digit poses the
+    two differ by ~1e-6 deg. Not scipy itself: importing scipy.spatial costs every worker 0.4 s, a third of a run's
+    fixed time, for three angles a pair."""
+    assert EULER_ORDER == "zyx"
     R = np.asarray(R, dtype=np.float64)
-    flat = R.reshape(-1, 3, 3)
-    angles = Rotation.from_matrix(flat).as_euler(EULER_ORDER, degrees=True)
-    return angles.reshape(R.shape[:-2] + (3,))
+    b = np.arcsin(np.clip(R[..., 0, 2], -1.0, 1.0))
+    locked = np.abs(R[..., 0, 2]) > 1.0 - 1e-12
+    a = np.where(locked, np.arctan2(R[..., 1, 0], R[..., 1, 1]), np.arctan2(-R[..., 0, 1], R[..., 0, 0]))
+    c = np.where(locked, 0.0, np.arctan2(-R[..., 1, 2], R[..., 2, 2]))
+    return np.degrees(np.stack([a, b, c], -1))
 
 
 def rre_deg(R_est: np.ndarray, R_gt: np.ndarray) -> np.ndarray:

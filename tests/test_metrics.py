@@ -50,6 +50,22 @@ def test_euler_matches_explicit_decomposition():
         np.testing.assert_allclose(_extrinsic_zyx_angles(R), np.degrees([a, b, c]), atol=1e-6)
 
 
+def test_euler_equals_scipys_zyx_on_random_and_gimbal_locked_rotations():
+    from scipy.spatial.transform import Rotation
+
+    rotations = Rotation.random(500, random_state=7)
+    R = rotations.as_matrix()
+    np.testing.assert_allclose(metrics.euler_deg(R), rotations.as_euler("zyx", degrees=True), atol=1e-9)
+    np.testing.assert_allclose(metrics.euler_deg(R.reshape(50, 10, 3, 3)).reshape(500, 3),
+                               rotations.as_euler("zyx", degrees=True), atol=1e-9)  # batched over leading axes
+    for b in (90.0, -90.0):  # scipy sets the third angle to 0 at gimbal lock (and warns)
+        locked = Rotation.from_euler("zyx", [30.0, b, 50.0], degrees=True)
+        with pytest.warns(UserWarning, match="Gimbal"):
+            expected = locked.as_euler("zyx", degrees=True)
+        assert abs(expected[2]) < 1e-9
+        np.testing.assert_allclose(metrics.euler_deg(locked.as_matrix()), expected, atol=1e-6)
+
+
 def test_euler_differences_wrap_near_180():
     # gt yaw 179 deg, estimate -179 deg: the error is 2 deg, not 358.
     R_gt = se3.rot_z(np.radians(179.0))
