@@ -256,6 +256,25 @@ def test_load_runs_reads_the_store(tmp_path, runs):
     assert build_report(loaded, "csv") == build_report(runs[:2], "csv")
 
 
+def test_runs_in_folders_of_the_same_name_are_all_reported_and_a_folder_given_twice_once(tmp_path, runs):
+    """runs/sim/dcp and runs/sim-noise/dcp: both are rows of the report (they were silently one), named by the
+    path parts that tell them apart; the same folder named twice (a glob and its parent) is one run."""
+    dirs = []
+    for run, parent in zip(runs[:2], ("sim", "sim-noise")):
+        run_dir = tmp_path / parent / "dcp"
+        with Store(run_dir) as store:
+            store.write_meta({**run.meta, "run_id": "dcp"})
+            for row in run.pairs.to_dict("records"):
+                store.add(PairResult.from_values(row))
+        dirs.append(run_dir)
+    loaded = load_runs([dirs[0], dirs[1], tmp_path / "sim" / ".." / "sim" / "dcp"])
+    assert [r.run_id for r in loaded] == ["sim/dcp", "sim-noise/dcp"]
+    assert [r.split for r in loaded] == [r.split for r in runs[:2]]
+    text = build_report(loaded, "md")
+    assert "| sim/dcp |" in text and "| sim-noise/dcp |" in text
+    assert [r.run_id for r in load_runs(dirs[:1])] == ["dcp"]  # alone, a run keeps its folder's name
+
+
 def test_ecdf_is_sorted_and_steps_from_1_over_n_to_1():
     values = np.array([3.0, np.nan, 1.0, 2.0, 2.0, 0.5])
     x, y = ecdf(values)

@@ -76,8 +76,24 @@ class Run:
 
 def load_runs(run_dirs: Iterable[Path | str]) -> list[Run]:
     """Read run folders into :class:`Run` objects, in the order given (which is the order of table rows); a
-    folder of run folders (a sweep's output) stands for its runs, in name order."""
-    return [Run(*read_run(run_dir)) for run_dir in expand_run_dirs(run_dirs)]
+    folder of run folders (a sweep's output) stands for its runs, in name order. A folder given twice counts
+    once. A run's id is its folder's name, or, where two folders share a name (``runs/sim/dcp`` and
+    ``runs/sim-noise/dcp``), as many of its last path parts as tell them apart (``sim/dcp``, ``sim-noise/dcp``)."""
+    dirs = list(dict.fromkeys(Path(d).resolve() for d in expand_run_dirs(run_dirs)))
+    runs = [Run(*read_run(run_dir)) for run_dir in dirs]
+    return [run if name == run.run_id else replace(run, meta={**run.meta, "run_id": name})
+            for run, name in zip(runs, _distinct_names(dirs))]
+
+
+def _distinct_names(dirs: list[Path]) -> list[str]:
+    """Each folder's shortest tail of path parts that no other folder of ``dirs`` ends in."""
+    depth = [1] * len(dirs)
+    while True:
+        names = ["/".join(d.parts[-k:]) for d, k in zip(dirs, depth)]
+        clash = {n for n in names if names.count(n) > 1}
+        if not clash:
+            return names
+        depth = [k + 1 if n in clash and k < len(d.parts) else k for d, k, n in zip(dirs, depth, names)]
 
 
 def table_specs(metrics: list[Metric] | None = None) -> tuple[TableSpec, ...]:
