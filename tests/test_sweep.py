@@ -169,7 +169,9 @@ splits = ["SPLIT", { name = "SPLIT", label = "broken", set = { sequences = ["01"
     path.write_text(f'data_root = "{root}"\n{body}')
     result = CliRunner().invoke(main, ["sweep", str(path), "--workers", "2"])
     assert result.exit_code == 1, result.output
-    outcomes = run_sweep(read_sweep(path), LocalEngine(2))
+    # Again, with resume: the broken cell may have stored its first pair before the corrupt scan's pair failed (two
+    # workers race), and a folder with some pairs is continued only with --resume; it then fails again, alone.
+    outcomes = run_sweep(read_sweep(path), LocalEngine(2), resume=True)
     assert [o.state for o in outcomes] == ["reused", "failed", "failed"]
     assert "000002.bin" in outcomes[1].error and "07" in outcomes[2].error
     assert "failed" in result.stderr and "broken" in result.stderr
