@@ -42,7 +42,9 @@ def _child(conn, recipe: Recipe, threads: int, parent_pid: int, max_memory_gb: f
             conn.send(("unforkable", problem))  # the pool spawns a worker instead
             return
         prefork.adopt_environment(parent_env)
-    pin_cpus(threads, slot)  # before any native library starts its thread pool
+    # Before any native library starts its thread pool. Offset by the run's PID: with worker k of every run on the
+    # k-th share, concurrent runs on one machine all held their first worker to the first CPU.
+    pin_cpus(threads, parent_pid + slot)
     # The parent handles Ctrl-C and stops its workers; a worker must not die half-way through a reply.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     warnings.simplefilter("ignore", DataWarning)  # the parent has already said it once

@@ -366,3 +366,9 @@ def test_a_worker_is_held_to_its_threads_cpus_and_workers_share_them_out(tiny_ki
     assert all(len(c) == 1 for c in cpus), cpus
     assert len(set(cpus)) == min(2, available), cpus  # the two workers were given different CPUs
     assert len(os.sched_getaffinity(0)) == available  # the user's own process is never pinned
+    # A one-worker run starts at the share its PID picks (here the caller's, pytest's), not always at the first CPU:
+    # concurrent runs on one machine used to pile up there.
+    run(_opts(root, split, tmp_path, method="test-affinity", plugins=[AFFINITY], workers=1, out=tmp_path / "one"))
+    allowed = sorted(os.sched_getaffinity(0))
+    cpus = {tuple(json.loads(info)["cpus"]) for info in read_run(tmp_path / "one")[1]["info"]}
+    assert cpus == {(allowed[os.getpid() % len(allowed)],)}, cpus
