@@ -6,8 +6,10 @@
    cluster (`ray start` once, then sweeps); its start-up is reported apart. The local engine's figure is the mean
    of one run before and one after the Ray runs, so that drifting machine load hits both sides alike.
 2. Ray's per-task overhead: a no-op method (identity) on tiny clouds, Ray with 1 CPU against the same pairs
-   evaluated in this process. It includes the driver's own cost of a pair (part 3: the store's commit), which
-   every engine pays; the rest is Ray's (submit, schedule, fetch).
+   evaluated in this process, on grids of 300 and 1200 pairs: the growth of the difference per pair is the
+   per-task cost, what is left at zero pairs the sweep's fixed cost (the actor's process start, the cell's set-up
+   and summary). The per-task cost includes the driver's own cost of a pair (part 3: the store's commit), which
+   every engine pays; the rest is Ray's (submit, the actor call, fetch).
 3. The driver's own cost per pair (store write, bookkeeping, summaries) on a 10,000-pair grid of the no-op method
    (100 cells x 100 pairs), fed by an engine that answers instantly, as a cluster of unlimited size would;
    with the store's size and the driver's memory per pair.
@@ -112,24 +114,33 @@ def _tiny_grid(tmp: Path, cells: int, pairs: int) -> Path:
     return path
 
 
-def _noop_overhead(tmp: Path, pairs: int = 300) -> dict:
-    """Ray (1 CPU, running) against this process on the same no-op pairs: the difference is Ray's per-task cost."""
+def _noop_overhead(tmp: Path, sizes: tuple[int, int] = (300, 1200)) -> dict:
+    """Ray (1 CPU) against this process on the same no-op pairs, at two grid sizes: the growth of the difference
+    per pair is Ray's per-task cost (with the driver's store write, which every engine pays); what is left at
+    zero pairs is the sweep's fixed cost on Ray (its actor's process start, the cell's set-up and summary)."""
     from regbench.sweep.driver import plan_cells
     from regbench.sweep.ray_engine import RayEngine
     from regbench.worker import PairEvaluator
 
-    path = _tiny_grid(tmp, 1, pairs)
-    _timed_sweep(path, tmp / "noop-warm", RayEngine())  # the worker process imports and builds once
-    wall, n = _timed_sweep(path, tmp / "noop-ray", RayEngine())
-    [(cell, plan)] = plan_cells(read_sweep(path))
-    evaluator = PairEvaluator(cell.opts.recipe)
-    specs = plan.split.pairs()
-    start = time.perf_counter()
-    for spec in specs:
-        evaluator.evaluate(spec)
-    inproc = time.perf_counter() - start
-    return {"noop_pairs": n, "noop_ray_1_cpu_s_per_pair": wall / n, "noop_in_process_s_per_pair": inproc / n,
-            "ray_overhead_ms_per_task": (wall - inproc) / n * 1000}
+    walls, inprocs = [], []
+    for pairs in sizes:
+        path = _tiny_grid(tmp, 1, pairs)
+        _timed_sweep(path, tmp / "noop-warm", RayEngine())  # the page cache holds the scans
+        wall, n = _timed_sweep(path, tmp / "noop-ray", RayEngine())
+        [(cell, plan)] = plan_cells(read_sweep(path))
+        evaluator = PairEvaluator(cell.opts.recipe)
+        specs = plan.split.pairs()
+        start = time.perf_counter()
+        for spec in specs:
+            evaluator.evaluate(spec)
+        walls.append(wall)
+        inprocs.append(time.perf_counter() - start)
+    (a, b), (ia, ib) = walls, inprocs
+    per_task = ((b - a) - (ib - ia)) / (sizes[1] - sizes[0])
+    return {"noop_pairs": list(sizes), "noop_ray_1_cpu_s": walls, "noop_in_process_s": inprocs,
+            "ray_overhead_ms_per_task": per_task * 1000,
+            "ray_sweep_fixed_cost_s": (a - ia) - per_task * sizes[0],
+            "ray_overhead_ms_per_pair_incl_fixed_at_300": (a - ia) / sizes[0] * 1000}
 
 
 class InstantEngine:

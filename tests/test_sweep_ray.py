@@ -142,3 +142,42 @@ def test_the_command_runs_on_an_existing_cluster(tiny_kitti, tmp_path, local_ray
     [local] = run_sweep(read_sweep(path, out=tmp_path / "local"), LocalEngine(1))
     pd.testing.assert_frame_equal(_csv(tmp_path / "cells" / local.run_dir.name), _csv(local.run_dir))
     assert ray.is_initialized() and ray.cluster_resources()["CPU"] == 2  # the driver left the cluster running
+
+
+def test_a_method_is_built_once_per_worker_and_its_build_is_not_a_pairs_time(tiny_kitti, tmp_path, local_ray):
+    """Warm actors: each builds the cell's method once (a model loads once per worker, not per pair), and a build
+    slower than --timeout times out no pair (it runs under the start-up limit, as a call of its own)."""
+    import json
+
+    root, split, _ = tiny_kitti
+    log = tmp_path / "builds.log"
+    body = f"""
+timeout = 2
+methods = [{{ name = "test-slow-build", config = {{ log = "{log}", build_s = 3 }} }}]
+plugins = ["{PLUGINS / 'slow_build.py'}"]
+"""
+    path = write_sweep(tmp_path / "slow.toml", root, split, body)
+    [outcome] = run_sweep(read_sweep(path, out=tmp_path / "ray"), RayEngine())
+    _, df = read_run(outcome.run_dir)
+    assert len(df) == 5 and (df["status"] == "ok").all(), df[["pair_id", "error"]].to_string()
+    builders = log.read_text().split()
+    assert len(builders) == len(set(builders)) == 2  # one build in each of the 2 workers
+    assert {str(json.loads(info)["pid"]) for info in df["info"]} == set(builders)
+
+
+def test_a_method_that_cannot_be_built_in_time_fails_its_cell_alone(tiny_kitti, tmp_path, local_ray, monkeypatch):
+    """Past the start-up limit (here 8 s, against a 60 s build) a worker hands its pairs back; after two such misses
+    the cell fails with the reason, and the other cell runs (the limit covers a fresh worker's start too)."""
+    from regbench.sweep import ray_engine
+
+    monkeypatch.setattr(ray_engine, "STARTUP_TIMEOUT_S", 8.0)
+    root, split, _ = tiny_kitti
+    body = f"""
+methods = ["identity", {{ name = "test-slow-build", config = {{ log = "{tmp_path / 'b.log'}", build_s = 60 }} }}]
+plugins = ["{PLUGINS / 'slow_build.py'}"]
+"""
+    path = write_sweep(tmp_path / "slow.toml", root, split, body)
+    fast, slow = run_sweep(read_sweep(path, out=tmp_path / "ray"), RayEngine())
+    assert slow.state == "failed" and "within 8 s (tried on 2)" in slow.error
+    assert fast.state == "done"
+    assert (read_run(fast.run_dir)[1]["status"] == "ok").all()

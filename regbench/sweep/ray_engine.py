@@ -1,15 +1,21 @@
-"""The Ray engine: every pair of every cell is a Ray task running the local pool's per-pair evaluation.
+"""The Ray engine: the pairs of every cell are evaluated by warm Ray actors, one per task-sized share of the
+cluster's CPUs, running the local pool's per-pair evaluation.
 
-- Warm workers: each Ray worker process keeps the evaluators (method + split) it built, keyed by the cell's run
-  fingerprint, so a learned model loads once per worker process and cell, not once per pair.
-- The driver is the only writer: tasks return rows, the driver stores them (see ``driver.py``).
-- Failures as in the local pool: a method that raises or returns garbage fails its pair inside the task; a task
-  whose worker process died (a segfault, the OOM killer, a lost node) is retried by Ray up to ``MAX_RETRIES``
-  times, then the pair fails with the reason; a pair past ``--timeout`` (counted, as in the pool, from when its worker has read it) is cancelled, its worker killed, and it
-  fails; a data error fails its cell alone.
+- Warm workers: each actor keeps the evaluators (method + split) it built, keyed by the cell's run fingerprint, so
+  a learned model loads once per actor and cell, not once per pair. An actor method call costs about a quarter of a
+  task on this kind of machine (no scheduling round, no lease; measured in ``benchmarks/bench_sweep.py``).
+- The driver is the only writer: calls return rows, the driver stores them (see ``driver.py``).
+- Each actor has at most two calls queued (the one it runs and the next), so it never waits on the driver; calls on
+  one actor run in order, so the driver knows which pair each actor is working on, and since when.
+- Failures as in the local pool: a method that raises or returns garbage fails its pair inside the call; an actor
+  whose process died (a segfault, the OOM killer, a lost node) is restarted by Ray, which runs its pending calls
+  again, up to ``MAX_RETRIES`` times a call, then the pair fails with the reason; a pair past ``--timeout``
+  (counted from when its actor took it up, reading included) fails, and its actor is killed and replaced; a data
+  error fails its cell alone. Building a cell's method (a model to load) is a call of its own, under
+  ``STARTUP_TIMEOUT_S``, so it never counts against a pair's timeout.
 - Data: workers read scans themselves from a data root every node sees, or, with ``ship_data``, the driver reads
   each pair's prepared scans and ships them through the object store. Simulator sequences are generated once,
-  by the driver, before any task runs; workers never simulate (they fail the cell with a clear message instead).
+  by the driver, before any pair runs; workers never simulate (they fail the cell with a clear message instead).
 """
 
 from __future__ import annotations
@@ -20,65 +26,103 @@ import sys
 import time
 from collections import OrderedDict, deque
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from ..errors import RegbenchError
 from ..runner import RunFolder
 from ..worker import THREAD_VARS, load_scored_pair, missing_result, score_failure
 
-MAX_RETRIES = 3  # a task whose worker process died is run again this many times
-EVALUATORS_PER_WORKER = 4  # cells whose method + split a worker process keeps built
+MAX_RETRIES = 3  # a call whose actor process died is run again this many times (on the restarted actor)
+EVALUATORS_PER_WORKER = 4  # cells whose method + split an actor keeps built
+CALLS_PER_ACTOR = 2  # the pair an actor works on and the next one, so that it never waits on the driver
 LOCAL_OBJECT_STORE_BYTES = 512 * 2**20  # a local instance's object store: in-flight shipped clouds, a few MB each
 
 LOOPBACK_ONLY_VAR = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
-STARTUP_TIMEOUT_S = 300.0  # from hand-out to "started": a fresh worker process imports and builds the method
+STARTUP_TIMEOUT_S = 300.0  # for an actor to start, import and build a cell's method (a model to load)
+RESIZE_EVERY_S = 10.0  # how often the number of actors follows the cluster's CPUs
 
-_evaluators: OrderedDict[str, Any] = OrderedDict()  # in each Ray worker process: fingerprint -> PairEvaluator
 
+class PairActor:
+    """A Ray worker process (wrapped by ``ray.remote`` in :meth:`RayEngine.start`): builds each cell's evaluator
+    once and evaluates that cell's pairs one call at a time."""
 
-def _evaluate(key: str, recipe, threads: int, spec, clouds):
-    """The task body, in a Ray worker (a streaming task): yields ("started", row) once the pair is read and
-    perturbed (the method's clock starts then), then ("done", row); or ("fatal", message) for a data error."""
-    import warnings
+    def __init__(self, threads: int):
+        import warnings
 
-    from ..errors import DataWarning
-    from ..pool import _one_line
-    from ..worker import PairEvaluator, pin_cpus
+        from ..errors import DataWarning
+        from ..worker import pin_cpus
 
-    warnings.simplefilter("ignore", DataWarning)  # the driver has said it once
-    if not _evaluators:  # a fresh Ray worker: held to its share of CPUs, as a pool worker is (which share: by pid)
-        pin_cpus(threads, os.getpid())
-    try:
-        evaluator = _evaluators.get(key)
+        warnings.simplefilter("ignore", DataWarning)  # the driver has said it once
+        pin_cpus(threads, os.getpid())  # held to its share of the CPUs, as a pool worker is (which share: by pid)
+        self.evaluators: OrderedDict[str, Any] = OrderedDict()
+
+    def _evaluator(self, key: str, recipe, threads: int):
+        from ..worker import PairEvaluator
+
+        evaluator = self.evaluators.get(key)
         if evaluator is None:
-            evaluator = _evaluators[key] = PairEvaluator(recipe, threads)
-            while len(_evaluators) > EVALUATORS_PER_WORKER:
-                _evaluators.popitem(last=False)
-        _evaluators.move_to_end(key)
-        missed = missing_result(spec)
-        if missed is not None:
-            yield "done", missed
-            return
-        pair, result = load_scored_pair(evaluator.split, recipe.seed, spec, clouds)
-    except Exception as exc:  # noqa: BLE001 - a data error stops the cell with this message
-        yield "fatal", _one_line(exc)
-        return
-    yield "started", result
-    # shipped clouds: the metrics that read the dataset (3DMatch's gt.info) are scored by the driver, which has it
-    yield "done", evaluator.score(spec, pair, result, with_dataset=clouds is None)
+            evaluator = self.evaluators[key] = PairEvaluator(recipe, threads)
+            while len(self.evaluators) > EVALUATORS_PER_WORKER:
+                self.evaluators.popitem(last=False)
+        self.evaluators.move_to_end(key)
+        return evaluator
+
+    def prepare(self, key: str, recipe, threads: int) -> tuple[str, Any]:
+        """Build a cell's method and split: ("ready", None), or ("fatal", message) for a data error."""
+        from ..pool import _one_line
+
+        try:
+            self._evaluator(key, recipe, threads)
+        except Exception as exc:  # noqa: BLE001 - a data error stops the cell with this message
+            return "fatal", _one_line(exc)
+        return "ready", None
+
+    def evaluate(self, key: str, recipe, threads: int, spec, clouds) -> tuple[str, Any]:
+        """("done", row), or ("fatal", message) for a data error. Builds the evaluator itself where the actor lost
+        it (restarted after its process died)."""
+        from ..pool import _one_line
+
+        try:
+            evaluator = self._evaluator(key, recipe, threads)
+            missed = missing_result(spec)
+            if missed is not None:
+                return "done", missed
+            pair, result = load_scored_pair(evaluator.split, recipe.seed, spec, clouds)
+        except Exception as exc:  # noqa: BLE001 - a data error stops the cell with this message
+            return "fatal", _one_line(exc)
+        # shipped clouds: the metrics that read the dataset (3DMatch's gt.info) are scored by the driver, which has it
+        return "done", evaluator.score(spec, pair, result, with_dataset=clouds is None)
 
 
 @dataclass
-class _Task:
+class _Call:
+    ref: Any
     folder: RunFolder
-    spec: Any
-    deadline: float
-    started: Any = None  # the PairResult a lost pair is scored from, once the worker sent it
+    spec: Any = None  # None: the call that builds the cell's method
+    limit_s: float = 0.0  # how long it may run once its actor takes it up
+
+    @property
+    def builds(self) -> bool:
+        return self.spec is None
+
+
+@dataclass
+class _Actor:
+    handle: Any
+    calls: list = field(default_factory=list)  # in the order the actor runs them
+    head_since: float = 0.0  # when the first of ``calls`` was taken up (when the one before it returned)
+    built: set = field(default_factory=set)  # cells whose method it has built (or has a call queued to build)
+
+    def pairs(self) -> int:
+        return sum(not c.builds for c in self.calls)
+
+    def deadline(self) -> float:
+        return self.head_since + self.calls[0].limit_s
 
 
 class RayEngine:
-    """Pairs as Ray tasks on a local instance (``num_cpus`` CPUs) or on the cluster at ``address``."""
+    """Pairs evaluated by warm actors on a local instance (``num_cpus`` CPUs) or on the cluster at ``address``."""
 
     name = "ray"
 
@@ -89,9 +133,7 @@ class RayEngine:
         self.address, self.num_cpus, self.threads, self.ship_data = address, num_cpus, threads, ship_data
         self.owned = False
         self.ray = None
-        self.task = None
-        self._slots_at = 0.0
-        self._slots = 1
+        self.actor_class = None
 
     def start(self) -> None:
         if not self.address and "ray" not in sys.modules:
@@ -121,100 +163,157 @@ class RayEngine:
         from ..datasets.roots import cache_root
 
         env["REGBENCH_CACHE"] = str(cache_root().resolve())  # the driver's cache: the same path on a shared disk
-        self.task = ray.remote(_evaluate).options(num_cpus=self.threads, max_retries=MAX_RETRIES,
-                                                   retry_exceptions=False, num_returns="streaming",
-                                                   runtime_env={"env_vars": env})
+        # max_restarts=-1: an actor whose process died always comes back; each call is retried MAX_RETRIES times
+        self.actor_class = ray.remote(PairActor).options(
+            num_cpus=self.threads, max_restarts=-1, max_task_retries=MAX_RETRIES, runtime_env={"env_vars": env})
 
     def close(self) -> None:
         if self.owned and self.ray is not None:
             self.ray.shutdown()
         self.owned = False
 
-    def slots(self) -> int:
-        """Tasks to keep in flight: one per task-sized share of the cluster's CPUs, plus a few so that no CPU
-        waits on the driver (re-read every 10 s: a cluster can grow or shrink)."""
-        if time.monotonic() - self._slots_at > 10:
-            cpus = self.ray.cluster_resources().get("CPU", 1)
-            share = max(1, int(cpus // self.threads))
-            self._slots, self._slots_at = share + max(1, share // 4), time.monotonic()
-        return self._slots
+    def _share(self) -> int:
+        """Actors the cluster has room for: one per task-sized share of its CPUs."""
+        return max(1, int(self.ray.cluster_resources().get("CPU", 1) // self.threads))
 
     def run(self, folders: list[RunFolder]) -> Iterator[tuple[str, RunFolder, object]]:
+        ray = self.ray
         queue = deque((folder, spec) for folder in folders for spec in folder.todo)  # in cell order
         keys = {id(f): hashlib.sha256(repr((f.plan.opts.recipe, f.plan.opts.threads)).encode()).hexdigest()[:16]
                 for f in folders}
         started: set[int] = set()
         failed: set[int] = set()
-        inflight: dict[Any, _Task] = {}
-        while queue or inflight:
-            while queue and len(inflight) < self.slots():
-                folder, spec = queue.popleft()
-                if id(folder) in failed:
-                    continue
-                if id(folder) not in started:
-                    started.add(id(folder))
-                    yield "start", folder, None
-                clouds = folder.plan.split.load_clouds(spec) if self.ship_data else None
-                opts = folder.plan.opts
-                gen = self.task.remote(keys[id(folder)], opts.recipe, opts.threads, spec, clouds)
-                inflight[gen] = _Task(folder, spec, time.monotonic() + STARTUP_TIMEOUT_S)
-            if not inflight:
-                continue
-            timeout = max(0.0, min(t.deadline for t in inflight.values()) - time.monotonic())
-            ready, rest = self.ray.wait(list(inflight), num_returns=1, timeout=timeout)
-            if ready and rest:  # take every result that is in, not one per round trip
-                ready += self.ray.wait(rest, num_returns=len(rest), timeout=0)[0]
-            for gen in ready:
-                task = inflight[gen]
-                kind, payload = self._next(gen, task)
-                if kind == "started":
-                    task.started = payload
-                    task.deadline = time.monotonic() + task.folder.plan.opts.timeout_s
-                    continue
-                del inflight[gen]
-                if id(task.folder) in failed:
-                    continue
-                if kind == "fatal":
-                    failed.add(id(task.folder))
-                    yield "failed", task.folder, payload
-                else:
-                    yield "row", task.folder, payload
-            now = time.monotonic()
-            for gen, task in list(inflight.items()):
-                if now > task.deadline:
-                    self.ray.cancel(gen, force=True)
-                    del inflight[gen]
-                    if id(task.folder) in failed:
-                        continue
-                    if task.started is None:
-                        yield "failed", task.folder, f"a Ray worker did not start within {STARTUP_TIMEOUT_S:g} s"
-                        failed.add(id(task.folder))
-                    else:
-                        timeout_s = task.folder.plan.opts.timeout_s
-                        yield "row", task.folder, score_failure(task.started, f"timeout: no result after {timeout_s:g} s")
+        build_misses: dict[int, int] = {}  # cell -> actors on which building its method ran out of time
+        actors: list[_Actor] = []
+        owner: dict[Any, _Actor] = {}  # in-flight ref -> the actor it runs on
+        resized_at = -RESIZE_EVERY_S
 
-    def _next(self, gen, task: _Task) -> tuple[str, Any]:
+        def push(actor: _Actor, call: _Call) -> None:
+            if not actor.calls:
+                actor.head_since = time.monotonic()
+            actor.calls.append(call)
+            owner[call.ref] = actor
+
+        def submit(actor: _Actor, folder: RunFolder, spec) -> None:
+            opts = folder.plan.opts
+            key = keys[id(folder)]
+            if key not in actor.built:  # a call of its own, under the startup limit (the first also starts the actor)
+                actor.built.add(key)
+                push(actor, _Call(actor.handle.prepare.remote(key, opts.recipe, opts.threads), folder,
+                                  limit_s=STARTUP_TIMEOUT_S))
+            clouds = folder.plan.split.load_clouds(spec) if self.ship_data else None
+            push(actor, _Call(actor.handle.evaluate.remote(key, opts.recipe, opts.threads, spec, clouds), folder,
+                              spec, opts.timeout_s))
+
+        def retire(actor: _Actor) -> list[_Call]:
+            """Kill an actor (its process too) and hand back the calls it had not answered."""
+            actors.remove(actor)
+            for call in actor.calls:
+                owner.pop(call.ref, None)
+            try:
+                ray.kill(actor.handle, no_restart=True)
+            except Exception:  # noqa: BLE001 - Ray is already gone (an interrupted sweep): nothing left to kill
+                pass
+            return actor.calls
+
+        def requeue(calls: list[_Call]) -> None:
+            queue.extendleft((c.folder, c.spec) for c in reversed(calls)
+                             if not c.builds and id(c.folder) not in failed)
+
+        def fail(folder: RunFolder, message: str):
+            """Fail a cell; the actors with its calls queued are replaced (nothing waits on a failed cell)."""
+            nonlocal resized_at
+            if id(folder) in failed:
+                return
+            failed.add(id(folder))
+            yield "failed", folder, message
+            for actor in [a for a in actors if any(c.folder is folder for c in a.calls)]:
+                requeue(retire(actor))
+                resized_at = -RESIZE_EVERY_S
+
+        try:
+            while queue or owner:
+                now = time.monotonic()
+                if now - resized_at > RESIZE_EVERY_S:  # follow the cluster as it grows (or shrinks: see below)
+                    resized_at = now
+                    while len(actors) < self._share():
+                        actors.append(_Actor(self.actor_class.remote(self.threads)))
+                for actor in sorted(actors, key=_Actor.pairs):  # the least busy first
+                    while queue and actor.pairs() < CALLS_PER_ACTOR:
+                        folder, spec = queue.popleft()
+                        if id(folder) in failed:
+                            continue
+                        if id(folder) not in started:
+                            started.add(id(folder))
+                            yield "start", folder, None
+                        submit(actor, folder, spec)
+                if not owner:
+                    continue
+                timeout = max(0.0, min(a.deadline() for a in actors if a.calls) - time.monotonic())
+                ready, _ = self._wait(list(owner), min(timeout, RESIZE_EVERY_S))
+                for ref in ready:
+                    actor = owner.pop(ref, None)
+                    if actor is None:
+                        continue
+                    at = next(i for i, c in enumerate(actor.calls) if c.ref == ref)
+                    call = actor.calls.pop(at)
+                    if at == 0:  # the actor takes up its next call now
+                        actor.head_since = time.monotonic()
+                    if id(call.folder) in failed:
+                        continue
+                    kind, payload = self._result(call)
+                    if kind == "fatal":
+                        yield from fail(call.folder, payload)
+                    elif not call.builds:
+                        yield "row", call.folder, payload
+                now = time.monotonic()
+                for actor in [a for a in actors if a.calls and now > a.deadline()]:
+                    if actor not in actors:  # retired meanwhile, with a cell that failed
+                        continue
+                    head, *rest = retire(actor)
+                    resized_at = -RESIZE_EVERY_S  # a replacement, where the cluster has room
+                    requeue(rest)
+                    if id(head.folder) in failed:
+                        continue
+                    if head.builds:  # no room for the actor on the cluster, or a method too slow to build
+                        build_misses[id(head.folder)] = misses = build_misses.get(id(head.folder), 0) + 1
+                        if misses >= 2:
+                            yield from fail(head.folder, f"no Ray worker started and built the method within "
+                                                         f"{STARTUP_TIMEOUT_S:g} s (tried on {misses})")
+                        continue
+                    timeout_s = head.folder.plan.opts.timeout_s
+                    yield "row", head.folder, self._lost(head, f"timeout: no result after {timeout_s:g} s")
+        finally:
+            for actor in list(actors):
+                retire(actor)
+
+    def _wait(self, refs: list, timeout: float) -> tuple[list, list]:
+        """Every result that is in once the first is (or the timeout passes)."""
+        ready, rest = self.ray.wait(refs, num_returns=1, timeout=timeout)
+        if ready and rest:
+            ready += self.ray.wait(rest, num_returns=len(rest), timeout=0)[0]
+        return ready, rest
+
+    def _result(self, call: _Call) -> tuple[str, Any]:
         ray = self.ray
         try:
-            kind, payload = ray.get(next(gen))
-        except StopIteration:
-            return "fatal", "a Ray task ended without a result"
-        except ray.exceptions.RayTaskError as exc:  # the task body catches everything: a bug, not a data error
+            kind, payload = ray.get(call.ref)
+        except ray.exceptions.RayTaskError as exc:  # the call body catches everything: a bug, not a data error
             return "fatal", str(exc).splitlines()[0]
-        except ray.exceptions.RayError as exc:  # its worker process died, and so did every retry
+        except ray.exceptions.RayError as exc:  # its actor's process died, and so did every retry
+            if call.builds:
+                return "fatal", f"a Ray worker process died while building the method ({type(exc).__name__})"
             reason = f"worker process died ({type(exc).__name__}), also in {MAX_RETRIES} retries"
-            return "done", self._lost(task, reason)
+            return "done", self._lost(call, reason)
         if kind == "done" and self.ship_data:
-            payload.scores = _rescored(task.folder, task.spec, payload)
+            payload.scores = _rescored(call.folder, call.spec, payload)
         return kind, payload
 
     @staticmethod
-    def _lost(task: _Task, reason: str):
-        """The failed row of a pair whose task gave no result: scored at its initial guess, as the local pool does
-        (read again here if it died before it said so)."""
-        started = task.started
-        if started is None:
-            _, started = load_scored_pair(task.folder.plan.split, task.folder.plan.opts.recipe.seed, task.spec)
+    def _lost(call: _Call, reason: str):
+        """The failed row of a pair whose call gave no result: scored at its initial guess, as the local pool does
+        (the pair read again here)."""
+        _, started = load_scored_pair(call.folder.plan.split, call.folder.plan.opts.recipe.seed, call.spec)
         return score_failure(started, reason)
 
 
