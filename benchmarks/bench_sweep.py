@@ -14,7 +14,7 @@
    (100 cells x 100 pairs), fed by an engine that answers instantly, as a cluster of unlimited size would;
    with the store's size and the driver's memory per pair.
 
-    python benchmarks/bench_sweep.py [--pairs 40] [--skip-ray]
+    python benchmarks/bench_sweep.py [--pairs 40] [--skip-ray | --only-overhead]
 """
 
 from __future__ import annotations
@@ -188,11 +188,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", type=int, default=40)
     parser.add_argument("--skip-ray", action="store_true", help="Only the driver's cost (no Ray needed).")
+    parser.add_argument("--only-overhead", action="store_true", help="Only Ray's per-task overhead (part 2).")
     args = parser.parse_args()
     os.environ.setdefault("REGBENCH_CACHE", str(Path(tempfile.gettempdir()) / "regbench-bench-cache"))
     tmp = Path(tempfile.mkdtemp(prefix="regbench-bench-sweep-"))
     report = {"pairs_per_cell": args.pairs, "cpus": os.cpu_count(), "load_before": os.getloadavg()}
     try:
+        if args.only_overhead:
+            import ray
+
+            _ray_start(1)
+            report.update(_noop_overhead(tmp))
+            ray.shutdown()
+            print(json.dumps(report, indent=2))
+            return
         report.update(driver_cost(tmp))
         print(json.dumps(report), file=sys.stderr, flush=True)  # each part as soon as it is measured
         if not args.skip_ray:
