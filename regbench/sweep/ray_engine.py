@@ -2,8 +2,8 @@
 cluster's CPUs, running the local pool's per-pair evaluation.
 
 - Warm workers: each actor keeps the evaluators (method + split) it built, keyed by the cell's run fingerprint, so
-  a learned model loads once per actor and cell, not once per pair. An actor method call costs about a quarter of a
-  task on this kind of machine (no scheduling round, no lease; measured in ``benchmarks/bench_sweep.py``).
+  a learned model loads once per actor and cell, not once per pair. An actor call costs ~1.3 ms on the 2-core
+  development machine against ~4.5 ms for a streaming task (the first version of this engine: docs/scale.md).
 - The driver is the only writer: calls return rows, the driver stores them (see ``driver.py``).
 - Each actor has at most two calls queued (the one it runs and the next), so it never waits on the driver; calls on
   one actor run in order, so the driver knows which pair each actor is working on, and since when.

@@ -6,7 +6,7 @@ execute it (a :class:`~regbench.runner.RunOptions`).
     seeds = [0, 1]                    # an axis of the grid [default: [0]]
     limit = 40                        # pairs per cell [default: all]; --limit N caps it further
     workers = 2                       # local processes per cell [default: 1]; --workers replaces it
-    threads = 1                       # per worker (or Ray task), as run's --threads [default: 1]
+    threads = 1                       # per worker (or Ray actor), as run's --threads [default: 1]
     timeout = 600                     # seconds a method may spend on one pair [default: 600]
     data_root = "/data/kitti"         # real datasets, as run's --data-root; --data-root replaces it
     plugins = ["my_baseline.py"]      # as run's --plugin, beside this file
