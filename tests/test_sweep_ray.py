@@ -181,3 +181,20 @@ plugins = ["{PLUGINS / 'slow_build.py'}"]
     assert slow.state == "failed" and "within 8 s (tried on 2)" in slow.error
     assert fast.state == "done"
     assert (read_run(fast.run_dir)[1]["status"] == "ok").all()
+
+
+def test_a_pair_that_always_kills_its_worker_fails_alone(tiny_kitti, tmp_path, local_ray):
+    """A segfault on every attempt: that pair fails once its retries are spent; the pairs queued behind it on the
+    same worker (whose process died with it each time) still finish."""
+    root, split, _ = tiny_kitti
+    body = f"""
+methods = [{{ name = "test-segfault", config = {{ sleep_s = 0.3 }} }}]
+plugins = ["{FAULTY}"]
+"""
+    path = write_sweep(tmp_path / "segv.toml", root, split, body)
+    [outcome] = run_sweep(read_sweep(path, out=tmp_path / "ray"), RayEngine())
+    _, df = read_run(outcome.run_dir)
+    assert len(df) == 5
+    failed = df[df["status"] == "failed"]
+    assert list(failed["pair_id"]) == ["00/000002-000003"], df[["pair_id", "status", "error"]].to_string()
+    assert "also in 3 retries" in failed["error"].iloc[0]
