@@ -55,3 +55,17 @@ def test_a_plugin_cannot_take_a_builtin_name(tmp_path):
     plugin.write_text("from regbench.methods import Method\nclass MyIcp(Method):\n    name = 'icp'\n")
     with pytest.raises(RegbenchError, match="takes the name 'icp' of a built-in method"):
         load_plugin_file(plugin)
+
+
+def test_every_registry_reads_the_installed_entry_points_once(monkeypatch):
+    import regbench.registry as registry_module
+
+    calls = []
+    real = registry_module.entry_points
+    monkeypatch.setattr(registry_module, "entry_points", lambda: calls.append(1) or real())
+    registry_module._entry_points_on.cache_clear()
+    for registry in registry_module._REGISTRIES:
+        registry._entry_points_loaded = False
+        registry.names()
+    assert len(registry_module._REGISTRIES) > 1 and calls == [1]
+    registry_module._entry_points_on.cache_clear()
