@@ -13,7 +13,8 @@ to ``spawn`` (:func:`disable`). Workers with ``--threads`` above 1 are always sp
 loaded with those limits. Open3D's TBB sizes its pool when it first computes, after the fork, from the worker's
 CPU mask (``worker.pin_cpus``).
 
-This module imports nothing heavy: ``regbench run`` starts the server before it imports the rest of the harness.
+This module imports nothing heavy: ``regbench run`` starts the server before it imports the rest of the harness
+(the command line even before click: :func:`start_for_command_line`).
 """
 
 from __future__ import annotations
@@ -88,6 +89,25 @@ def start(threads: int = 1) -> None:
             from multiprocessing import forkserver
 
             forkserver.ensure_running()
+
+
+def start_for_command_line(argv: list[str]) -> None:
+    """Start the server for ``regbench run`` from its raw arguments (``sys.argv[1:]``), before the command line is
+    parsed or click imported: the server's imports (numpy, Open3D, the harness) are the start of the first pair's
+    critical path, so every ms the main process spends before starting it is a ms of the command's. A guess that
+    errs on the safe side: a server started for nothing (``--threads 2`` spelt some other way, a bad option) costs
+    CPU, never a result, since ``run`` starts it itself (idempotently) from its parsed options, and workers of more
+    threads are spawned whatever runs."""
+    if argv[:1] != ["run"] or any(arg in ("-h", "--help") for arg in argv):
+        return
+    threads = "1"
+    for k, arg in enumerate(argv):
+        if arg == "--threads" and k + 1 < len(argv):
+            threads = argv[k + 1]
+        elif arg.startswith("--threads="):
+            threads = arg.partition("=")[2]
+    if threads.strip() == "1":
+        start(1)
 
 
 @contextlib.contextmanager

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from click.testing import CliRunner
 
@@ -40,6 +41,47 @@ def test_help_does_not_import_heavy_libraries():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60).stdout
     assert "HEAVY []" in out, out
     assert "run" in out and "report" in out and "list" in out
+
+
+def _as_the_program(*args: str) -> subprocess.CompletedProcess:
+    """``regbench ARGS`` as the installed script runs it (its argv[0] is ``regbench``), in a fresh interpreter that
+    says at exit (from an atexit handler) which heavy libraries its main process imported."""
+    code = ("import atexit, sys\n"
+            "atexit.register(lambda: print('HEAVY', [m for m in ('open3d', 'torch', 'scipy') if m in sys.modules]))\n"
+            f"sys.argv = ['regbench', *{list(args)!r}]\n"
+            "from regbench.cli import main\nmain()\n")
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+
+
+def test_a_run_as_the_program_ends_complete_and_its_main_process_imports_no_open3d(tiny_kitti, tmp_path):
+    from regbench.store import read_run
+
+    root, split, _ = tiny_kitti
+    outs = {}
+    for how in ("program", "cli runner"):
+        out = tmp_path / how
+        args = ("run", "--method", "icp-p2l", "--split", str(split), "--data-root", str(root), "--out", str(out),
+                "--workers", "2")
+        if how == "program":  # the fork server started before click; the exit skips the interpreter's teardown
+            done = _as_the_program(*args)
+            assert done.returncode == 0, done.stderr
+            assert "HEAVY []" in done.stdout  # Open3D is the workers' (and the server's), and atexit handlers ran
+            assert "pairs evaluated" in done.stderr and str(out) in done.stderr  # the summary was flushed
+        else:
+            code, text = _run(*args)
+            assert code == 0, text
+        assert (out / "summary.json").is_file()
+        outs[how] = read_run(out)[1].drop(columns=["time_s", "mem_mb", "prep_s", "finished_at"])
+    assert len(outs["program"]) == 5 and outs["program"]["status"].eq("ok").all()
+    pd.testing.assert_frame_equal(outs["program"].sort_values("pair_id", ignore_index=True),
+                                  outs["cli runner"].sort_values("pair_id", ignore_index=True), check_exact=True)
+
+
+def test_a_failed_run_as_the_program_exits_with_its_code_and_one_line(tiny_kitti, tmp_path):
+    root, split, _ = tiny_kitti
+    done = _as_the_program("run", "--method", "icp-p2", "--split", str(split), "--data-root", str(root))
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert "error: unknown method 'icp-p2'" in done.stderr and "HEAVY []" in done.stdout, done.stderr
 
 
 def test_unknown_method_suggests_close_names(tiny_kitti):

@@ -7,15 +7,50 @@ Every :class:`~regbench.errors.RegbenchError` becomes a one-line ``error: ...`` 
 
 from __future__ import annotations
 
+import os
 import sys
 
-import click
+if sys.argv[:1] == ["-m"] or os.path.basename(sys.argv[0]) == "regbench":  # the program itself, not an import
+    from .. import prefork
 
-from ..errors import RegbenchError
+    prefork.start_for_command_line(sys.argv[1:])  # before click: the fork server's imports gate the first pair
+
+import click  # noqa: E402
+
+from ..errors import RegbenchError  # noqa: E402
+
+#: Commands that end the process without the interpreter's teardown (:func:`_exit_now`).
+_FAST_EXIT = {"run"}
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
     click.echo(f"warning: {message}", err=True)
+
+
+def _exit_now(code) -> None:
+    """Exit with SystemExit's ``code`` once the atexit handlers have run and the output is flushed, skipping the
+    interpreter's teardown of every module (0.05-0.1 s after a run, a tenth of its fixed cost on a small split;
+    the run folder is complete and closed by then). The usual exit where a thread is left to wait for, or where
+    the output cannot be flushed (a closed pipe: Python then says so)."""
+    import atexit
+    import threading
+
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+        sys.exit(code)
+    if code is None:
+        status = 0
+    elif isinstance(code, int):
+        status = code
+    else:
+        print(code, file=sys.stderr)
+        status = 1
+    atexit._run_exitfuncs()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        sys.exit(status)
+    os._exit(status)
 
 
 # Every command lives in a module of its own, imported only when invoked (or listed by --help).
@@ -67,6 +102,18 @@ class _Group(click.Group):
         except KeyboardInterrupt:
             click.echo("interrupted", err=True)
             sys.exit(130)
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        """As click's; as the program itself (no ``args``: they are ``sys.argv``), a command of ``_FAST_EXIT``
+        ends without the interpreter's teardown. Called from Python (CliRunner, a script), click's own way."""
+        if args is not None or not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode, **extra)
+        try:
+            super().main(args, prog_name, complete_var, standalone_mode, **extra)
+        except SystemExit as exc:
+            if sys.argv[1:2] and sys.argv[1] in _FAST_EXIT:
+                _exit_now(exc.code)
+            raise
 
     def resolve_command(self, ctx, args):
         import difflib
