@@ -14,6 +14,7 @@ import math
 import os
 import signal
 import sys
+import threading
 import time
 import warnings
 from collections import deque
@@ -74,7 +75,8 @@ def _one_line(exc: BaseException) -> str:
 
 
 class _Worker:
-    def __init__(self, recipe: Recipe, threads: int, max_memory_gb: float | None = None, slot: int = 0):
+    def __init__(self, recipe: Recipe, threads: int, max_memory_gb: float | None = None, slot: int = 0,
+                 in_background: bool = False):
         self.slot = slot
         ctx = prefork.context(threads)
         self.forked = ctx.get_start_method() == "forkserver"
@@ -86,8 +88,11 @@ class _Worker:
         env = {**os.environ, **prefork.thread_limits(threads)} if self.forked else None
         self.process = ctx.Process(target=_child, args=(child_conn, recipe, threads, os.getpid(), max_memory_gb,
                                                         slot, sys.modules["regbench"].__file__, env), daemon=True)
-        with prefork.server_environment() if self.forked else prefork.environment(prefork.thread_limits(threads)):
+        if in_background:  # forked from a running server; os.environ is the main thread's, left untouched
             self.process.start()
+        else:
+            with prefork.server_environment() if self.forked else prefork.environment(prefork.thread_limits(threads)):
+                self.process.start()
         child_conn.close()
         self.ready = False
         self.dead = False
@@ -143,6 +148,10 @@ class LocalPool:
         self.restarts = 0  # workers replaced after being killed from outside during their start-up
         self.pool: list[_Worker] = []
         self.retired: list[_Worker] = []
+        self._forking: threading.Thread | None = None  # forks the workers in the background (start)
+        self._forked: list[_Worker] = []  # what it forked, taken by imap (guarded by _lock)
+        self._lock = threading.Lock()
+        self._closed = False
 
     def __enter__(self) -> LocalPool:
         return self
@@ -152,27 +161,63 @@ class LocalPool:
 
     def close(self) -> None:
         # Killed, not asked to exit: a worker has nothing to flush, and waiting for its clean exit cost ~0.2 s a run.
-        for worker in self.pool + self.retired:
+        with self._lock:  # a worker the background thread forks after this is killed by the thread
+            self._closed = True
+            forked, self._forked = self._forked, []
+        for worker in self.pool + self.retired + forked:
             worker.kill()
         self.pool, self.retired = [], []
 
-    def start(self, at_most: int | None = None, lazy: bool = False) -> LocalPool:
+    def start(self, at_most: int | None = None, background: bool = False) -> LocalPool:
         """Start the workers now, so that they import their libraries while the caller prepares the data; no
-        more than ``at_most`` (the pairs there can be, e.g. ``--limit``). ``lazy``: where the workers are forked
-        from the fork server, only start the server (its imports run while the caller prepares; forking a worker
-        waits for them), and fork the workers when :meth:`imap` needs them."""
-        if lazy and prefork.usable(self.threads):
+        more than ``at_most`` (the pairs there can be, e.g. ``--limit``). ``background``: where the workers are
+        forked from the fork server, start the server here and fork them from a thread, since a fork waits for the
+        server's imports: the caller prepares the data meanwhile, and the workers build their method and split."""
+        count = self.workers if at_most is None else max(1, min(self.workers, at_most))
+        if background and prefork.usable(self.threads):
+            # The server is started from this (the main) thread: its death signal follows the thread that starts it.
             prefork.start(self.threads)
+            if not self.pool and self._forking is None:
+                self._forking = threading.Thread(target=self._fork, args=(count,), name="regbench-fork", daemon=True)
+                self._forking.start()
         elif not self.pool:
-            count = self.workers if at_most is None else max(1, min(self.workers, at_most))
             self.pool = [self._new_worker(slot) for slot in range(count)]
         return self
+
+    def _fork(self, count: int) -> None:
+        """In the background thread: fork ``count`` workers from the running server. Anything wrong (the server
+        died and was started again from here, with this process's environment: its workers find it unfit and are
+        spawned instead) is met again by :meth:`imap`, which starts whatever is missing from the main thread."""
+        for slot in range(count):
+            try:
+                worker = _Worker(self.recipe, self.threads, self.max_memory_gb, slot, in_background=True)
+            except Exception:  # noqa: BLE001 - imap forks the rest itself, and meets the error there
+                return
+            with self._lock:
+                if self._closed:
+                    worker.kill()
+                    return
+                self._forked.append(worker)
+
+    def _take_forked(self, todo: int) -> None:
+        """The workers the background thread forked, once it is done; none waited for when nothing is to do."""
+        if self._forking is None:
+            return
+        if todo:
+            self._forking.join()
+        with self._lock:
+            forked, self._forked = self._forked, []
+            if not todo:
+                self._closed = True  # the thread kills what it forks from now on
+        self._forking = None
+        self.pool.extend(forked)
 
     def _new_worker(self, slot: int) -> _Worker:
         return _Worker(self.recipe, self.threads, self.max_memory_gb, slot)
 
     def imap(self, specs: Iterable) -> Iterator[PairResult]:
         todo = deque(specs)
+        self._take_forked(len(todo))
         if not self.pool:
             self.pool = [self._new_worker(slot) for slot in range(min(self.workers, len(todo)))]
         while self.pool:

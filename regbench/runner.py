@@ -172,9 +172,9 @@ def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
     """Run a method over a split; an existing run folder is continued only with ``resume``."""
     _check_counts(opts)
     pool = _pool(opts)
-    # the workers (or the fork server they are forked from) import their libraries while this process resolves
-    # the run and prepares the data
-    pool.start(at_most=opts.limit, lazy=True)
+    # the workers (or the fork server they are forked from) import their libraries and build the method and the
+    # split while this process resolves the run and prepares the data
+    pool.start(at_most=opts.limit, background=True)
     folder = None
     try:
         plan = plan_run(opts)

@@ -8,6 +8,7 @@ import os
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -76,3 +77,70 @@ def test_a_worker_refuses_a_server_that_imported_another_regbench_and_is_spawned
     infos = _infos(tmp_path / "run")
     assert len(infos) == 2 and not any(info["forked"] for info in infos)
     assert not prefork.usable(1)  # and every later worker of this process is spawned
+
+
+def _recorded_workers(monkeypatch) -> list:
+    """Every pool worker made from now on (whichever thread makes it)."""
+    from regbench import pool as pool_module
+
+    made, init = [], pool_module._Worker.__init__
+
+    def record(self, *args, **kwargs):
+        init(self, *args, **kwargs)
+        made.append(self)
+
+    monkeypatch.setattr(pool_module._Worker, "__init__", record)
+    return made
+
+
+def test_a_background_start_forks_the_workers_before_the_pairs_and_changes_no_result(tiny_kitti, monkeypatch):
+    from regbench.pool import LocalPool
+    from regbench.recipe import Recipe
+
+    root, split, _ = tiny_kitti
+    recipe = Recipe("icp-p2l", {}, str(split), {}, 0, (), (), str(root))
+    specs = recipe.build_split().pairs()[:3]
+    made = _recorded_workers(monkeypatch)
+    rows = {}
+    for background in (True, False):
+        with LocalPool(recipe, workers=2).start(at_most=3, background=background) as pool:
+            if background:
+                pool._forking.join(120)
+                assert len(made) == 2 and all(w.forked for w in made)  # forked before imap was called
+            rows[background] = {r.pair_id: r for r in pool.imap(specs)}
+    assert len(made) == 4  # the background workers were used, not forked again
+    for spec in specs:
+        new, old = rows[True][spec.pair_id], rows[False][spec.pair_id]
+        assert new.status == old.status == "ok"
+        assert np.array_equal(new.T_est, old.T_est)
+        untimed = [{k: v for k, v in r.scores.items() if k not in ("time_s", "mem_mb", "prep_s")} for r in (new, old)]
+        assert json.dumps(untimed[0], sort_keys=True) == json.dumps(untimed[1], sort_keys=True)  # NaN equals NaN
+
+
+@pytest.mark.parametrize("how", ["closed before the pairs", "nothing to do"])
+def test_workers_forked_in_the_background_for_nothing_are_killed(tiny_kitti, monkeypatch, how):
+    from regbench.pool import LocalPool
+    from regbench.recipe import Recipe
+
+    root, split, _ = tiny_kitti
+    made = _recorded_workers(monkeypatch)
+    pool = LocalPool(Recipe("identity", {}, str(split), {}, 0, (), (), str(root)), workers=2)
+    thread = pool.start(background=True)._forking
+    if how == "nothing to do":  # a resumed run that is finished: its pairs are not waited for
+        assert list(pool.imap([])) == []
+    pool.close()
+    thread.join(120)
+    assert not thread.is_alive() and pool._forked == [] and pool.pool == []
+    assert all(w.dead and not w.process.is_alive() for w in made)
+
+
+@pytest.mark.parametrize("argv, starts", [
+    (["run", "--method", "icp"], True), (["run", "--threads", "1"], True), (["run", "--threads=1"], True),
+    (["run", "--threads", "2"], False), (["run", "--threads=4"], False), (["run", "--threads"], True),
+    (["run", "--help"], False), (["run", "-h"], False), (["sweep", "grid.toml"], False), ([], False),
+])
+def test_the_command_line_starts_the_server_only_for_single_threaded_runs(monkeypatch, argv, starts):
+    calls = []
+    monkeypatch.setattr(prefork, "start", lambda threads=1: calls.append(threads))
+    prefork.start_for_command_line(argv)
+    assert calls == ([1] if starts else [])
