@@ -9,12 +9,17 @@
    (the rest of the command: start-up, the first pair's wait, the tail, the summary, the exit).
 3. `regbench --help` wall time.
 
-    python benchmarks/bench_harness.py [--pairs 40] [--repeats 3]
+The regbench package the commands import is compiled to bytecode first (``--no-compile``: left as it is), as an installed
+package is: where ``PYTHONDONTWRITEBYTECODE`` is set (this project's development machine sets it) a checkout is
+otherwise compiled again by every process, the fork server's included (~0.15 s of CPU on its import chain).
+
+    python benchmarks/bench_harness.py [--pairs 40] [--repeats 3] [--no-compile]
 """
 
 from __future__ import annotations
 
 import argparse
+import compileall
 import json
 import os
 import sqlite3
@@ -69,11 +74,16 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=40)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--no-compile", action="store_true", help="leave regbench's bytecode as it is")
     args = parser.parse_args()
     frames = str(args.pairs + 1)
     env = dict(os.environ)
     env.setdefault("REGBENCH_CACHE", str(Path(tempfile.gettempdir()) / "regbench-bench-cache"))
     tmp = Path(tempfile.mkdtemp(prefix="regbench-bench-"))
+    package = subprocess.run([sys.executable, "-c", "import regbench; print(regbench.__path__[0])"], env=env,
+                             capture_output=True, text=True, check=True).stdout.strip()
+    if not args.no_compile:
+        compileall.compile_dir(package, quiet=1)
 
     # Generate the sequence once, outside every measurement.
     subprocess.run(REGBENCH + ["run", "--method", "identity", "--split", "sim", "-s", f"frames={frames}",
@@ -104,7 +114,8 @@ def main() -> None:
     helps = [_timed(REGBENCH + ["--help"], env)[0] for _ in range(5)]
     med = statistics.median
     report = {
-        "pairs": args.pairs, "threads": args.threads, "repeats": args.repeats,
+        "pairs": args.pairs, "threads": args.threads, "repeats": args.repeats, "package": package,
+        "bytecode_compiled": not args.no_compile,
         "harness_s_per_pair": med(harness), "bare_s_per_pair": med(bare),
         "overhead_ratio_whole_command": med(harness) / med(bare),
         "harness_steady_s_per_pair": med(harness_steady), "bare_loop_s_per_pair": med(bare_loop),
