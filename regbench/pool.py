@@ -218,8 +218,8 @@ class LocalPool:
     def imap(self, specs: Iterable) -> Iterator[PairResult]:
         todo = deque(specs)
         self._take_forked(len(todo))
-        if not self.pool:
-            self.pool = [self._new_worker(slot) for slot in range(min(self.workers, len(todo)))]
+        have = {w.slot for w in self.pool}  # all of them, unless the background thread stopped short
+        self.pool += [self._new_worker(slot) for slot in range(min(self.workers, len(todo))) if slot not in have]
         while self.pool:
             for worker in list(self.pool):
                 if worker.spec is None and not todo:

@@ -117,6 +117,28 @@ def test_a_background_start_forks_the_workers_before_the_pairs_and_changes_no_re
         assert json.dumps(untimed[0], sort_keys=True) == json.dumps(untimed[1], sort_keys=True)  # NaN equals NaN
 
 
+def test_a_background_start_that_stops_short_is_completed_by_the_pairs(tiny_kitti, monkeypatch):
+    from regbench import pool as pool_module
+    from regbench.pool import LocalPool
+    from regbench.recipe import Recipe
+
+    root, split, _ = tiny_kitti
+    recipe = Recipe("identity", {}, str(split), {}, 0, (), (), str(root))
+    made, init = [], pool_module._Worker.__init__
+
+    def second_fails(self, *args, in_background=False, **kwargs):
+        if in_background and len(made) == 1:
+            raise OSError("no fork for you")
+        init(self, *args, in_background=in_background, **kwargs)
+        made.append(self)
+
+    monkeypatch.setattr(pool_module._Worker, "__init__", second_fails)
+    with LocalPool(recipe, workers=2).start(background=True) as pool:
+        pool._forking.join(120)
+        rows = list(pool.imap(recipe.build_split().pairs()))
+    assert len(rows) == 5 and {w.slot for w in made} == {0, 1} and len(made) == 2
+
+
 @pytest.mark.parametrize("how", ["closed before the pairs", "nothing to do"])
 def test_workers_forked_in_the_background_for_nothing_are_killed(tiny_kitti, monkeypatch, how):
     from regbench.pool import LocalPool
