@@ -77,6 +77,24 @@ def test_a_run_as_the_program_ends_complete_and_its_main_process_imports_no_open
                                   outs["cli runner"].sort_values("pair_id", ignore_index=True), check_exact=True)
 
 
+def test_the_installed_regbench_script_runs_with_forked_workers(tiny_kitti, tmp_path):
+    """The console script itself (what the README's commands run): a worker that multiprocessing starts runs the
+    script again to rebuild its ``__main__``, with the program's argv; it must not take itself for the program
+    (it once tried to start a fork server of its own there, and every worker failed to start)."""
+    from regbench.store import read_run
+
+    script = Path(sys.executable).with_name("regbench")
+    assert script.is_file(), f"{script}: regbench is not installed in this environment (pip install -e .)"
+    root, split, _ = tiny_kitti
+    out = tmp_path / "run"
+    done = subprocess.run([str(script), "run", "--method", "icp-p2l", "--split", str(split), "--data-root", str(root),
+                           "--out", str(out), "--workers", "2"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr
+    assert "spawn" not in done.stderr  # no fallback: the workers were forked from the server
+    df = read_run(out)[1]
+    assert len(df) == 5 and df["status"].eq("ok").all()
+
+
 def test_a_failed_run_as_the_program_exits_with_its_code_and_one_line(tiny_kitti, tmp_path):
     root, split, _ = tiny_kitti
     done = _as_the_program("run", "--method", "icp-p2", "--split", str(split), "--data-root", str(root))

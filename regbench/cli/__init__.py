@@ -11,9 +11,14 @@ import os
 import sys
 
 if sys.argv[:1] == ["-m"] or os.path.basename(sys.argv[0]) == "regbench":  # the program itself, not an import
-    from .. import prefork
+    import multiprocessing.process
 
-    prefork.start_for_command_line(sys.argv[1:])  # before click: the fork server's imports gate the first pair
+    # ... nor a worker: one started by multiprocessing runs the program's script again to rebuild its __main__
+    # (the console script `regbench` imports this module), with the program's sys.argv
+    if not getattr(multiprocessing.process.current_process(), "_inheriting", False):
+        from .. import prefork
+
+        prefork.start_for_command_line(sys.argv[1:])  # before click: the fork server's imports gate the first pair
 
 import click  # noqa: E402
 
