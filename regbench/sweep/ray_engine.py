@@ -5,8 +5,9 @@ cluster's CPUs, running the local pool's per-pair evaluation.
   a learned model loads once per actor and cell, not once per pair. An actor call costs ~1.3 ms on the 2-core
   development machine against ~4.5 ms for a streaming task (the first version of this engine: docs/scale.md).
 - The driver is the only writer: calls return rows, the driver stores them (see ``driver.py``).
-- Each actor has at most two calls queued (the one it runs and the next), so it never waits on the driver; calls on
-  one actor run in order, so the driver knows which pair each actor is working on, and since when.
+- Each actor has one pair at a time (``CALLS_PER_ACTOR``; a cell's first also has the call that builds its method
+  queued before it); calls on one actor run in order, so the driver knows which pair each actor works on, and
+  since when.
 - Failures as in the local pool: a method that raises or returns garbage fails its pair inside the call; an actor
   whose process died (a segfault, the OOM killer, a lost node) is restarted by Ray, which runs its pending calls
   again, up to ``MAX_RETRIES`` times a call, then the pair fails with the reason; a pair past ``--timeout``
@@ -35,7 +36,10 @@ from ..worker import THREAD_VARS, load_scored_pair, missing_result, score_failur
 
 MAX_RETRIES = 3  # a call whose actor process died is run again this many times (on the restarted actor)
 EVALUATORS_PER_WORKER = 4  # cells whose method + split an actor keeps built
-CALLS_PER_ACTOR = 2  # the pair an actor works on and the next one, so that it never waits on the driver
+# Pairs queued on an actor at a time. One: when an actor's process dies, Ray retries every call it had, and each
+# spends one of its retries, so a pair queued behind one that kills its worker every time failed with it (seen on
+# a loaded machine). Queuing a second pair would hide the driver's round trip (~1 ms a pair), not worth that.
+CALLS_PER_ACTOR = 1
 LOCAL_OBJECT_STORE_BYTES = 512 * 2**20  # a local instance's object store: in-flight shipped clouds, a few MB each
 
 LOOPBACK_ONLY_VAR = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
