@@ -5,12 +5,14 @@ cluster's CPUs, running the local pool's per-pair evaluation.
   a learned model loads once per actor and cell, not once per pair. An actor call costs ~1.3 ms on the 2-core
   development machine against ~4.5 ms for a streaming task (the first version of this engine: docs/scale.md).
 - The driver is the only writer: calls return rows, the driver stores them (see ``driver.py``).
-- Each actor has one pair at a time (``CALLS_PER_ACTOR``; a cell's first also has the call that builds its method
-  queued before it); calls on one actor run in order, so the driver knows which pair each actor works on, and
-  since when.
+- Each actor has two pairs queued (``CALLS_PER_ACTOR``: the one it runs and the next, so that it never waits on
+  the driver; a cell's first also has the call that builds its method before it); calls on one actor run in order,
+  so the driver knows which pair each actor works on, and since when.
 - Failures as in the local pool: a method that raises or returns garbage fails its pair inside the call; an actor
   whose process died (a segfault, the OOM killer, a lost node) is restarted by Ray, which runs its pending calls
-  again, up to ``MAX_RETRIES`` times a call, then the pair fails with the reason; a pair past ``--timeout``
+  again, up to ``MAX_RETRIES`` times a call. Each death spends a retry of every call the actor had, so a pair
+  out of retries is run once more *alone* on an actor (nothing queued behind it or before it): a pair queued
+  behind one that kills its worker every time then finishes, and the killer fails with the reason; a pair past ``--timeout``
   (counted from when its actor took it up, reading included) fails, and its actor is killed and replaced; a data
   error fails its cell alone. Building a cell's method (a model to load) is a call of its own, under
   ``STARTUP_TIMEOUT_S``, so it never counts against a pair's timeout.
@@ -36,10 +38,7 @@ from ..worker import THREAD_VARS, load_scored_pair, missing_result, score_failur
 
 MAX_RETRIES = 3  # a call whose actor process died is run again this many times (on the restarted actor)
 EVALUATORS_PER_WORKER = 4  # cells whose method + split an actor keeps built
-# Pairs queued on an actor at a time. One: when an actor's process dies, Ray retries every call it had, and each
-# spends one of its retries, so a pair queued behind one that kills its worker every time failed with it (seen on
-# a loaded machine). Queuing a second pair would hide the driver's round trip (~1 ms a pair), not worth that.
-CALLS_PER_ACTOR = 1
+CALLS_PER_ACTOR = 2  # pairs queued on an actor: the one it runs and the next, so that it never waits on the driver
 LOCAL_OBJECT_STORE_BYTES = 512 * 2**20  # a local instance's object store: in-flight shipped clouds, a few MB each
 
 LOOPBACK_ONLY_VAR = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
@@ -105,6 +104,7 @@ class _Call:
     folder: RunFolder
     spec: Any = None  # None: the call that builds the cell's method
     limit_s: float = 0.0  # how long it may run once its actor takes it up
+    alone: bool = False  # a pair run again alone on its actor, after its retries were spent beside another
 
     @property
     def builds(self) -> bool:
@@ -120,6 +120,10 @@ class _Actor:
 
     def pairs(self) -> int:
         return sum(not c.builds for c in self.calls)
+
+    def room(self) -> int:
+        """Pairs it can take now (none beside a pair that runs alone)."""
+        return 0 if any(c.alone for c in self.calls) else CALLS_PER_ACTOR - self.pairs()
 
     def deadline(self) -> float:
         return self.head_since + self.calls[0].limit_s
@@ -188,6 +192,8 @@ class RayEngine:
         started: set[int] = set()
         failed: set[int] = set()
         build_misses: dict[int, int] = {}  # cell -> actors on which building its method ran out of time
+        build_deaths: dict[int, int] = {}  # cell -> times its build's retries were spent (maybe beside a killer)
+        alone: set[tuple[int, str]] = set()  # (cell, pair) to run alone: its retries were spent beside another
         actors: list[_Actor] = []
         owner: dict[Any, _Actor] = {}  # in-flight ref -> the actor it runs on
         resized_at = -RESIZE_EVERY_S
@@ -198,7 +204,7 @@ class RayEngine:
             actor.calls.append(call)
             owner[call.ref] = actor
 
-        def submit(actor: _Actor, folder: RunFolder, spec) -> None:
+        def submit(actor: _Actor, folder: RunFolder, spec, solo: bool = False) -> None:
             opts = folder.plan.opts
             key = keys[id(folder)]
             if key not in actor.built:  # a call of its own, under the startup limit (the first also starts the actor)
@@ -207,7 +213,7 @@ class RayEngine:
                                   limit_s=STARTUP_TIMEOUT_S))
             clouds = folder.plan.split.load_clouds(spec) if self.ship_data else None
             push(actor, _Call(actor.handle.evaluate.remote(key, opts.recipe, opts.threads, spec, clouds), folder,
-                              spec, opts.timeout_s))
+                              spec, opts.timeout_s, solo))
 
         def retire(actor: _Actor) -> list[_Call]:
             """Kill an actor (its process too) and hand back the calls it had not answered."""
@@ -243,14 +249,18 @@ class RayEngine:
                     while len(actors) < self._share():
                         actors.append(_Actor(self.actor_class.remote(self.threads)))
                 for actor in sorted(actors, key=_Actor.pairs):  # the least busy first
-                    while queue and actor.pairs() < CALLS_PER_ACTOR:
-                        folder, spec = queue.popleft()
+                    while queue and actor.room() > 0:
+                        folder, spec = queue[0]
+                        solo = (id(folder), spec.pair_id) in alone
+                        if solo and actor.calls:  # it waits for an idle actor, and what is behind it too
+                            break
+                        queue.popleft()
                         if id(folder) in failed:
                             continue
                         if id(folder) not in started:
                             started.add(id(folder))
                             yield "start", folder, None
-                        submit(actor, folder, spec)
+                        submit(actor, folder, spec, solo)
                 if not owner:
                     continue
                 timeout = max(0.0, min(a.deadline() for a in actors if a.calls) - time.monotonic())
@@ -266,7 +276,19 @@ class RayEngine:
                     if id(call.folder) in failed:
                         continue
                     kind, payload = self._result(call)
-                    if kind == "fatal":
+                    if kind == "died" and call.builds:  # its pairs were spent beside it: they are run again
+                        build_deaths[id(call.folder)] = times = build_deaths.get(id(call.folder), 0) + 1
+                        actor.built.discard(keys[id(call.folder)])
+                        if times >= 2:
+                            yield from fail(call.folder, f"a Ray worker process died while building the method "
+                                                         f"({payload}), also in {MAX_RETRIES} retries, twice")
+                    elif kind == "died" and not call.alone:  # once more, alone
+                        alone.add((id(call.folder), call.spec.pair_id))
+                        queue.appendleft((call.folder, call.spec))
+                    elif kind == "died":
+                        yield "row", call.folder, self._lost(
+                            call, f"worker process died ({payload}), also in {MAX_RETRIES} retries")
+                    elif kind == "fatal":
                         yield from fail(call.folder, payload)
                     elif not call.builds:
                         yield "row", call.folder, payload
@@ -304,11 +326,8 @@ class RayEngine:
             kind, payload = ray.get(call.ref)
         except ray.exceptions.RayTaskError as exc:  # the call body catches everything: a bug, not a data error
             return "fatal", str(exc).splitlines()[0]
-        except ray.exceptions.RayError as exc:  # its actor's process died, and so did every retry
-            if call.builds:
-                return "fatal", f"a Ray worker process died while building the method ({type(exc).__name__})"
-            reason = f"worker process died ({type(exc).__name__}), also in {MAX_RETRIES} retries"
-            return "done", self._lost(call, reason)
+        except ray.exceptions.RayError as exc:  # its actor's process died, and so did every retry (run() decides)
+            return "died", type(exc).__name__
         if kind == "done" and self.ship_data:
             payload.scores = _rescored(call.folder, call.spec, payload)
         return kind, payload
