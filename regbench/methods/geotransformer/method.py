@@ -39,7 +39,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "mini": {**_COMMON, "voxel_size": 0.6, "num_stages": 4, "max_points": 4096, "max_neighbors": 20,
              "init_dim": 16, "fine_dim": 32, "hidden_dim": 32, "output_dim": 64, "sigma_d": 4.8,
              "patch_points": 32, "superpoint_matches": 128, "train_patch_pairs": 64, "sinkhorn_iters": 20,
-             "lgr_acceptance_radius": 1.2, "matching_radius": 1.2},
+             "lgr_acceptance_radius": 1.2, "matching_radius": 0.6},  # labels: half the 1.2 m consecutive motion
 }
 
 
