@@ -9,9 +9,9 @@
    (the rest of the command: start-up, the first pair's wait, the tail, the summary, the exit).
 3. `regbench --help` wall time.
 
-The regbench package the commands import is compiled to bytecode first (``--no-compile``: left as it is), as an installed
-package is: where ``PYTHONDONTWRITEBYTECODE`` is set (this project's development machine sets it) a checkout is
-otherwise compiled again by every process, the fork server's included (~0.15 s of CPU on its import chain).
+The regbench package the commands import is compiled to bytecode first (``--no-compile``: left as it is), as an
+installed package is: where ``PYTHONDONTWRITEBYTECODE`` is set (this project's development machine sets it) a
+checkout is otherwise compiled again by every process, the fork server's included (~0.15 s of CPU on its imports).
 
     python benchmarks/bench_harness.py [--pairs 40] [--repeats 3] [--no-compile]
 """

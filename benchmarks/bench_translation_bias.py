@@ -20,15 +20,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from regbench.store import read_run  # noqa: E402
+from regbench.store import matrices, read_run  # noqa: E402
 
 
 def translation_bias(df) -> dict:
     """Mean signed error along the motion and mean error across it (m), and their share of the motion."""
     df = df[df["status"] == "ok"]
-    est = df[[f"est_{i}" for i in range(12)]].to_numpy(float).reshape(-1, 3, 4)
-    gt = df[[f"gt_{i}" for i in range(12)]].to_numpy(float).reshape(-1, 3, 4)
-    t_est, t_gt = est[:, :, 3], gt[:, :, 3]
+    t_est, t_gt = matrices(df, "est")[:, :3, 3], matrices(df, "gt")[:, :3, 3]
     motion = np.linalg.norm(t_gt, axis=1)
     keep = motion > 1e-6  # pairs without motion have no direction
     unit = t_gt[keep] / motion[keep, None]

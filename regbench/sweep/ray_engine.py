@@ -12,9 +12,9 @@ cluster's CPUs, running the local pool's per-pair evaluation.
   whose process died (a segfault, the OOM killer, a lost node) is restarted by Ray, which runs its pending calls
   again, up to ``MAX_RETRIES`` times a call. Each death spends a retry of every call the actor had, so a pair
   out of retries is run once more *alone* on an actor (nothing queued behind it or before it): a pair queued
-  behind one that kills its worker every time then finishes, and the killer fails with the reason; a pair past ``--timeout``
-  (counted from when its actor took it up, reading included) fails, and its actor is killed and replaced; a data
-  error fails its cell alone. Building a cell's method (a model to load) is a call of its own, under
+  behind one that kills its worker every time then finishes, and the killer fails with the reason; a pair past
+  ``--timeout`` (counted from when its actor took it up, reading included) fails, and its actor is killed and
+  replaced; a data error fails its cell alone. Building a cell's method (a model to load) is a call of its own, under
   ``STARTUP_TIMEOUT_S``, so it never counts against a pair's timeout.
 - Data: workers read scans themselves from a data root every node sees, or, with ``ship_data``, the driver reads
   each pair's prepared scans and ships them through the object store. Simulator sequences are generated once,
@@ -36,7 +36,7 @@ from ..errors import RegbenchError
 from ..runner import RunFolder
 from ..worker import THREAD_VARS, load_scored_pair, missing_result, score_failure
 
-MAX_RETRIES = 3  # a call whose actor process died is run again this many times (on the restarted actor)
+MAX_RETRIES = 3  # Ray runs a call whose actor's process died again this many times (on the restarted actor)
 EVALUATORS_PER_WORKER = 4  # cells whose method + split an actor keeps built
 CALLS_PER_ACTOR = 2  # pairs queued on an actor: the one it runs and the next, so that it never waits on the driver
 LOCAL_OBJECT_STORE_BYTES = 512 * 2**20  # a local instance's object store: in-flight shipped clouds, a few MB each
@@ -246,7 +246,7 @@ class RayEngine:
                 now = time.monotonic()
                 if now - resized_at > RESIZE_EVERY_S:  # follow the cluster as it grows (or shrinks: see below)
                     resized_at = now
-                    while len(actors) < self._share():
+                    for _ in range(self._share() - len(actors)):
                         actors.append(_Actor(self.actor_class.remote(self.threads)))
                 for actor in sorted(actors, key=_Actor.pairs):  # the least busy first
                     while queue and actor.room() > 0:
