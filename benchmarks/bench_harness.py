@@ -6,7 +6,10 @@
    pair, from the store's own timestamps, against the bare loop's loop time).
 2. Throughput: `--workers 2 --threads 1` against `--workers 1 --threads 1` (whole command; medians of --repeats;
    target >= 1.8), and what it is made of: each side's steady state (time between stored pairs) and fixed cost
-   (the rest of the command: start-up, the first pair's wait, the tail, the summary, the exit).
+   (the rest of the command: start-up, the first pair's wait, the tail, the summary, the exit). Beside it, the
+   machine's own steady-state scaling, which bounds the pool's: the bare loop's loop time over all the pairs
+   against that of two bare loops run at once over half the pairs each (the even, the odd), one per CPU (the
+   slower of the two).
 3. `regbench --help` wall time.
 
 The regbench package the commands import is compiled to bytecode first (``--no-compile``: left as it is), as an
@@ -38,9 +41,13 @@ import numpy as np
 import open3d as o3d
 from regbench.split import Split
 threads, pairs = int(sys.argv[1]), int(sys.argv[2])
+first, step = map(int, sys.argv[4].split(":")) if len(sys.argv) > 4 else (0, 1)  # every step-th pair from first
+if len(sys.argv) > 5:  # held to one CPU, as a pool's single-threaded worker is
+    import os
+    os.sched_setaffinity(0, {int(sys.argv[5])})
 o3d.utility.set_max_threads(threads)
 split = Split("sim", {"frames": sys.argv[3]})
-specs = split.pairs()[:pairs]
+specs = split.pairs()[:pairs][first::step]
 reg = o3d.pipelines.registration
 start = time.perf_counter()
 for spec in specs:
@@ -61,6 +68,25 @@ def _timed(cmd: list[str], env: dict) -> tuple[float, str]:
     start = time.perf_counter()
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True)
     return time.perf_counter() - start, out.stdout + out.stderr
+
+
+def _two_bare_loops(pairs: int, frames: str, env: dict) -> float:
+    """Two bare loops run at once, over the even and the odd pairs (halves of equal cost, as a pool's dynamic
+    dispatch gives), each held to one CPU (where the machine has two), as a pool's single-threaded workers are:
+    the slower one's loop time."""
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    procs = []
+    for k in range(2):
+        pin = [str(cpus[k])] if len(cpus) >= 2 else []
+        procs.append(subprocess.Popen([sys.executable, "-c", BARE_LOOP, "1", str(pairs), frames, f"{k}:2", *pin],
+                                      env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+    loops = []
+    for proc in procs:
+        out, err = proc.communicate()
+        if proc.returncode != 0:
+            raise SystemExit(f"the bare loop failed: {err}")
+        loops.append(float(out.split("LOOP")[1].split()[0]))
+    return max(loops)
 
 
 def _steady_state(run_dir: Path) -> float:
@@ -102,7 +128,10 @@ def main() -> None:
 
     walls: dict[int, list[float]] = {1: [], 2: []}
     steady: dict[int, list[float]] = {1: [], 2: []}
+    machine: list[float] = []  # the bare loops' steady-state 2-vs-1 ratio, once per repeat
     for k in range(args.repeats):  # interleaved, as above
+        text = _timed([sys.executable, "-c", BARE_LOOP, "1", str(args.pairs), frames], env)[1]
+        machine.append(float(text.split("LOOP")[1].split()[0]) / _two_bare_loops(args.pairs, frames, env))
         for workers in (1, 2):
             out = tmp / f"w{workers}-{k}"
             wall, _ = _timed(REGBENCH + ["run", "--method", "icp-p2l", "--split", "sim", "-s", f"frames={frames}",
@@ -126,6 +155,8 @@ def main() -> None:
         # (interpreter, imports, worker start-up, the first pair's wait, the last pairs' tail, summary, exit)
         "steady_s_per_pair_workers1": med(steady[1]), "steady_s_per_pair_workers2": med(steady[2]),
         "steady_ratio_2_vs_1": med(steady[1]) / med(steady[2]),
+        # the machine's: one bare loop over all the pairs against two at once over half each (no harness at all)
+        "bare_steady_ratio_2_vs_1": med(machine), "bare_steady_ratio_2_vs_1_each": machine,
         "fixed_s_workers1": med([w - args.pairs * s for w, s in zip(walls[1], steady[1])]),
         "fixed_s_workers2": med([w - args.pairs * s for w, s in zip(walls[2], steady[2])]),
         "help_s_median": med(helps),
