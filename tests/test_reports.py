@@ -332,6 +332,26 @@ def test_one_split_name_run_with_different_parameters_gets_a_column_group_per_va
     assert build_report([plain[0], reworded], "csv") == build_report(runs[:2], "csv")  # a description changes nothing
 
 
+def test_the_variants_of_a_split_are_ordered_by_their_parameters_not_by_the_folders_names(runs):
+    # A sweep's folders sort by their hashed names; its severity columns must still read 0, 0.05, 0.1, ..., 2.
+    config = {"name": "sim", "dataset": {"name": "sim", "frames": 100}, "perturb": []}
+    sigmas = [0.25, 2, 0.1, 0.5, 0.05]  # 2 after 0.5: numbers by value, not by their text
+    noisy = [Run({**runs[0].meta, "run_id": f"icp-sim-{k:02d}",
+                  "split_config": {**config, "perturb": [{"name": "gaussian", "sigma": sigma}]}}, runs[0].pairs)
+             for k, sigma in enumerate(sigmas)]
+    plain = Run({**runs[0].meta, "run_id": "icp-sim-99", "split_config": config}, runs[0].pairs)
+    kitti = runs[3]  # given first: split names keep the order given
+    gicp = Run({**runs[1].meta, "run_id": "gicp-sim-00", "split_config": noisy[0].meta["split_config"]}, runs[1].pairs)
+    summary = summary_frame([kitti, *noisy, gicp, plain])
+    table = build_table(summary, TABLES[0])
+    assert table.splits == ["kitti", "sim"] + [f"sim [gaussian.sigma={s}]" for s in sorted(sigmas)]
+    assert table.rows == ["icp", "gicp"]  # rows: first appearance among the runs, in that order
+    # every number stays with its own run: gicp's at sigma 0.25 are gicp's pairs
+    row = summary.set_index(["row", "split"]).loc[("gicp", "sim [gaussian.sigma=0.25]")]
+    assert row["run_id"] == "gicp-sim-00"
+    assert row["paper_rte_mae_cm"] == pytest.approx(summary_frame([runs[1]]).loc[0, "paper_rte_mae_cm"])
+
+
 def test_provenance_comes_from_the_pairs_of_a_run_stopped_before_its_summary(runs):
     # An interrupted sim-synthetic run: its metadata still has the split's provenance, its pairs say synthetic.
     stopped = Run(runs[0].meta, runs[0].pairs.assign(gt_provenance="synthetic"))

@@ -20,7 +20,7 @@ from ..metric import Column, Metric, TableSpec, active_metrics
 from ..metrics import THRESHOLD_PRESETS, Thresholds
 from ..store import frame_columns, pairs_provenance, read_run
 from .labels import LABEL_KEY, expand_run_dirs, row_name
-from .variants import method_difference, split_groups
+from .variants import method_difference, split_groups, variant_order
 
 __all__ = ["Column", "TableSpec", "Table", "Run", "TABLES", "SUMMARY_KEYS", "build_table", "build_tables",
            "load_runs", "provenance_by_split", "run_summary", "summary_frame", "table_specs", "unique_runs"]
@@ -136,7 +136,8 @@ class Table:
 
 
 def unique_runs(runs: Iterable[Run]) -> list[Run]:
-    """The runs with repeats of the same run id dropped, each with its column :attr:`Run.group` set.
+    """The runs with repeats of the same run id dropped, each with its column :attr:`Run.group` set, the variants
+    of a split in the order of their parameters (:func:`~regbench.reports.variants.variant_order`).
 
     Two different runs that would share a row and a column group (same label, or same method and no label, on
     the same split with the same parameters) are an error that says how to label them.
@@ -145,9 +146,14 @@ def unique_runs(runs: Iterable[Run]) -> list[Run]:
     for run in runs:
         distinct.setdefault(run.run_id, run)
     groups = split_groups(distinct.values())
+    # The variants of one split in the order of their parameters (a sweep's severities in increasing order),
+    # whatever the order of the folders; split names, and the runs of one variant, keep the order given.
+    names = list(dict.fromkeys(run.split for run in distinct.values()))
+    order = variant_order(distinct.values())
+    ordered = sorted(distinct.values(), key=lambda run: (names.index(run.split), order[run.run_id]))
     seen: dict[tuple[str, str], Run] = {}
     out = []
-    for run in distinct.values():
+    for run in ordered:
         run = replace(run, group=groups[run.run_id])
         key = (run.row, run.split_group)
         if key in seen:

@@ -91,18 +91,41 @@ def describe(params: Mapping[str, Any], keys: Iterable[str]) -> str:
 def split_groups(runs: Iterable[Any]) -> dict[str, str]:
     """run id -> the column group of its numbers: the split name, with the differing parameters in brackets
     where runs of one split name ran it differently. Runs that recorded no split parameters keep the name."""
+    return {run_id: group for run_id, (group, _) in _variants(runs).items()}
+
+
+def variant_order(runs: Iterable[Any]) -> dict[str, tuple]:
+    """run id -> a sort key that puts the variants of one split in the order of their differing parameters,
+    numbers by value (``sigma=0, 0.05, 0.1, 0.25, 0.5``, not the order of the run folders' hashed names), a
+    variant without a perturbation the others have before them; runs without recorded parameters first."""
+    return {run_id: key for run_id, (_, key) in _variants(runs).items()}
+
+
+def _variants(runs: Iterable[Any]) -> dict[str, tuple[str, tuple]]:
     by_name: dict[str, list[Any]] = {}
     for run in runs:
         by_name.setdefault(run.split, []).append(run)
-    groups: dict[str, str] = {}
+    out: dict[str, tuple[str, tuple]] = {}
     for name, members in by_name.items():
         flats = {run.run_id: flat_split_parameters(run.meta.get("split_config")) for run in members}
         recorded = [run.run_id for run in members if run.meta.get("split_config") is not None]
         keys = variant_keys(flats[i] for i in recorded) if len(recorded) > 1 else []
         for run in members:
             text = describe(flats[run.run_id], keys) if run.run_id in recorded else ""
-            groups[run.run_id] = f"{name} [{text}]" if text else name
-    return groups
+            key = tuple(_order_key(flats[run.run_id], k) for k in keys) if run.run_id in recorded else ()
+            out[run.run_id] = (f"{name} [{text}]" if text else name, (run.run_id in recorded, key))
+    return out
+
+
+def _order_key(params: Mapping[str, Any], key: str) -> tuple:
+    """One parameter's place in the variant order: absent first, then numbers (and flags) by value, then the
+    rest by their text."""
+    if key not in params:
+        return (0, 0.0, "")
+    value = params[key]
+    if isinstance(value, bool | int | float):
+        return (1, float(value), "")
+    return (2, 0.0, repr(value))
 
 
 def method_difference(a: Mapping[str, Any], b: Mapping[str, Any]) -> str:
