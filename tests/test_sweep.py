@@ -13,6 +13,7 @@ from click.testing import CliRunner
 
 from regbench.cli import main
 from regbench.errors import ConfigError
+from regbench.reports import load_runs
 from regbench.runner import RunOptions, plan_run, run
 from regbench.store import read_run
 from regbench.sweep.driver import dry_run, plan_cells, run_sweep
@@ -222,6 +223,32 @@ def test_dry_run_lists_cells_folders_and_what_is_done(tiny_kitti, tmp_path):
     assert "1 done (reused), 0 partial (continued with --resume), 1 new" in result.stderr
     result = CliRunner().invoke(main, ["sweep", str(path), "--dry-run", "--out", str(tmp_path / "cells")])
     assert "partial (2 of 3 pairs)" in result.output and "limit 3" in result.output
+
+
+def test_the_report_of_a_sweeps_folder_follows_the_sweep_file(tiny_kitti, tmp_path):
+    root, split, _ = tiny_kitti
+    first = write_sweep(tmp_path / "a.toml", root, split, 'limit = 2\n[[methods]]\nname = "identity"\n'
+                        '[[methods]]\nname = "icp-p2l"\n')
+    sweep = read_sweep(first)
+    run_sweep(sweep, LocalEngine(1))
+    by_name = sorted(p.name.split("_")[0] for p in sweep.out.iterdir() if (p / "results.sqlite").is_file())
+    assert by_name == ["icp-p2l", "identity"]  # the folders' own order is the other one
+    assert [r.method for r in load_runs([sweep.out])] == ["identity", "icp-p2l"]
+    # another sweep into the folder, with one cell of its own: its order first, then the earlier sweep's others
+    second = write_sweep(tmp_path / "b.toml", root, split, 'limit = 2\n[[methods]]\nname = "icp"\n'
+                         '[[methods]]\nname = "icp-p2l"\n')
+    assert [o.state for o in run_sweep(read_sweep(second, out=sweep.out), LocalEngine(1))] == ["done", "reused"]
+    assert [r.method for r in load_runs([sweep.out])] == ["icp", "icp-p2l", "identity"]
+    result = CliRunner().invoke(main, ["report", str(sweep.out), "--out", str(tmp_path / "r.md"), "--no-plots"])
+    assert result.exit_code == 0, result.output
+    table = (tmp_path / "r.md").read_text().split("## Accuracy, paper convention")[1].split("\n## ")[0]
+    rows = [line.split("|")[1].strip() for line in table.splitlines() if line.startswith("| ") and "Method" not in line]
+    assert rows == ["icp", "icp-p2l", "identity"]
+    # a damaged order file costs the order, not the report
+    (sweep.out / "sweep.json").write_text("{not json")
+    with pytest.warns(UserWarning, match="unreadable"):
+        runs = load_runs([sweep.out])
+    assert [r.method for r in runs] == ["icp-p2l", "icp", "identity"]  # name order: '-' sorts before '_'
 
 
 def test_local_engine_options_are_checked(tiny_kitti, tmp_path):

@@ -28,8 +28,8 @@ from .options import plugin_option
 def report(run_dirs, fmt, out, thresholds, published, no_plots, plugins) -> None:
     """Tables across runs (paper layout), ECDF plots of RTE and RRE, and robustness curves.
 
-    RUN_DIRS are run folders, or folders of run folders (a sweep's output). Rows are runs' labels (their
-    methods where they have none); columns are splits.
+    RUN_DIRS are run folders, or folders of run folders (a sweep's output, in the sweep file's order). Rows are
+    runs' labels (their methods where they have none); columns are splits.
     """
     from ..metrics import THRESHOLD_PRESETS
     from ..recipe import Recipe

@@ -102,8 +102,10 @@ def set_label(run_dir: Path | str, label: str | None) -> str | None:
 
 def expand_run_dirs(paths: Iterable[Path | str]) -> list[Path]:
     """Run folders from the paths given: a run folder stands for itself, a folder of run folders (a sweep's
-    output) for its run folders in name order. Anything else is an error that says what a run folder is."""
+    output) for its run folders, in the sweep file's order where a sweep recorded it
+    (:mod:`regbench.sweep.order`), else in name order. Anything else is an error that says what a run folder is."""
     from ..store import DB_NAME
+    from ..sweep.order import in_grid_order
 
     out: list[Path] = []
     for path in map(Path, paths):
@@ -114,5 +116,5 @@ def expand_run_dirs(paths: Iterable[Path | str]) -> list[Path]:
         if not children:
             raise RegbenchError(f"{path} is not a regbench run folder (no {DB_NAME}) nor a folder of run folders "
                                 f"(a sweep's output); make one with `regbench run`")
-        out.extend(children)
+        out.extend(in_grid_order(path, children))
     return out

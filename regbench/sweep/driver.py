@@ -16,6 +16,7 @@ from typing import Any
 from ..errors import RegbenchError
 from ..runner import Progress, RunFolder, RunPlan, plan_run, stored_ids, write_outputs
 from ..store import PairResult
+from .order import write_order
 from .spec import Cell, Sweep
 
 
@@ -95,7 +96,9 @@ def run_sweep(sweep: Sweep, engine, resume: bool = False, progress: SweepProgres
     index: dict[int, int] = {}  # id(folder) -> the cell's position in the grid
     todo: list[RunFolder] = []
     interrupted = []
-    for k, (cell, plan) in enumerate(plan_cells(sweep)):
+    planned = plan_cells(sweep)
+    write_order(sweep.out, [plan.run_dir for _, plan in planned], sweep.path)  # the report's rows and columns
+    for k, (cell, plan) in enumerate(planned):
         try:
             folder = RunFolder(plan, _CellProgress(cell, progress))
         except RegbenchError as exc:  # the cell's data cannot be read: it fails alone

@@ -1,0 +1,53 @@
+"""The grid's order, kept beside a sweep's cells: ``<out>/sweep.json`` lists the cells' run folders in the order
+of the sweep file (methods, then splits, then the axes' values, then seeds), so that ``regbench report <out>/``
+lays its rows and column groups out as the file does, not in the order of the folders' hashed names.
+
+Each sweep into a folder writes it again, its own cells first and then those of earlier sweeps that it does not
+have (so a reordered sweep file reorders the report). Written whole (a temporary file renamed into place): a
+sweep killed while writing it leaves the previous one. Imports nothing heavy: ``regbench report`` reads it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from collections.abc import Iterable
+from pathlib import Path
+
+ORDER_FILE = "sweep.json"
+
+
+def write_order(out: Path, run_dirs: Iterable[Path], sweep_file: Path | str) -> None:
+    """Record ``run_dirs`` (the cells' folders, under ``out``) as the folder's order, earlier sweeps' after."""
+    out = Path(out)
+    names = [Path(d).name for d in run_dirs]
+    earlier = [n for n in read_order(out, warn=False) if n not in set(names)]
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / f".{ORDER_FILE}.{os.getpid()}.tmp"
+    tmp.write_text(json.dumps({"sweep": str(sweep_file), "runs": names + earlier}, indent=1) + "\n")
+    os.replace(tmp, out / ORDER_FILE)
+
+
+def read_order(folder: Path, warn: bool = True) -> list[str]:
+    """The run folder names ``folder/sweep.json`` lists, in its order; [] where there is none (or, with a warning,
+    where it cannot be read: the report then uses the folders' name order)."""
+    path = Path(folder) / ORDER_FILE
+    try:
+        runs = json.loads(path.read_text())["runs"]
+        if not (isinstance(runs, list) and all(isinstance(name, str) for name in runs)):
+            raise ValueError("'runs' is not a list of folder names")
+        return runs
+    except FileNotFoundError:
+        return []
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        if warn:
+            warnings.warn(f"{path} is unreadable ({exc}); its runs are read in name order", stacklevel=2)
+        return []
+
+
+def in_grid_order(folder: Path, children: list[Path]) -> list[Path]:
+    """``children`` (run folders in ``folder``, in name order) with those that ``folder``'s order lists first, in
+    its order; the others after them, in name order."""
+    place = {name: k for k, name in enumerate(read_order(folder))}
+    return sorted(children, key=lambda child: (place.get(child.name, len(place)), child.name))
