@@ -251,6 +251,15 @@ def test_the_report_of_a_sweeps_folder_follows_the_sweep_file(tiny_kitti, tmp_pa
     assert [r.method for r in runs] == ["icp-p2l", "icp", "identity"]  # name order: '-' sorts before '_'
 
 
+def test_an_output_folder_that_cannot_be_made_is_one_line(tiny_kitti, tmp_path):
+    root, split, _ = tiny_kitti
+    (tmp_path / "file").write_text("")
+    path = write_sweep(tmp_path / "two.toml", root, split, TWO)
+    result = CliRunner().invoke(main, ["sweep", str(path), "--out", str(tmp_path / "file" / "cells")])
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1 and lines[0].startswith("error: cannot write the sweep's cells")
+
+
 def test_local_engine_options_are_checked(tiny_kitti, tmp_path):
     root, split, _ = tiny_kitti
     path = write_sweep(tmp_path / "two.toml", root, split, TWO)

@@ -15,6 +15,8 @@ import warnings
 from collections.abc import Iterable
 from pathlib import Path
 
+from ..errors import RegbenchError
+
 ORDER_FILE = "sweep.json"
 
 
@@ -22,11 +24,15 @@ def write_order(out: Path, run_dirs: Iterable[Path], sweep_file: Path | str) -> 
     """Record ``run_dirs`` (the cells' folders, under ``out``) as the folder's order, earlier sweeps' after."""
     out = Path(out)
     names = [Path(d).name for d in run_dirs]
-    earlier = [n for n in read_order(out, warn=False) if n not in set(names)]
-    out.mkdir(parents=True, exist_ok=True)
+    mine = set(names)
+    earlier = [n for n in read_order(out, warn=False) if n not in mine]
     tmp = out / f".{ORDER_FILE}.{os.getpid()}.tmp"
-    tmp.write_text(json.dumps({"sweep": str(sweep_file), "runs": names + earlier}, indent=1) + "\n")
-    os.replace(tmp, out / ORDER_FILE)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(json.dumps({"sweep": str(sweep_file), "runs": names + earlier}, indent=1) + "\n")
+        os.replace(tmp, out / ORDER_FILE)
+    except OSError as exc:
+        raise RegbenchError(f"cannot write the sweep's cells into {out}: {exc.strerror or exc}") from None
 
 
 def read_order(folder: Path, warn: bool = True) -> list[str]:
