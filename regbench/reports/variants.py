@@ -111,9 +111,12 @@ def _variants(runs: Iterable[Any]) -> dict[str, tuple[str, tuple]]:
         recorded = [run.run_id for run in members if run.meta.get("split_config") is not None]
         keys = variant_keys(flats[i] for i in recorded) if len(recorded) > 1 else []
         for run in members:
-            text = describe(flats[run.run_id], keys) if run.run_id in recorded else ""
-            key = tuple(_order_key(flats[run.run_id], k) for k in keys) if run.run_id in recorded else ()
-            out[run.run_id] = (f"{name} [{text}]" if text else name, (run.run_id in recorded, key))
+            if run.meta.get("split_config") is None:
+                out[run.run_id] = (name, (False, ()))
+                continue
+            flat = flats[run.run_id]
+            text = describe(flat, keys)
+            out[run.run_id] = (f"{name} [{text}]" if text else name, (True, tuple(_order_key(flat, k) for k in keys)))
     return out
 
 
