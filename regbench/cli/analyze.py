@@ -24,7 +24,7 @@ FIGURES = {"beltrami": "Beltrami diffusion: normalised feature distance, noisy v
 
 @click.group()
 def analyze() -> None:
-    """Analyses of a method's internals (``features``: the PosDiffNet paper's feature-distance figures)."""
+    """Analyses: ``features`` (the PosDiffNet paper's feature-distance figures), ``realism`` (a split's scans against real ones)."""
 
 
 def _sigmas(text: str) -> list[float]:
@@ -131,3 +131,39 @@ def _plot(results, sigmas: list[float], out: Path) -> list[Path]:
             written.append(path)
         plt.close(fig)
     return written
+
+
+@analyze.command()
+@split_option(help="Split whose dataset is compared with the real scans (its first sequence; raw scans).")
+@split_overrides_option()
+@data_root_option()
+@click.option("--against", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Real scans in KITTI layout (sequences/XX/velodyne, calib.txt, poses/XX.txt).")
+@click.option("--against-seq", default=None, help="Sequence of --against to read (default: the first with scans).")
+@click.option("--scans", type=int, default=6, show_default=True, help="Scans per side for the per-scan statistics.")
+@click.option("--pairs", type=int, default=6, show_default=True, help="Near (2-4 m) and consecutive pairs per side.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the point samples.")
+@click.option("--no-figures", is_flag=True, help="Write the table only.")
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Output folder.")
+def realism(split, split_opts, data_root, against, against_seq, scans, pairs, seed, no_figures, out) -> None:
+    """How real is a split's data: per-scan, pair and drive statistics against real scans, with distances
+    (Markdown / CSV table, one figure per statistic). Formulas: docs/datasets.md."""
+    from ..analysis.realism import battery
+    from ..analysis.realism_report import markdown, write
+    from ..analysis.sides import real_side, side_of
+    from ..recipe import Recipe
+
+    if scans < 1 or pairs < 1:
+        raise RegbenchError(f"--scans and --pairs must be >= 1, got {scans} and {pairs}")
+    resolved = Recipe(split=split, split_overrides=cfg.parse_assignments(split_opts, "-s"),
+                      data_root=data_root).build_split()
+    say = lambda text: click.echo(text, err=True)  # noqa: E731
+    say(f"reading {resolved.name} and {against}")
+    sim = side_of(resolved.dataset, resolved.name, None, scans, pairs,
+                  refine=resolved.dataset.gt_provenance == "official")
+    real = real_side(against, against_seq, scans, pairs)
+    stats = battery(sim, real, seed, say)
+    written = write(stats, out, sim.name, real.name, figures=not no_figures)
+    click.echo(markdown(stats, sim.name, real.name))
+    for path in written:
+        click.echo(str(path))
