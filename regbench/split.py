@@ -150,7 +150,10 @@ class Split:
             "name": self.name,
             "version": self.version,
             "description": self.description,
-            "dataset": {"name": self.dataset.name, **cfg.as_dict(self.dataset.params)},
+            "dataset": {"name": self.dataset.name, **cfg.as_dict(self.dataset.params),
+                        # a generated dataset's version (the simulator's world); absent for data read from disk,
+                        # so their identities (and stored runs) stay as they were
+                        **({"data_version": self.dataset.data_version} if self.dataset.data_version else {})},
             "protocol": {"name": self.protocol_name, **cfg.as_dict(self.protocol)},
             "gt": cfg.as_dict(self.gt),
             "scans": cfg.as_dict(self.scans),

@@ -41,6 +41,7 @@ class Dataset:
     description: ClassVar[str] = ""
     Params: ClassVar[type] = NoParams
     gt_provenance: ClassVar[str] = "official"
+    data_version: ClassVar[int | None] = None  # a generated dataset's version, part of every split's identity
 
     def __init__(self, params=None, data_root: Path | None = None):
         self.params = params if params is not None else self.Params()

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .meshes import Mesh, instances, unit_box
-from .scene import LANE_OFFSET, MATERIAL, StreetGrid, Terrain, street_point
+from .scene import LANE_OFFSET, MATERIAL, SIDEWALK_EDGE, StreetGrid, Terrain, street_point
 
 CAR, VAN, PEDESTRIAN = 0, 1, 2
 TRIANGLES_PER_AGENT = 24  # two boxes each
@@ -66,7 +66,7 @@ class Agents:
                 for side in (1.0, -1.0):
                     for s in rng.uniform(lo, hi, rng.poisson(length / 30.0)):
                         velocity = rng.uniform(0.8, 1.8) * rng.choice([-1.0, 1.0])
-                        rows.append((PEDESTRIAN, axis, line, side * rng.uniform(7.9, 8.5), s, velocity, lo, hi,
+                        rows.append((PEDESTRIAN, axis, line, side * (SIDEWALK_EDGE - rng.uniform(1.2, 2.0)), s, velocity, lo, hi,
                                      0.3, 0.5, rng.uniform(1.55, 1.9)))
         a = np.array(rows, dtype=np.float64).reshape(-1, 11)
         return cls(a[:, 0].astype(int), a[:, 1].astype(int), a[:, 2], a[:, 3], a[:, 4], a[:, 5], a[:, 6:8],

@@ -11,7 +11,7 @@ from ...core import Cloud
 from ...errors import ConfigError, DataError
 from ..base import Dataset
 from ..kitti import KittiSequence
-from .generate import params_root, prepare_sequences, sequence_name
+from .generate import SIM_VERSION, params_root, prepare_sequences, sequence_name
 from .params import SimParams
 
 
@@ -28,6 +28,7 @@ class SimDataset(Dataset):
     description = "Built-in LiDAR simulator: seeded urban drives, 64-beam HDL-64E-like scans, exact poses"
     Params = SimParams
     gt_provenance = "simulator"
+    data_version = SIM_VERSION  # in the split's identity: a new world is a new split
 
     def __init__(self, params: SimParams | None = None, data_root: Path | None = None):
         super().__init__(params, data_root)

@@ -35,7 +35,11 @@ from .sensor import Scan, Sensor, Targets
 from .temporaries import before_publish, remove_abandoned, remove_abandoned_files, writing
 from .trajectory import MAX_SPEED, Trajectory, drive
 
-SIM_VERSION = 1
+# The simulated world's version: part of the cache folder and of every sim split's identity (run fingerprints,
+# training fingerprints), so scans, runs and weights of another world are never mixed with this one's.
+# 1: box city on a wide-street grid, straight drives. 2: residential streets, front-yard hedges/fences/walls,
+# world-fixed ground and facade relief, lane wander and suspension sway, ego-car occlusion, 80 m range.
+SIM_VERSION = 2
 DT_S = 0.1
 MOUNT_HEIGHT_M = 1.73
 DONE = "DONE"

@@ -121,7 +121,7 @@ def _block(rng: np.random.Generator, parts: Parts, terrain: Terrain, kind: int,
                     _car(rng, parts, terrain, x, y, np.pi / 2 + np.pi * rng.integers(2))
         return
     style = rng.uniform(6.0, 24.0)
-    setback = rng.uniform(1.0, 9.0)
+    setback = rng.uniform(0.5, 6.0)
     facade = rng.choice(len(FACADES), p=[0.4, 0.25, 0.25, 0.1])
     half_depth = min(x1 - x0, y1 - y0) / 2
     # Sides as (start corner, along-side unit, inward unit, length); east and west rows are kept clear of the
@@ -130,6 +130,8 @@ def _block(rng: np.random.Generator, parts: Parts, terrain: Terrain, kind: int,
     sides = [((x0, y0), (1, 0), (0, 1), x1 - x0, 0.0), ((x1, y1), (-1, 0), (0, -1), x1 - x0, 0.0),
              ((x1, y0), (0, 1), (-1, 0), y1 - y0, corner), ((x0, y1), (0, -1), (1, 0), y1 - y0, corner)]
     for (ox, oy), (ux, uy), (nx, ny), length, margin in sides:
+        if setback > 1.2:
+            _frontage(rng, parts, terrain, (ox, oy), (ux, uy), (nx, ny), length, min(setback - 0.6, 1.0))
         a = margin
         while a < length - margin - 6.0:
             width = min(rng.uniform(8.0, 28.0), length - margin - a)
@@ -145,6 +147,33 @@ def _block(rng: np.random.Generator, parts: Parts, terrain: Terrain, kind: int,
                 parts.add("box", "concrete", cx, cy, z + height, width * rng.uniform(0.4, 0.8),
                           depth * rng.uniform(0.4, 0.8), rng.uniform(2.0, 8.0), yaw)
             a += width + (rng.uniform(0.0, 5.0) if rng.random() < 0.6 else rng.uniform(8.0, 25.0))
+
+
+def _frontage(rng: np.random.Generator, parts: Parts, terrain: Terrain, origin: tuple[float, float],
+              along: tuple[float, float], inward: tuple[float, float], length: float, depth: float) -> None:
+    """What stands between a sidewalk and the houses: runs of hedge, fence or low wall, with gaps (drives, paths)."""
+    yaw = float(np.arctan2(along[1], along[0]))
+    a = rng.uniform(0.0, 4.0)
+    while a < length - 2.0:
+        run = min(rng.uniform(4.0, 18.0), length - a)
+        kind = rng.choice(4, p=[0.35, 0.25, 0.2, 0.2])  # hedge, fence, wall, nothing
+        back = rng.uniform(0.3, depth) + 0.4
+        cx = origin[0] + along[0] * (a + run / 2) + inward[0] * back
+        cy = origin[1] + along[1] * (a + run / 2) + inward[1] * back
+        z = _base(terrain, cx, cy, run / 2)
+        lift = terrain.height(cx, cy) - z
+        if kind == 0:
+            parts.add("box", "foliage", cx, cy, z, run, rng.uniform(0.6, 1.3), rng.uniform(0.8, 1.9) + lift, yaw)
+        elif kind == 1:
+            height = rng.uniform(1.0, 1.6)
+            parts.add("box", "pole", cx, cy, z + lift + 0.1, run, 0.05, height - 0.1, yaw)
+            for t in np.arange(0.0, run + 1e-6, 2.5):
+                px, py = cx + along[0] * (t - run / 2), cy + along[1] * (t - run / 2)
+                parts.add("box", "pole", px, py, z, 0.1, 0.1, height + 0.05 + lift, yaw)
+        elif kind == 2:
+            parts.add("box", rng.choice(["brick", "concrete"]), cx, cy, z, run, 0.25, rng.uniform(0.4, 1.1) + lift,
+                      yaw)
+        a += run + (rng.uniform(2.5, 5.0) if rng.random() < 0.6 else 0.0)
 
 
 def _tree(rng: np.random.Generator, parts: Parts, terrain: Terrain, x: float, y: float) -> None:
@@ -181,16 +210,16 @@ def _street_segment(rng: np.random.Generator, parts: Parts, terrain: Terrain, ax
             parts.add("box", "curb", x, y, terrain.height(x, y) - 0.3, min(5.0, b - s), 0.3, 0.45, yaw)
         if rng.random() < 0.6:
             for s in np.arange(a + 4.0 + rng.uniform(0, 4), b - 4.0, rng.uniform(7.0, 13.0)):
-                _tree(rng, parts, terrain, *at(s + rng.uniform(-1, 1), 9.2))
+                _tree(rng, parts, terrain, *at(s + rng.uniform(-1, 1), SIDEWALK_EDGE - 0.8))
         for s in np.arange(a + 5.0 + rng.uniform(0, 10), b - 5.0, rng.uniform(25.0, 35.0)):
-            x, y = at(s, 7.5)
+            x, y = at(s, ROAD_HALF_WIDTH + 0.5)
             z, height = terrain.height(x, y) - 0.2, rng.uniform(6.0, 9.0)
             parts.add("cylinder", "pole", x, y, z, 0.12, 0.12, height)
-            ax, ay = at(s, 6.8)  # the lamp arm reaches over the road
+            ax, ay = at(s, ROAD_HALF_WIDTH - 0.2)  # the lamp arm reaches over the road
             arm_yaw = yaw + np.pi / 2
             parts.add("box", "pole", ax, ay, z + height - 0.15, 1.6, 0.15, 0.15, arm_yaw)
         if rng.random() < 0.4:
-            x, y = at(a + rng.uniform(2.0, 6.0), 7.6)
+            x, y = at(a + rng.uniform(2.0, 6.0), ROAD_HALF_WIDTH + 0.6)
             z = terrain.height(x, y) - 0.2
             parts.add("cylinder", "pole", x, y, z, 0.04, 0.04, 2.9)
             parts.add("box", "sign", x, y, z + 2.2, 0.05, 0.7, 0.7, yaw)  # facing the traffic

@@ -34,7 +34,7 @@ class SimParams:
     dynamic: bool = True
     beams: int = 64
     azimuth_step_deg: float = 0.17
-    max_range_m: float = 120.0
+    max_range_m: float = 80.0
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):

@@ -49,11 +49,13 @@ MATERIAL = {m.name: i for i, m in enumerate(MATERIALS)}
 REFLECTIVITY = np.array([m.reflectivity for m in MATERIALS], dtype=np.float32)
 LABEL = np.array([m.label for m in MATERIALS], dtype=np.uint32)
 
-# Cross-section of every street, in metres from its centre line (right-hand traffic).
-ROAD_HALF_WIDTH = 7.0
-SIDEWALK_EDGE = 10.0
-LANE_OFFSET = 2.0
-PARKING_OFFSET = 5.4
+# Cross-section of every street, in metres from its centre line (right-hand traffic): a residential street as in
+# KITTI's drives, two lanes with cars parked at the kerbs (wide boulevards left the scans mostly ground, their
+# walls and parked cars too far away to be distinctive).
+ROAD_HALF_WIDTH = 5.0
+SIDEWALK_EDGE = 7.5
+LANE_OFFSET = 1.7
+PARKING_OFFSET = 3.9
 
 
 @dataclass(frozen=True)

@@ -14,10 +14,28 @@ import numpy as np
 
 from .meshes import Mesh, to_o3d
 from .scene import LABEL, REFLECTIVITY
+from .texture import displaced_range, displacement
 
 UPPER_BLOCK_DEG = (2.0, -8.33)
 LOWER_BLOCK_DEG = (-8.83, -24.9)
 NO_HIT = len(REFLECTIVITY)  # material id of a ray that hit nothing
+# The ego car in the sensor frame (KITTI's Passat, the sensor 1.73 m up on its roof rack): (min xyz, max xyz) of
+# the cabin roof and of the body. The lowest lasers end on it; real KITTI scans have no return within ~4 m.
+EGO_BOXES_M = (((-1.3, -0.78, -1.73), (0.7, 0.78, -0.40)), ((-2.2, -0.92, -1.53), (2.1, 0.92, -0.75)))
+# The lowest lasers of the lower block come back less often than the rest (KITTI 00: about a third at -24 deg,
+# all from -19 deg up, beyond what the car hides): a return-rate gain per laser, by elevation.
+WEAK_LASERS_DEG = (-24.0, -19.5, 0.3)  # gain 0.3 at -24 deg and below, rising linearly to 1 at -19.5 deg
+
+
+def ego_blocked(directions: np.ndarray, boxes=EGO_BOXES_M) -> np.ndarray:
+    """(R,) True for the rays from the sensor origin that meet one of the ``boxes`` (slab test)."""
+    blocked = np.zeros(len(directions), dtype=bool)
+    d = np.where(np.abs(directions) < 1e-9, 1e-9, directions).astype(np.float64)
+    for lo, hi in boxes:
+        t0, t1 = np.asarray(lo) / d, np.asarray(hi) / d
+        near, far = np.minimum(t0, t1).max(axis=1), np.maximum(t0, t1).min(axis=1)
+        blocked |= (far >= np.maximum(near, 0.0))
+    return blocked
 
 
 def beam_elevations(beams: int) -> np.ndarray:
@@ -94,6 +112,12 @@ class Sensor:
         az, el = np.meshgrid(azimuth, el, indexing="ij")  # column-major firing order
         self.directions = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1)
         self.directions = self.directions.reshape(-1, 3).astype(np.float32)
+        beam = np.tile(np.arange(beams), columns)
+        fired = ~ego_blocked(self.directions)  # the others end on the ego car
+        self.directions = self.directions[fired]
+        lo, hi, floor = WEAK_LASERS_DEG
+        gain = floor + (1 - floor) * np.clip((self.elevations_deg - lo) / (hi - lo), 0.0, 1.0)
+        self.gain = gain[beam[fired]].astype(np.float32)
 
     @property
     def rays_per_scan(self) -> int:
@@ -118,6 +142,16 @@ class Sensor:
             normal = np.where(closer[:, None], normal_dyn, normal)
             owner = np.where(closer, owner_dyn, owner)
 
+        t = np.array(t, dtype=np.float32)
+        static_hit = np.isfinite(t)
+        if dynamic is not None:
+            static_hit &= ~closer
+        # world-fixed relief of the static surfaces (texture.py): the hit moves along its ray
+        k = np.flatnonzero(static_hit)
+        if len(k):
+            world = origin + t[k, None] * dirs_world[k]
+            delta = displacement(material[k], world, normal[k])
+            t[k] = displaced_range(t[k], delta, normal[k], dirs_world[k])
         n = len(t)
         noise = rng.standard_normal(n, dtype=np.float32)
         speckle = rng.standard_normal(n, dtype=np.float32)
@@ -132,7 +166,7 @@ class Sensor:
         p_graze = np.clip((0.1 - cos) / 0.1, 0.0, 1.0) ** 1.5
         p_far = 0.8 * near ** 3 * (1.0 - refl)
         p_dark = 0.3 * np.clip((0.15 - refl) / 0.15, 0.0, 1.0)
-        keep_p = 0.96 * (1.0 - p_graze) * (1.0 - p_far) * (1.0 - p_dark)
+        keep_p = 0.96 * self.gain * (1.0 - p_graze) * (1.0 - p_far) * (1.0 - p_dark)
         r = t + self.range_sigma_m * noise
         keep = hit & (draw < keep_p) & (r > 0.5) & (r <= self.max_range_m)
         intensity = refl * (0.3 + 0.7 * cos) * (1.0 - 0.3 * near) * (1.0 + 0.05 * speckle)

@@ -124,10 +124,10 @@ def drive(grid: StreetGrid, terrain: Terrain, frames: int, rng: np.random.Genera
                          np.abs(s_route - turn_s[np.maximum(k - 1, 0)]))
     limit = np.sqrt(TURN_SPEED ** 2 + 2 * 1.5 * gap)
     period, phase = rng.uniform([15.0, 5.0], [35.0, 12.0]), rng.uniform(0, 2 * np.pi, 2)
-    mean = rng.uniform(7.0, 9.5)
+    mean = rng.uniform(5.5, 8.5)  # KITTI 00-10: median 9.4 m/s, half of the frames 7-11.6 m/s
     t = np.arange(frames) * dt
     waves = np.sin(2 * np.pi * t[:, None] / period + phase)
-    cruise = mean + waves @ np.array([3.0, 1.2])
+    cruise = mean + waves @ np.array([2.5, 1.0])
     s, speeds = np.zeros(frames), np.zeros(frames)
     for f in range(frames):
         v = min(cruise[f], float(np.interp(s[f], s_route, limit)))
@@ -138,15 +138,27 @@ def drive(grid: StreetGrid, terrain: Terrain, frames: int, rng: np.random.Genera
             s[f + 1] = s[f] + speeds[f] * dt
     x, y = np.interp(s, s_route, route[:, 0]), np.interp(s, s_route, route[:, 1])
     yaw = np.interp(s, s_route, np.unwrap(route[:, 2]))
-    return Trajectory(_lidar_poses(terrain, x, y, yaw, mount_height), speeds)
+    # A driver wanders in the lane (and the suspension pitches and rolls): without it a straight street is driven
+    # on a ruler, consecutive frames turn by 0.01 deg where KITTI's turn 0.15-0.7 deg.
+    amp, wave, phase = rng.uniform([0.4, 0.05], [1.0, 0.15]), rng.uniform([50.0, 18.0], [120.0, 40.0]), \
+        rng.uniform(0, 2 * np.pi, 2)
+    arg = 2 * np.pi * s[:, None] / wave + phase
+    lateral, slope = (amp * np.sin(arg)).sum(1), (amp * 2 * np.pi / wave * np.cos(arg)).sum(1)
+    x, y, yaw = x - lateral * np.sin(yaw), y + lateral * np.cos(yaw), yaw + np.arctan(slope)
+    period, phase = rng.uniform(0.5, 2.0, (2, 2)), rng.uniform(0, 2 * np.pi, (2, 2))
+    amp = np.radians(rng.uniform(0.1, 0.35, (2, 2)))  # KITTI's poses: pitch and roll change ~0.1 deg a frame
+    sway = (amp[None] * np.sin(2 * np.pi * t[:, None, None] / period[None] + phase[None])).sum(2)  # (F, 2)
+    return Trajectory(_lidar_poses(terrain, x, y, yaw, mount_height, sway[:, 0], sway[:, 1]), speeds)
 
 
-def _lidar_poses(terrain: Terrain, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, mount: float) -> np.ndarray:
-    """World <- LiDAR: heading ``yaw``, pitched and rolled with the ground slope, ``mount`` above the ground."""
+def _lidar_poses(terrain: Terrain, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, mount: float,
+                 pitch_sway: np.ndarray | float = 0.0, roll_sway: np.ndarray | float = 0.0) -> np.ndarray:
+    """World <- LiDAR: heading ``yaw``, pitched and rolled with the ground slope (plus the suspension's sway,
+    radians), ``mount`` above the ground."""
     gx, gy = terrain.gradient(x, y)
     c, s = np.cos(yaw), np.sin(yaw)
-    pitch = -np.arctan(gx * c + gy * s)  # nose up on an upward slope (rotation about y is x-to-minus-z)
-    roll = np.arctan(-gx * s + gy * c)
+    pitch = -np.arctan(gx * c + gy * s) + pitch_sway  # nose up on an upward slope (rotation about y: x to -z)
+    roll = np.arctan(-gx * s + gy * c) + roll_sway
     cp, sp, cr, sr = np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
     R = np.zeros((len(x), 3, 3))
     # R = Rz(yaw) @ Ry(pitch) @ Rx(roll), written out for all frames at once.
