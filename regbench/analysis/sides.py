@@ -71,12 +71,13 @@ def side_of(dataset, name: str, seq: str | None, scans: int, pairs: int, refine:
                 [pair(e) for e in consecutive], drives)
 
 
-def kitti_drives(root: Path) -> list[np.ndarray]:
-    """The cam0 poses of every ``poses/XX.txt`` under a KITTI root (the drive statistics need no scans; the relative
-    motion's angle is the LiDAR's, its length within a centimetre of it)."""
+def kitti_drives(root: Path, Tr: np.ndarray) -> list[np.ndarray]:
+    """The poses of every ``poses/XX.txt`` under a KITTI root as LiDAR poses, ``inv(Tr) P Tr`` with one sequence's
+    calibration ``Tr`` (the drive statistics need no scans, and other sequences may lack their calib.txt; KITTI's
+    calibrations differ by millimetres between recording days)."""
     from ..datasets.kitti import read_poses
 
-    return [read_poses(p) for p in sorted((Path(root) / "poses").glob("*.txt"))]
+    return [np.linalg.inv(Tr)[None] @ read_poses(p) @ Tr[None] for p in sorted((Path(root) / "poses").glob("*.txt"))]
 
 
 def real_side(root: Path, seq: str | None, scans: int, pairs: int) -> Side:
@@ -93,4 +94,4 @@ def real_side(root: Path, seq: str | None, scans: int, pairs: int) -> Side:
         seq = with_scans[0]
     dataset = KittiDataset(KittiParams(sequences=(seq,)), data_root=root)
     return side_of(dataset, f"real ({root.name} {seq})", seq, scans, pairs, refine=True,
-                   drive_poses=kitti_drives(root))
+                   drive_poses=kitti_drives(root, dataset.velo_to_cam(seq)))
