@@ -52,10 +52,10 @@ LABEL = np.array([m.label for m in MATERIALS], dtype=np.uint32)
 # Cross-section of every street, in metres from its centre line (right-hand traffic): a residential street as in
 # KITTI's drives, two lanes with cars parked at the kerbs (wide boulevards left the scans mostly ground, their
 # walls and parked cars too far away to be distinctive).
-ROAD_HALF_WIDTH = 5.0
-SIDEWALK_EDGE = 7.5
-LANE_OFFSET = 1.7
-PARKING_OFFSET = 3.9
+ROAD_HALF_WIDTH = 6.0
+SIDEWALK_EDGE = 8.5
+LANE_OFFSET = 1.9
+PARKING_OFFSET = 5.0
 
 
 @dataclass(frozen=True)

@@ -140,7 +140,7 @@ def drive(grid: StreetGrid, terrain: Terrain, frames: int, rng: np.random.Genera
     yaw = np.interp(s, s_route, np.unwrap(route[:, 2]))
     # A driver wanders in the lane (and the suspension pitches and rolls): without it a straight street is driven
     # on a ruler, consecutive frames turn by 0.01 deg where KITTI's turn 0.15-0.7 deg.
-    amp, wave, phase = rng.uniform([0.4, 0.05], [1.0, 0.15]), rng.uniform([50.0, 18.0], [120.0, 40.0]), \
+    amp, wave, phase = rng.uniform([0.3, 0.04], [0.7, 0.1]), rng.uniform([40.0, 15.0], [90.0, 30.0]), \
         rng.uniform(0, 2 * np.pi, 2)
     arg = 2 * np.pi * s[:, None] / wave + phase
     lateral, slope = (amp * np.sin(arg)).sum(1), (amp * 2 * np.pi / wave * np.cos(arg)).sum(1)
