@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 import os
 import shutil
 from dataclasses import dataclass, field
@@ -15,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from .environment import describe_environment
-from .errors import RegbenchError
+from .errors import DataWarning, RegbenchError
 from .failures import to_rerun
 from .limits import check_seed
 from .recipe import Recipe
@@ -90,6 +91,9 @@ def plan_run(opts: RunOptions, runs_dir: Path = DEFAULT_RUNS_DIR) -> RunPlan:
         check_label(recipe.label)  # a table row: one printable line
     method = recipe.build_method(opts.threads)  # loads the plugins; validates -o before any work
     split = recipe.build_split()
+    note = method.training_data_note(split) if hasattr(method, "training_data_note") else None
+    if note:
+        warnings.warn(note, DataWarning, stacklevel=2)
     fingerprint, identity = recipe.fingerprint(method, split)
     run_dir = Path(opts.out) if opts.out else \
         Path(runs_dir) / f"{recipe.method}_{split.name}_seed{recipe.seed}_{fingerprint[:6]}"

@@ -217,6 +217,25 @@ class LearnedMethod(Method):
             estimate.info["weights_note"] = self._note
         return estimate
 
+    def training_data_note(self, split) -> str | None:
+        """A warning when the weights this method will load were trained on another version of generated data
+        (the simulator's world) than ``split``'s; None when they agree, or when either side is not generated."""
+        version = getattr(split.dataset, "data_version", None)
+        checkpoint = self.config.checkpoint
+        if version is None or (checkpoint and checkpoint.lower() in RANDOM_CHECKPOINTS):
+            return None
+        path = Path(checkpoint).expanduser() if checkpoint else self.shipped_weights()[0]
+        if path is None or not path.is_file():
+            return None
+        extra = read_checkpoint(path, self.FORMAT, self.name).get("extra", {})
+        trained_on = str(extra.get("train_split") or "")
+        # weights from before the field existed were all trained on the first simulator
+        trained = extra.get("train_data_version", 1 if trained_on.startswith("sim") else None)
+        if trained is None or trained == version:
+            return None
+        return (f"{self.name}: its weights ({path.name}) were trained on {trained_on or 'a split'} of simulator "
+                f"version {trained}; {split.name} is simulator version {version} (retrain: docs/training.md)")
+
     def model_facts(self) -> dict[str, Any]:
         """The network's parameter count and the size of the weights file it loaded (0 when none was)."""
         path = self._weights_path

@@ -386,6 +386,7 @@ def _save_epoch(out: Path, epoch: int, improved: bool, method, model, optimizer,
         extra = dict(weights.get("extra", {}))
         extra.update({"trained_by": "regbench train", "epoch": epoch, "seed": opts.seed,
                       "train_data": data.fingerprint(), "train_split": data.split.name,
+                      "train_data_version": getattr(data.split.dataset, "data_version", None),
                       "val_split": val.split.name if val else None, "augment": list(opts.augment),
                       "validation": {k: v for k, v in state.best.items() if k.startswith("val_")}})
         atomic_save({**weights, "extra": extra}, out / "weights.pt")
