@@ -19,20 +19,21 @@ from .texture import displaced_range, displacement
 UPPER_BLOCK_DEG = (2.0, -8.33)
 LOWER_BLOCK_DEG = (-8.83, -24.9)
 NO_HIT = len(REFLECTIVITY)  # material id of a ray that hit nothing
+# The lasers do not sit at the sensor's origin: each block fires from its own height in the head (HDL-64E
+# calibrations give vertical offsets of about 0.2 m for the upper block and 0.15 m for the lower one). So the
+# lowest lasers meet the ground ~9 % further out than from the origin, as KITTI's near-ground returns show.
+BLOCK_HEIGHT_M = (0.20, 0.15)
 # The ego car in the sensor frame (KITTI's Passat, the sensor 1.73 m up on its roof rack): (min xyz, max xyz) of
-# the cabin roof and of the body. The lowest lasers end on it; real KITTI scans have no return within ~4 m.
-EGO_BOXES_M = (((-1.3, -0.78, -1.73), (0.7, 0.78, -0.40)), ((-2.2, -0.92, -1.53), (2.1, 0.92, -0.75)))
-# The lowest lasers of the lower block come back less often than the rest (KITTI 00: about a third at -24 deg,
-# all from -19 deg up, beyond what the car hides): a return-rate gain per laser, by elevation.
-WEAK_LASERS_DEG = (-24.0, -19.5, 0.3)  # gain 0.3 at -24 deg and below, rising linearly to 1 at -19.5 deg
+# its body; the lowest lasers end on the bonnet and the boot ahead and behind.
+EGO_BOXES_M = (((-2.2, -0.92, -1.53), (2.1, 0.92, -0.85)),)
 
 
-def ego_blocked(directions: np.ndarray, boxes=EGO_BOXES_M) -> np.ndarray:
-    """(R,) True for the rays from the sensor origin that meet one of the ``boxes`` (slab test)."""
+def ego_blocked(origins: np.ndarray, directions: np.ndarray, boxes=EGO_BOXES_M) -> np.ndarray:
+    """(R,) True for the rays (sensor frame) that meet one of the ``boxes`` (slab test)."""
     blocked = np.zeros(len(directions), dtype=bool)
     d = np.where(np.abs(directions) < 1e-9, 1e-9, directions).astype(np.float64)
     for lo, hi in boxes:
-        t0, t1 = np.asarray(lo) / d, np.asarray(hi) / d
+        t0, t1 = (np.asarray(lo) - origins) / d, (np.asarray(hi) - origins) / d
         near, far = np.minimum(t0, t1).max(axis=1), np.maximum(t0, t1).min(axis=1)
         blocked |= (far >= np.maximum(near, 0.0))
     return blocked
@@ -113,11 +114,10 @@ class Sensor:
         self.directions = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1)
         self.directions = self.directions.reshape(-1, 3).astype(np.float32)
         beam = np.tile(np.arange(beams), columns)
-        fired = ~ego_blocked(self.directions)  # the others end on the ego car
-        self.directions = self.directions[fired]
-        lo, hi, floor = WEAK_LASERS_DEG
-        gain = floor + (1 - floor) * np.clip((self.elevations_deg - lo) / (hi - lo), 0.0, 1.0)
-        self.gain = gain[beam[fired]].astype(np.float32)
+        height = np.where(np.arange(beams) < beams // 2, *BLOCK_HEIGHT_M)[beam]
+        origins = np.c_[np.zeros((len(beam), 2)), height]
+        fired = ~ego_blocked(origins, self.directions)  # the others end on the ego car
+        self.directions, self.origins = self.directions[fired], origins[fired].astype(np.float32)
 
     @property
     def rays_per_scan(self) -> int:
@@ -132,7 +132,8 @@ class Sensor:
 
         R, origin = pose[:3, :3].astype(np.float32), pose[:3, 3].astype(np.float32)
         dirs_world = self.directions @ R.T
-        rays = o3d.core.Tensor(np.concatenate([np.broadcast_to(origin, dirs_world.shape), dirs_world], axis=1))
+        starts = origin + self.origins @ R.T
+        rays = o3d.core.Tensor(np.concatenate([starts, dirs_world], axis=1))
         t, material, normal, owner = static.cast(rays)
         if dynamic is not None:
             t_dyn, mat_dyn, normal_dyn, owner_dyn = dynamic.cast(rays)
@@ -149,7 +150,7 @@ class Sensor:
         # world-fixed relief of the static surfaces (texture.py): the hit moves along its ray
         k = np.flatnonzero(static_hit)
         if len(k):
-            world = origin + t[k, None] * dirs_world[k]
+            world = starts[k] + t[k, None] * dirs_world[k]
             delta = displacement(material[k], world, normal[k])
             t[k] = displaced_range(t[k], delta, normal[k], dirs_world[k])
         n = len(t)
@@ -166,13 +167,13 @@ class Sensor:
         p_graze = np.clip((0.1 - cos) / 0.1, 0.0, 1.0) ** 1.5
         p_far = 0.8 * near ** 3 * (1.0 - refl)
         p_dark = 0.3 * np.clip((0.15 - refl) / 0.15, 0.0, 1.0)
-        keep_p = 0.96 * self.gain * (1.0 - p_graze) * (1.0 - p_far) * (1.0 - p_dark)
+        keep_p = 0.96 * (1.0 - p_graze) * (1.0 - p_far) * (1.0 - p_dark)
         r = t + self.range_sigma_m * noise
         keep = hit & (draw < keep_p) & (r > 0.5) & (r <= self.max_range_m)
         intensity = refl * (0.3 + 0.7 * cos) * (1.0 - 0.3 * near) * (1.0 + 0.05 * speckle)
         label = np.append(LABEL, 0)[material] | (np.minimum(owner, 0xFFFF).astype(np.uint32) << 16)
         return Scan(
-            points=(self.directions[keep] * r[keep, None]).astype(np.float32),
+            points=(self.origins[keep] + self.directions[keep] * r[keep, None]).astype(np.float32),
             intensity=np.clip(intensity[keep], 0.0, 1.0).astype(np.float32),
             label=label[keep].astype(np.uint32),
         )
