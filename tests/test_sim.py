@@ -16,7 +16,7 @@ from regbench.config import build
 from regbench.datasets.sim import SimDataset, SimParams
 from regbench.datasets.sim.generate import DONE, SIM_VERSION, TR_VELO_TO_CAM, build_world, params_root
 from regbench.datasets.sim.scene import StreetGrid, Terrain
-from regbench.datasets.sim.sensor import beam_elevations
+from regbench.datasets.sim.sensor import BLOCK_HEIGHT_M, beam_elevations
 from regbench.datasets.sim.trajectory import drive
 from regbench.errors import ConfigError, DataError
 
@@ -82,23 +82,37 @@ def test_full_resolution_scans_look_like_kitti(full):
         points, intensity = cloud.points, cloud.attrs["intensity"]
         assert points.dtype == np.float32 and intensity.dtype == np.float32
         assert 100_000 <= len(cloud) <= 135_552
-        elevation = _elevation_deg(points)
-        assert elevation.min() >= -24.9 - 1e-3 and elevation.max() <= 2.0 + 1e-3
-        assert elevation.min() < -24.5 and elevation.max() > 1.0  # both ends of the fan return something
+        off, beam = _nearest_beam(points, 64)
+        assert off.max() < 0.01  # every point lies on one of the HDL-64E's lasers, seen from that laser
+        assert beam.min() == 0 and (beam == 63).sum() > 100  # both ends of the fan return something
         rng = np.linalg.norm(points, axis=1)
-        assert rng.max() <= 120.0 and (rng > 60.0).sum() > 100
+        assert rng.max() <= 80.0 and (rng > 60.0).sum() > 100
         assert 0.0 <= intensity.min() and intensity.max() <= 1.0 and intensity.std() > 0.02
         near_ground = points[(np.hypot(points[:, 0], points[:, 1]) < 8.0) & (points[:, 2] < -1.0)]
         assert len(near_ground) > 1000
         assert abs(np.median(near_ground[:, 2]) + 1.73) < 0.1
 
 
+def _nearest_beam(points: np.ndarray, beams: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per point: its angular distance (deg) to the nearest laser and that laser's index, the elevation seen from
+    the laser's own block origin (each block fires from its height in the head, BLOCK_HEIGHT_M)."""
+    table = beam_elevations(beams)
+    upper = np.arange(beams) < beams // 2
+    best, which = np.full(len(points), np.inf), np.zeros(len(points), int)
+    for in_block, height in ((upper, BLOCK_HEIGHT_M[0]), (~upper, BLOCK_HEIGHT_M[1])):
+        e = _elevation_deg(points - np.array([0.0, 0.0, height], np.float32))
+        d = np.abs(e[:, None] - table[in_block][None])
+        k = d.argmin(axis=1)
+        closer = d[np.arange(len(points)), k] < best
+        best[closer] = d[np.arange(len(points)), k][closer]
+        which[closer] = np.flatnonzero(in_block)[k[closer]]
+    return best, which
+
+
 def test_beams_sit_at_the_configured_elevations(static_small):
     points = static_small.load("00", 0).points
-    beams = beam_elevations(32)
-    elevation = _elevation_deg(points)
-    nearest = np.abs(elevation[:, None] - beams[None]).min(axis=1)
-    assert nearest.max() < 0.01
+    off, _ = _nearest_beam(points, 32)
+    assert off.max() < 0.01
     spacing = -np.diff(beam_elevations(64))
     assert abs(spacing[:31].mean() - 1 / 3) < 0.01 and abs(spacing[32:].mean() - 0.52) < 0.02  # HDL-64E blocks
 
