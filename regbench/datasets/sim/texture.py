@@ -24,10 +24,13 @@ MIN_COS = 0.2  # the displacement moves a hit by at most delta / MIN_COS along i
 
 
 def _hash(ix: np.ndarray, iy: np.ndarray, salt: int) -> np.ndarray:
-    """A uniform value in [0, 1) per integer lattice point (a 32-bit integer hash, vectorised)."""
-    h = (ix.astype(np.int64) * 374761393 + iy.astype(np.int64) * 668265263 + salt * 2147483647) & 0xFFFFFFFF
-    h = ((h ^ (h >> 13)) * 1274126177) & 0xFFFFFFFF
-    return ((h ^ (h >> 16)) & 0xFFFFFF) / float(1 << 24)
+    """A uniform value in [0, 1) per integer lattice point (a 32-bit integer hash, vectorised; uint32 arithmetic
+    wraps modulo 2**32 by itself)."""
+    with np.errstate(over="ignore"):
+        h = ix.astype(np.int64).astype(np.uint32) * np.uint32(374761393) \
+            + iy.astype(np.int64).astype(np.uint32) * np.uint32(668265263) + np.uint32((salt * 2147483647) & 0xFFFFFFFF)
+        h = (h ^ (h >> np.uint32(13))) * np.uint32(1274126177)
+    return ((h ^ (h >> np.uint32(16))) & np.uint32(0xFFFFFF)) / float(1 << 24)
 
 
 def value_noise(u: np.ndarray, v: np.ndarray, scale: float, salt: int) -> np.ndarray:
