@@ -36,3 +36,5 @@ def test_learned_method_warns_about_weights_of_another_world(tmp_path) -> None:
     assert note and "version 1" in note and f"version {SIM_VERSION}" in note
     write_kitti(tmp_path, "00", frames=3)
     assert method.training_data_note(Split("kitti", {"sequences": "00"}, tmp_path)) is None
+    posdiffnet = Recipe(method="posdiffnet", split="sim").build_method()  # a checkpoint format of its own
+    assert "version 1" in posdiffnet.training_data_note(Recipe(split="sim").build_split(poses_only=True))

@@ -227,7 +227,13 @@ class LearnedMethod(Method):
         path = Path(checkpoint).expanduser() if checkpoint else self.shipped_weights()[0]
         if path is None or not path.is_file():
             return None
-        extra = read_checkpoint(path, self.FORMAT, self.name).get("extra", {})
+        import torch
+
+        try:  # any format: only the training record is read (a bad file fails later, where the weights load)
+            data = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception:  # noqa: BLE001
+            return None
+        extra = data.get("extra", {}) if isinstance(data, dict) else {}
         trained_on = str(extra.get("train_split") or "")
         # weights from before the field existed were all trained on the first simulator
         trained = extra.get("train_data_version", 1 if trained_on.startswith("sim") else None)
