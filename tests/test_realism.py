@@ -114,8 +114,8 @@ def test_command_compares_a_split_with_its_own_scans(tmp_path) -> None:
     split = Recipe(split="sim", split_overrides=dict(s.split("=") for s in small[1::2])).build_split()
     split.dataset.prepare()
     result = CliRunner().invoke(main, ["analyze", "realism", "--split", "sim", *small, "--against",
-                                       str(split.dataset.root), "--scans", "2", "--pairs", "1", "--no-figures",
-                                       "--out", str(out)], catch_exceptions=False)
+                                       str(split.dataset.root), "--scans", "2", "--pairs", "1", "--icp-pairs", "2",
+                                       "--no-figures", "--out", str(out)], catch_exceptions=False)
     assert result.exit_code == 0, result.output
     rows = {r["key"]: r for r in csv.DictReader((out / "realism.csv").open())}
     for key in ("points", "range", "elevation", "ground_fraction", "eigen", "spacing", "incidence", "lowe", "speed",

@@ -404,7 +404,10 @@ def battery(sim: Side, real: Side, seed: int = 0, progress=None) -> list[Statist
 def _mean_row(key, title, sim_values, real_values, fmt) -> Statistic:
     ms = float(np.nanmean(sim_values)) if len(sim_values) else float("nan")
     mr = float(np.nanmean(real_values)) if len(real_values) else float("nan")
-    summary = lambda v, m: f"mean {fmt.format(m)} over {len(v)} pairs (" + ", ".join(fmt.format(x) for x in v) + ")"  # noqa: E731
+
+    def summary(v, m) -> str:
+        return f"mean {fmt.format(m)} over {len(v)} pairs (" + ", ".join(fmt.format(x) for x in v) + ")"
+
     return Statistic(key, title, "|diff|", abs(ms - mr), summary(sim_values, ms), summary(real_values, mr),
                      kind="sample", series={"sim": np.asarray(sim_values), "real": np.asarray(real_values)},
                      xlabel=title)

@@ -28,8 +28,9 @@ def _spaced(items: list, k: int) -> list:
 
 
 def side_of(dataset, name: str, seq: str | None, scans: int, pairs: int, refine: bool,
-            drive_poses: list[np.ndarray] | None = None) -> Side:
-    """Read one side from ``dataset`` (sequence ``seq``, default its first)."""
+            drive_poses: list[np.ndarray] | None = None, icp_pairs: int | None = None) -> Side:
+    """Read one side from ``dataset`` (sequence ``seq``, default its first): ``pairs`` near pairs and
+    ``icp_pairs`` (default ``pairs``) consecutive ones."""
     from ..datasets.refine import GtParams, refine_entries
 
     dataset.prepare()
@@ -49,7 +50,7 @@ def side_of(dataset, name: str, seq: str | None, scans: int, pairs: int, refine:
     near = [(i, j) for i in range(len(frames)) for j in range(i + 1, len(frames))
             if NEAR_M[0] <= np.linalg.norm(position[j] - position[i]) <= NEAR_M[1]]
     near = [entry(i, j) for i, j in _spaced(near, pairs)]
-    consecutive = [entry(i, i + 1) for i in _spaced(list(range(len(frames) - 1)), pairs)]
+    consecutive = [entry(i, i + 1) for i in _spaced(list(range(len(frames) - 1)), icp_pairs or pairs)]
     if refine:
         near, consecutive = (refine_entries(dataset, e, GtParams(refine="icp")) for e in (near, consecutive))
 
@@ -80,7 +81,7 @@ def kitti_drives(root: Path, Tr: np.ndarray) -> list[np.ndarray]:
     return [np.linalg.inv(Tr)[None] @ read_poses(p) @ Tr[None] for p in sorted((Path(root) / "poses").glob("*.txt"))]
 
 
-def real_side(root: Path, seq: str | None, scans: int, pairs: int) -> Side:
+def real_side(root: Path, seq: str | None, scans: int, pairs: int, icp_pairs: int | None = None) -> Side:
     """Real scans in KITTI layout at ``root``: sequence ``seq`` (default the first with scans)."""
     from ..datasets.kitti import KittiDataset, KittiParams
 
@@ -94,4 +95,4 @@ def real_side(root: Path, seq: str | None, scans: int, pairs: int) -> Side:
         seq = with_scans[0]
     dataset = KittiDataset(KittiParams(sequences=(seq,)), data_root=root)
     return side_of(dataset, f"real ({root.name} {seq})", seq, scans, pairs, refine=True,
-                   drive_poses=kitti_drives(root, dataset.velo_to_cam(seq)))
+                   drive_poses=kitti_drives(root, dataset.velo_to_cam(seq)), icp_pairs=icp_pairs)

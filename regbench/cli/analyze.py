@@ -1,8 +1,10 @@
-"""``regbench analyze``: analyses of a method's internals. ``features``: the PosDiffNet paper's feature-distance
+"""``regbench analyze``: analyses of a method's internals and of data. ``realism``: a split's scans against real
+scans (the computation is :mod:`regbench.analysis.realism`). ``features``: the PosDiffNet paper's feature-distance
 figures (kernel density estimates and box plots of the normalised distance between the features of a clean and
 a noisy cloud, with and without Beltrami diffusion, and for the transformer with and without the neural ODE).
 
-The computation is :mod:`regbench.methods.posdiffnet.analysis`; this module reads the scans, draws and writes.
+The features' computation is :mod:`regbench.methods.posdiffnet.analysis`; this module reads the scans, draws and
+writes.
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ FIGURES = {"beltrami": "Beltrami diffusion: normalised feature distance, noisy v
 
 @click.group()
 def analyze() -> None:
-    """Analyses: ``features`` (the PosDiffNet paper's feature-distance figures), ``realism`` (a split's scans against real ones)."""
+    """Analyses: ``features`` (the PosDiffNet paper's feature-distance figures), ``realism`` (a split's scans
+    against real ones)."""
 
 
 def _sigmas(text: str) -> list[float]:
@@ -141,11 +144,14 @@ def _plot(results, sigmas: list[float], out: Path) -> list[Path]:
               help="Real scans in KITTI layout (sequences/XX/velodyne, calib.txt, poses/XX.txt).")
 @click.option("--against-seq", default=None, help="Sequence of --against to read (default: the first with scans).")
 @click.option("--scans", type=int, default=6, show_default=True, help="Scans per side for the per-scan statistics.")
-@click.option("--pairs", type=int, default=6, show_default=True, help="Near (2-4 m) and consecutive pairs per side.")
+@click.option("--pairs", type=int, default=6, show_default=True, help="Pairs 2-4 m apart per side (FPFH statistics).")
+@click.option("--icp-pairs", type=int, default=30, show_default=True,
+              help="Consecutive pairs per side for the ICP bias (as many as there are, if fewer).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the point samples.")
 @click.option("--no-figures", is_flag=True, help="Write the table only.")
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Output folder.")
-def realism(split, split_opts, data_root, against, against_seq, scans, pairs, seed, no_figures, out) -> None:
+def realism(split, split_opts, data_root, against, against_seq, scans, pairs, icp_pairs, seed, no_figures,
+            out) -> None:
     """How real is a split's data: per-scan, pair and drive statistics against real scans, with distances
     (Markdown / CSV table, one figure per statistic). Formulas: docs/datasets.md."""
     from ..analysis.realism import battery
@@ -153,15 +159,15 @@ def realism(split, split_opts, data_root, against, against_seq, scans, pairs, se
     from ..analysis.sides import real_side, side_of
     from ..recipe import Recipe
 
-    if scans < 1 or pairs < 1:
-        raise RegbenchError(f"--scans and --pairs must be >= 1, got {scans} and {pairs}")
+    if min(scans, pairs, icp_pairs) < 1:
+        raise RegbenchError(f"--scans, --pairs and --icp-pairs must be >= 1, got {scans}, {pairs} and {icp_pairs}")
     resolved = Recipe(split=split, split_overrides=cfg.parse_assignments(split_opts, "-s"),
                       data_root=data_root).build_split()
     say = lambda text: click.echo(text, err=True)  # noqa: E731
     say(f"reading {resolved.name} and {against}")
     sim = side_of(resolved.dataset, resolved.name, None, scans, pairs,
-                  refine=resolved.dataset.gt_provenance == "official")
-    real = real_side(against, against_seq, scans, pairs)
+                  refine=resolved.dataset.gt_provenance == "official", icp_pairs=icp_pairs)
+    real = real_side(against, against_seq, scans, pairs, icp_pairs)
     stats = battery(sim, real, seed, say)
     written = write(stats, out, sim.name, real.name, figures=not no_figures)
     click.echo(markdown(stats, sim.name, real.name))
