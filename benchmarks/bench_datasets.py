@@ -25,8 +25,8 @@ sys.path.insert(0, str(REPO))
 from regbench.datasets import pairlist  # noqa: E402
 from regbench.datasets.kitti import KittiDataset, KittiParams  # noqa: E402
 from regbench.datasets.scan_cache import ScanCache, ScanParams, load_prepared, preprocess  # noqa: E402
-from regbench.split import Split  # noqa: E402
 from regbench.errors import DataWarning  # noqa: E402
+from regbench.split import Split  # noqa: E402
 
 
 def _ms(samples: list[float]) -> str:

@@ -40,8 +40,8 @@ from regbench.datasets.kitti import KittiDataset, KittiParams  # noqa: E402
 from regbench.datasets.pairlist import PairEntry  # noqa: E402
 from regbench.datasets.refine import GtParams, RefineCache  # noqa: E402
 from regbench.datasets.scan_cache import ScanCache  # noqa: E402
-from regbench.split import Split  # noqa: E402
 from regbench.errors import DataWarning  # noqa: E402
+from regbench.split import Split  # noqa: E402
 
 
 def reference(kitti: Path) -> dict[tuple[int, int], np.ndarray]:

@@ -34,8 +34,8 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 from bench_posdiffnet import load_pair  # noqa: E402
 
 from regbench import config as config_mod  # noqa: E402
+from regbench.engine.worker import _PeakMemory  # noqa: E402
 from regbench.registry import methods  # noqa: E402
-from regbench.worker import _PeakMemory  # noqa: E402
 
 
 def prepared(name: str, method, src: np.ndarray, tgt: np.ndarray, device):
@@ -53,8 +53,8 @@ def prepared(name: str, method, src: np.ndarray, tgt: np.ndarray, device):
         prep = time.perf_counter() - start
         pair = make_pair(ps, pt, method.config, device)
         return prep, lambda: model(pair), f"{len(ps.points[0])}/{len(pt.points[0])}"
-    from regbench.methods.posdiffnet.batch import make_batch
-    from regbench.methods.posdiffnet.preprocess import build_pyramid
+    from regbench.methods.nn.batch import make_batch
+    from regbench.methods.nn.pyramid import build_pyramid
 
     ps, pt = build_pyramid(src, method._params), build_pyramid(tgt, method._params)
     prep = time.perf_counter() - start

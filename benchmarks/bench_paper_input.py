@@ -27,9 +27,9 @@ import numpy as np  # noqa: E402
 
 from regbench import se3  # noqa: E402
 from regbench.datasets import pairlist  # noqa: E402
+from regbench.engine.runner import RunOptions, run  # noqa: E402
 from regbench.errors import DataWarning  # noqa: E402
 from regbench.reports.tables import load_runs, run_summary  # noqa: E402
-from regbench.runner import RunOptions, run  # noqa: E402
 
 METHODS = ("icp", "icp-p2l", "small-gicp")
 

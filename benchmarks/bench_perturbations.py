@@ -15,7 +15,7 @@ import os
 import time
 from pathlib import Path
 
-# One native thread, as a worker runs with --threads 1 (regbench.worker.limit_threads), set before numpy loads its
+# One native thread, as a worker runs with --threads 1 (regbench.engine.worker.limit_threads), set before numpy loads its
 # BLAS: otherwise a small matrix product wakes a thread pool that fights other processes for the cores.
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")

@@ -39,8 +39,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from regbench import config as config_mod  # noqa: E402
+from regbench.engine.worker import _PeakMemory  # noqa: E402
 from regbench.registry import methods  # noqa: E402
-from regbench.worker import _PeakMemory  # noqa: E402
 
 
 def load_pair(kitti: Path) -> tuple[np.ndarray, np.ndarray, str]:
@@ -61,8 +61,8 @@ class Runner:
     def __init__(self, name: str, overrides: dict[str, str], src: np.ndarray, tgt: np.ndarray, threads: int):
         import torch
 
-        from regbench.methods.posdiffnet.batch import make_batch
-        from regbench.methods.posdiffnet.preprocess import build_pyramid
+        from regbench.methods.nn.batch import make_batch
+        from regbench.methods.nn.pyramid import build_pyramid
 
         cls = methods.get(name)
         method = cls(config_mod.build(cls.Config, overrides), threads=threads)

@@ -1,7 +1,7 @@
 """Report time and size over many runs.
 
 Writes RUNS synthetic run folders of PAIRS pairs each (stores as `regbench run` writes them: known transforms,
-errors from `regbench.metrics.pair_errors`, three sequences per split), laid out as a sweep would: 10 rows (5
+errors from `regbench.metrics.pose_error.pair_errors`, three sequences per split), laid out as a sweep would: 10 rows (5
 methods, each also labelled as a variant) on 10 column groups (the clean `sim` and 9 levels of Gaussian noise),
 so that every section of the report has work to do (the 8 result tables, a robustness series of 10 lines, a
 per-sequence table per group). Then times, each as a fresh `regbench report` command over the sweep folder:

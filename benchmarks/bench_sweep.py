@@ -35,8 +35,8 @@ os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
+from regbench.engine.local import LocalEngine  # noqa: E402
 from regbench.sweep.driver import run_sweep  # noqa: E402
-from regbench.sweep.local import LocalEngine  # noqa: E402
 from regbench.sweep.spec import read_sweep  # noqa: E402
 
 GRID = """
@@ -70,8 +70,8 @@ def _ray_start(cpus: int) -> float:
 def engines(tmp: Path, pairs: int) -> dict:
     import ray
 
+    from regbench.engine.ray_engine import RayEngine
     from regbench.split import Split
-    from regbench.sweep.ray_engine import RayEngine
 
     Split("sim", {"frames": str(pairs + 1)}).dataset.prepare()  # simulate once, outside every measurement
     grid = tmp / "grid.toml"
@@ -118,9 +118,9 @@ def _noop_overhead(tmp: Path, sizes: tuple[int, int] = (300, 1200)) -> dict:
     """Ray (1 CPU) against this process on the same no-op pairs, at two grid sizes: the growth of the difference
     per pair is Ray's per-task cost (with the driver's store write, which every engine pays); what is left at
     zero pairs is the sweep's fixed cost on Ray (its actor's process start, the cell's set-up and summary)."""
+    from regbench.engine.ray_engine import RayEngine
+    from regbench.engine.worker import PairEvaluator
     from regbench.sweep.driver import plan_cells
-    from regbench.sweep.ray_engine import RayEngine
-    from regbench.worker import PairEvaluator
 
     walls, inprocs = [], []
     for pairs in sizes:
@@ -162,8 +162,8 @@ class InstantEngine:
 
 
 def driver_cost(tmp: Path, cells: int = 100, pairs: int = 100) -> dict:
+    from regbench.engine.worker import PairEvaluator
     from regbench.sweep.driver import plan_cells
-    from regbench.worker import PairEvaluator
 
     path = _tiny_grid(tmp, cells, pairs)
     cell, plan = plan_cells(read_sweep(path))[0]

@@ -22,9 +22,9 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from regbench.config import parse_assignments  # noqa: E402
+from regbench.engine.worker import _PeakMemory  # noqa: E402
 from regbench.train.data import DEFAULT_AUGMENT, PairSource  # noqa: E402
 from regbench.train.trainer import TrainOptions, build_trainable  # noqa: E402
-from regbench.worker import _PeakMemory  # noqa: E402
 
 
 def bench(method_name: str, preset: str, pairs: int, device: str, threads: int, overrides: dict) -> dict:

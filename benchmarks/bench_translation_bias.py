@@ -20,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from regbench.store import matrices, read_run  # noqa: E402
+from regbench.runs.store import matrices, read_run  # noqa: E402
 
 
 def translation_bias(df) -> dict:

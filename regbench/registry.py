@@ -3,7 +3,7 @@
 A built-in is listed as ``"module:attr"`` so that nothing is imported until a name is used. Third-party packages
 add methods through the entry-point group ``regbench.methods`` (and ``regbench.perturbations``,
 ``regbench.datasets``, ``regbench.metrics``); a single file is loaded with :func:`load_plugin_file`, which
-registers every :class:`~regbench.methods.Method`, perturbation, dataset or :class:`~regbench.metric.Metric`
+registers every :class:`~regbench.methods.Method`, perturbation, dataset or :class:`~regbench.metrics.contract.Metric`
 subclass that the file defines with a ``name``.
 """
 
@@ -135,7 +135,7 @@ perturbations = Registry(
     "regbench.perturbations",
     {
         "gaussian": "regbench.perturbations.noise:Gaussian",
-        "se3": "regbench.perturbations.se3:SyntheticSE3",
+        "se3": "regbench.perturbations.synthetic_se3:SyntheticSE3",
         "rain": "regbench.perturbations.weather:Rain",
         "snow": "regbench.perturbations.weather:Snow",
         "fog": "regbench.perturbations.weather:Fog",
@@ -165,13 +165,13 @@ metrics = Registry(
     "metric",
     "regbench.metrics",
     {
-        "paper": "regbench.metric:Paper",
-        "isotropic": "regbench.metric:Isotropic",
-        "recall": "regbench.metric:Recall",
-        "compute": "regbench.metric:Compute",
-        "indoor": "regbench.metrics_indoor:IndoorRecall",
+        "paper": "regbench.metrics.contract:Paper",
+        "isotropic": "regbench.metrics.contract:Isotropic",
+        "recall": "regbench.metrics.contract:Recall",
+        "compute": "regbench.metrics.contract:Compute",
+        "indoor": "regbench.metrics.indoor:IndoorRecall",
     },
-    "regbench.metric:Metric",
+    "regbench.metrics.contract:Metric",
 )
 
 _REGISTRIES = (methods, perturbations, datasets, metrics)

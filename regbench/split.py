@@ -23,8 +23,8 @@ import numpy as np
 
 from . import config as cfg
 from .core import Cloud, Pair
-from .datasets import input as method_input
-from .datasets.input import InputParams
+from .datasets import method_input
+from .datasets.method_input import InputParams
 from .datasets.pairlist import PairEntry
 from .datasets.protocols import PROTOCOLS, pair_id
 from .datasets.refine import GtParams, provenance, refine_entries
@@ -92,7 +92,8 @@ class Split:
 
     def __init__(self, name: str, overrides: dict[str, str] | None = None, data_root: Path | None = None,
                  extra_perturb: list[str] | None = None, poses_only: bool = False):
-        from .perturbations.base import build as build_perturbation, parse_spec
+        from .perturbations.base import build as build_perturbation
+        from .perturbations.base import parse_spec
         from .registry import datasets
 
         path = split_path(name)

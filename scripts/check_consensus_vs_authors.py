@@ -64,8 +64,8 @@ def synthetic(n: int, inlier_fraction: float, seed: int):
 
 
 def sim_pairs(count: int, max_points: int):
-    from regbench.split import Split, pair_seed
     from regbench.methods.fpfh import FpfhFeaturesConfig, fpfh_correspondences
+    from regbench.split import Split, pair_seed
 
     split = Split("sim-10m")
     for spec in split.pairs(limit=count):

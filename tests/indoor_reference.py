@@ -1,5 +1,5 @@
 """An independent computation of the 3DMatch covariance recall from whole transforms (test-only: the harness
-scores each pair in the worker and summarises the stored errors, regbench.metrics_indoor)."""
+scores each pair in the worker and summarises the stored errors, regbench.metrics.indoor)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from regbench.metrics_indoor import covariance_error
+from regbench.metrics.indoor import covariance_error
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,5 @@
 """Synthetic runs for the report tests and the report benchmark: known transforms, errors from
-:func:`regbench.metrics.pair_errors`, metadata as the runner writes it, optionally stored in a run folder."""
+:func:`regbench.metrics.pose_error.pair_errors`, metadata as the runner writes it, optionally stored in a run folder."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import numpy as np
 import pandas as pd
 from scipy.spatial.transform import Rotation
 
-from regbench.metrics import pair_errors
+from regbench.metrics.pose_error import pair_errors
 from regbench.reports import Run
-from regbench.store import COLUMNS, Store
+from regbench.runs.store import COLUMNS, Store
 
 
 def split_config(name: str, perturb: list[dict] | None = None, protocol: str = "consecutive",

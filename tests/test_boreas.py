@@ -12,8 +12,8 @@ import pytest
 from regbench import se3
 from regbench.datasets import boreas
 from regbench.datasets.boreas import BoreasDataset, BoreasParams
-from regbench.split import Split
 from regbench.errors import DataError, DataWarning
+from regbench.split import Split
 
 from .conftest import structured_scene
 

@@ -54,7 +54,7 @@ def _as_the_program(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_a_run_as_the_program_ends_complete_and_its_main_process_imports_no_open3d(tiny_kitti, tmp_path):
-    from regbench.store import read_run
+    from regbench.runs.store import read_run
 
     root, split, _ = tiny_kitti
     outs = {}
@@ -81,7 +81,7 @@ def test_the_installed_regbench_script_runs_with_forked_workers(tiny_kitti, tmp_
     """The console script itself (what the README's commands run): a worker that multiprocessing starts runs the
     script again to rebuild its ``__main__``, with the program's argv; it must not take itself for the program
     (it once tried to start a fork server of its own there, and every worker failed to start)."""
-    from regbench.store import read_run
+    from regbench.runs.store import read_run
 
     script = Path(sys.executable).with_name("regbench")
     assert script.is_file(), f"{script}: regbench is not installed in this environment (pip install -e .)"
@@ -169,7 +169,7 @@ def test_example_plugin_runs_through_the_cli(tiny_kitti, tmp_path):
                      str(root), "--out", str(out_dir), "-o", "max_range_m=100")
     assert code == 0, out
     assert "run folder" in out and str(out_dir) in out.replace("\n", "")
-    from regbench.store import read_run
+    from regbench.runs.store import read_run
 
     meta, df = read_run(out_dir)
     assert meta["method_config"] == {"max_range_m": 100.0}
@@ -194,7 +194,7 @@ def test_report_on_a_folder_that_is_not_a_run(tmp_path):
 
 
 def test_report_on_a_run_that_stopped_before_it_began(tmp_path):
-    from regbench.store import Store
+    from regbench.runs.store import Store
 
     Store(tmp_path / "early").close()  # what a run stopped before it listed its pairs leaves behind
     code, out = _run("report", str(tmp_path / "early"), "--no-plots")
@@ -283,7 +283,7 @@ def test_report_to_an_unwritable_path_is_one_line(tiny_kitti, tmp_path):
 def test_checkpoint_flag_loads_the_given_weights(tiny_kitti, tmp_path):
     import json
 
-    from regbench.store import read_run
+    from regbench.runs.store import read_run
 
     root, split, _ = tiny_kitti
     weights = Path(__file__).resolve().parents[1] / "regbench" / "methods" / "posdiffnet" / "weights"
@@ -309,7 +309,7 @@ def test_example_metric_plugin_reaches_pairs_csv_summary_and_report(tiny_kitti, 
     import csv
     import json
 
-    from regbench.store import matrices, read_run
+    from regbench.runs.store import matrices, read_run
 
     root, split, _ = tiny_kitti
     out_dir = tmp_path / "run"

@@ -116,7 +116,7 @@ def test_data_pairs_kitti_10m_on_the_real_poses(shared_kitti, tmp_path):
 
 
 def test_run_gt_refine_reaches_every_pair(tiny_kitti, tmp_path):
-    from regbench.store import read_run
+    from regbench.runs.store import read_run
 
     root, split, _ = tiny_kitti
     code, out = _run("run", "--method", "identity", "--split", str(split), "--data-root", str(root),

@@ -69,10 +69,10 @@ def test_tables_print_with_the_papers_precision():
 
 def test_preprocessing_and_forward_pass_are_timed_apart(tiny_kitti, monkeypatch):
     """``time_s`` is the forward pass alone; ``info.prep_s`` the method's own preprocessing."""
-    from regbench import worker
     from regbench.core import Estimate
-    from regbench.recipe import Recipe
+    from regbench.engine import worker
     from regbench.methods.base import Method
+    from regbench.recipe import Recipe
 
     clock = [0.0]
 
@@ -164,7 +164,7 @@ def test_rre_has_no_floor_on_kittis_nearly_orthonormal_ground_truth(shared_kitti
 
     from regbench.datasets.kitti import KittiDataset, KittiParams
     from regbench.errors import DataWarning
-    from regbench.metrics import rre_deg
+    from regbench.metrics.pose_error import rre_deg
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DataWarning)

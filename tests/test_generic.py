@@ -11,8 +11,8 @@ from regbench import se3
 from regbench.datasets import kitti, pairlist
 from regbench.datasets.generic import GenericDataset, GenericParams, read_point_file, write_tum
 from regbench.datasets.pairlist import PairEntry
-from regbench.split import Split
 from regbench.errors import DataError
+from regbench.split import Split
 
 from .conftest import structured_scene
 

@@ -8,10 +8,10 @@ from click.testing import CliRunner
 
 from regbench.cli import main
 from regbench.core import Cloud
-from regbench.datasets import input as method_input
-from regbench.datasets.input import PAPER_POINTS, InputParams, sample_cloud
-from regbench.split import Split, builtin_splits, pair_seed
+from regbench.datasets import method_input
+from regbench.datasets.method_input import PAPER_POINTS, InputParams, sample_cloud
 from regbench.errors import ConfigError
+from regbench.split import Split, builtin_splits, pair_seed
 
 from .conftest import write_split
 
@@ -83,7 +83,7 @@ def test_every_side_gets_n_points_and_point_perturbations_come_after(tmp_path):
 
 
 def test_input_setting_is_in_the_run_identity_and_every_report(tiny_kitti, tmp_path):
-    from regbench.store import read_run
+    from regbench.runs.store import read_run
 
     root, _, _ = tiny_kitti
     split = write_split(tmp_path / "paper.toml", perturb="[input]\npoints = 1000\n")

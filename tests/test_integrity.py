@@ -23,14 +23,14 @@ from click.testing import CliRunner
 
 from regbench.cli import main
 from regbench.datasets import kitti
-from regbench.split import Split, pair_seed
+from regbench.engine.pool import LocalPool
+from regbench.engine.runner import RunOptions, run
 from regbench.errors import DataWarning, RegbenchError
-from regbench.pool import LocalPool
 from regbench.recipe import Recipe
-from regbench.runner import RunOptions, run
-from regbench.store import read_run
+from regbench.runs.store import read_run
+from regbench.split import Split, pair_seed
 
-from .conftest import write_kitti, write_split
+from .conftest import write_kitti
 
 FAULTY = str(Path(__file__).parent / "plugins" / "faulty.py")
 HOSTILE = str(Path(__file__).parent / "plugins" / "hostile.py")
@@ -465,7 +465,7 @@ def test_seeds_never_collide_and_32_bit_seeds_draw_as_before():
 
 
 def test_no_more_workers_than_pairs(tiny_kitti, tmp_path, monkeypatch):
-    import regbench.pool as pool_module
+    import regbench.engine.pool as pool_module
 
     started = []
 

@@ -18,8 +18,8 @@ from regbench.datasets.kitti import KittiDataset, KittiParams
 from regbench.datasets.pairlist import PairEntry
 from regbench.datasets.refine import GtParams, RefineCache
 from regbench.datasets.scan_cache import ScanCache, ScanParams, load_prepared
-from regbench.split import Split
 from regbench.errors import DataError, DataWarning
+from regbench.split import Split
 
 from .conftest import structured_scene, write_kitti
 
@@ -78,9 +78,9 @@ def test_real_official_relative_poses(shared_kitti):
 
 
 def test_real_registration_lands_on_the_refined_reference(shared_kitti, tmp_path):
+    from regbench.engine.runner import RunOptions, run
     from regbench.registry import methods
-    from regbench.runner import RunOptions, run
-    from regbench.store import matrices, read_run
+    from regbench.runs.store import matrices, read_run
 
     methods.get("icp-p2l")  # the methods module is in place
     with warnings.catch_warnings():

@@ -83,7 +83,7 @@ def test_dcp_recovers_a_known_transform_from_exact_soft_matches() -> None:
 
 def test_geotransformer_partition_and_embedding_shapes() -> None:
     from regbench.methods.geotransformer.model import GeometricStructureEmbedding, node_partition
-    from regbench.methods.posdiffnet.preprocess import build_pyramid
+    from regbench.methods.nn.pyramid import build_pyramid
 
     method = make("geotransformer")
     src, _ = scene_pair()

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from regbench import metrics, se3
+from regbench import se3
+from regbench.metrics import pose_error as metrics
 
 
 def _random_T(rng, max_angle=np.pi):

@@ -12,11 +12,11 @@ from scipy.spatial.transform import Rotation
 
 from regbench import se3
 from regbench.core import Cloud, Pair
+from regbench.engine.runner import RunOptions, run
 from regbench.errors import ConfigError, RegbenchError
 from regbench.perturbations import _beams, _lidar
 from regbench.perturbations.base import build
-from regbench.runner import RunOptions, run
-from regbench.store import read_run
+from regbench.runs.store import read_run
 
 from .conftest import write_split
 

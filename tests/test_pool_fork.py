@@ -1,4 +1,4 @@
-"""Single-threaded workers are forked from a fork server that imported the heavy libraries once (regbench.prefork);
+"""Single-threaded workers are forked from a fork server that imported the heavy libraries once (regbench.engine.prefork);
 the results are those of spawned workers, bit for bit, and a server unsafe to fork from is never used."""
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ import pandas as pd
 import pytest
 
 import regbench
-from regbench import prefork
-from regbench.runner import RunOptions, run
-from regbench.store import read_run
+from regbench.engine import prefork
+from regbench.engine.runner import RunOptions, run
+from regbench.runs.store import read_run
 
 from .conftest import write_split
 
@@ -81,7 +81,7 @@ def test_a_worker_refuses_a_server_that_imported_another_regbench_and_is_spawned
 
 def _recorded_workers(monkeypatch) -> list:
     """Every pool worker made from now on (whichever thread makes it)."""
-    from regbench import pool as pool_module
+    from regbench.engine import pool as pool_module
 
     made, init = [], pool_module._Worker.__init__
 
@@ -94,7 +94,7 @@ def _recorded_workers(monkeypatch) -> list:
 
 
 def test_a_background_start_forks_the_workers_before_the_pairs_and_changes_no_result(tiny_kitti, monkeypatch):
-    from regbench.pool import LocalPool
+    from regbench.engine.pool import LocalPool
     from regbench.recipe import Recipe
 
     root, split, _ = tiny_kitti
@@ -118,8 +118,8 @@ def test_a_background_start_forks_the_workers_before_the_pairs_and_changes_no_re
 
 
 def test_a_background_start_that_stops_short_is_completed_by_the_pairs(tiny_kitti, monkeypatch):
-    from regbench import pool as pool_module
-    from regbench.pool import LocalPool
+    from regbench.engine import pool as pool_module
+    from regbench.engine.pool import LocalPool
     from regbench.recipe import Recipe
 
     root, split, _ = tiny_kitti
@@ -141,7 +141,7 @@ def test_a_background_start_that_stops_short_is_completed_by_the_pairs(tiny_kitt
 
 @pytest.mark.parametrize("how", ["closed before the pairs", "nothing to do"])
 def test_workers_forked_in_the_background_for_nothing_are_killed(tiny_kitti, monkeypatch, how):
-    from regbench.pool import LocalPool
+    from regbench.engine.pool import LocalPool
     from regbench.recipe import Recipe
 
     root, split, _ = tiny_kitti

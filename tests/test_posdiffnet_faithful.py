@@ -11,12 +11,12 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("torchdiffeq")
 
+from regbench.methods.nn.geometric import GeometricStructureEmbedding  # noqa: E402
+from regbench.methods.nn.graph import knn_graph  # noqa: E402
+from regbench.methods.nn.losses import BalancedLoss  # noqa: E402
 from regbench.methods.posdiffnet import graph_learners  # noqa: E402
 from regbench.methods.posdiffnet.checkpoint import arch_differences, checkpoint_dict  # noqa: E402
 from regbench.methods.posdiffnet.config import MINI, PAPER, PRESETS, REFERENCE, PosDiffNetConfig  # noqa: E402
-from regbench.methods.posdiffnet.geometric import GeometricStructureEmbedding  # noqa: E402
-from regbench.methods.posdiffnet.graph import knn_graph  # noqa: E402
-from regbench.methods.posdiffnet.losses import BalancedLoss  # noqa: E402
 
 from .test_posdiffnet_model import TINY, build, pair_batch, tiny_config  # noqa: E402
 
@@ -150,7 +150,7 @@ def test_random_sampling_keeps_training_deterministic() -> None:
 @pytest.mark.parametrize("include_self", [True, False])
 def test_kdtree_knn_equals_the_dense_search_on_coordinate_embeddings(include_self: bool) -> None:
     """From 256 nodes a positional half [x, y, z, 0, ...] goes to the KD-tree: the same neighbour sets."""
-    from regbench.methods.posdiffnet import graph
+    from regbench.methods.nn import graph
 
     torch.manual_seed(2)
     x = torch.cat([torch.randn(700, 3, dtype=torch.float64) * 10, torch.zeros(700, 13, dtype=torch.float64)], 1)
@@ -173,7 +173,7 @@ def test_kdtree_knn_equals_the_dense_search_on_coordinate_embeddings(include_sel
 def test_smallest_k_returns_topks_neighbours(n: int, k: int) -> None:
     """The grouped selection of the dense kNN (a learnt positional half: all channels in use) gives topk's
     neighbours in topk's order; where distances tie exactly (duplicated nodes, a lattice) the same distances."""
-    from regbench.methods.posdiffnet import graph
+    from regbench.methods.nn import graph
 
     torch.manual_seed(n)
     x = torch.cat([torch.randn(n, 3) * 5, torch.randn(n, 29) * 0.3], 1)
@@ -198,7 +198,7 @@ def test_smallest_k_returns_topks_neighbours(n: int, k: int) -> None:
 
 
 def test_smallest_k_falls_back_to_topk_on_nan() -> None:
-    from regbench.methods.posdiffnet import graph
+    from regbench.methods.nn import graph
 
     d = torch.rand(50, 400)
     d[3, 17] = float("nan")
@@ -225,7 +225,7 @@ def test_graph_learners_compute_the_same_without_autograd(name: str) -> None:
 def test_distance_keys_are_cdists_product_before_its_square_root() -> None:
     """The dense kNN ranks the matrix product inside torch.cdist (before clamp and sqrt): it must be that
     product bit for bit, or the graphs would move at near-ties. Fails if torch computes cdist otherwise."""
-    from regbench.methods.posdiffnet import graph
+    from regbench.methods.nn import graph
 
     torch.manual_seed(5)
     for n, c in ((3000, 32), (505, 64), (40, 7), (20, 3)):

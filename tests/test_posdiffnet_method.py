@@ -14,10 +14,10 @@ pytest.importorskip("torchdiffeq")
 
 from regbench import config as config_mod  # noqa: E402
 from regbench import se3  # noqa: E402
+from regbench.engine.runner import RunOptions, run  # noqa: E402
 from regbench.errors import ConfigError, UnknownNameError  # noqa: E402
 from regbench.registry import methods  # noqa: E402
-from regbench.runner import RunOptions, run  # noqa: E402
-from regbench.store import matrices, read_run  # noqa: E402
+from regbench.runs.store import matrices, read_run  # noqa: E402
 
 from .conftest import structured_scene  # noqa: E402
 from .test_posdiffnet_model import ABLATION_METHODS, TINY  # noqa: E402

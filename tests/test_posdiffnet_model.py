@@ -11,11 +11,11 @@ pytest.importorskip("torchdiffeq")
 from regbench import config as config_mod  # noqa: E402
 from regbench import se3  # noqa: E402
 from regbench.errors import ConfigError  # noqa: E402
-from regbench.methods.posdiffnet.batch import make_batch  # noqa: E402
+from regbench.methods.nn.batch import make_batch  # noqa: E402
+from regbench.methods.nn.pyramid import PyramidParams, build_pyramid  # noqa: E402
 from regbench.methods.posdiffnet.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from regbench.methods.posdiffnet.config import ABLATIONS, PosDiffNetConfig  # noqa: E402
 from regbench.methods.posdiffnet.model import PosDiffNetModel  # noqa: E402
-from regbench.methods.posdiffnet.preprocess import PyramidParams, build_pyramid  # noqa: E402
 from regbench.registry import methods  # noqa: E402
 
 from .conftest import structured_scene  # noqa: E402

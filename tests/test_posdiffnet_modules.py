@@ -10,14 +10,17 @@ pytest.importorskip("torchdiffeq")
 
 from regbench import config as config_mod  # noqa: E402
 from regbench import se3  # noqa: E402
+from regbench.methods.nn import lgr as registration  # noqa: E402
+from regbench.methods.nn import matching  # noqa: E402
+from regbench.methods.nn import pyramid as preprocess  # noqa: E402
+from regbench.methods.nn.graph import knn_graph  # noqa: E402
+from regbench.methods.nn.kpconv import KPConv  # noqa: E402
+from regbench.methods.nn.losses import circle_loss, sinkhorn_nll  # noqa: E402
+from regbench.methods.nn.supervision import group_overlap, membership  # noqa: E402
 from regbench.methods.posdiffnet import beltrami as beltrami_mod  # noqa: E402
-from regbench.methods.posdiffnet import graph_learners, matching, preprocess, registration  # noqa: E402
+from regbench.methods.posdiffnet import graph_learners  # noqa: E402
 from regbench.methods.posdiffnet.config import PosDiffNetConfig  # noqa: E402
-from regbench.methods.posdiffnet.graph import knn_graph  # noqa: E402
-from regbench.methods.posdiffnet.kpconv import KPConv  # noqa: E402
-from regbench.methods.posdiffnet.losses import circle_loss, sinkhorn_nll  # noqa: E402
 from regbench.methods.posdiffnet.ode import ODESettings, integrate  # noqa: E402
-from regbench.methods.posdiffnet.supervision import group_overlap, membership  # noqa: E402
 from regbench.methods.posdiffnet.transformer import FeaturePositionTransformer  # noqa: E402
 from regbench.methods.posdiffnet.window import WindowEncoder  # noqa: E402
 
@@ -102,7 +105,7 @@ def test_ground_truth_overlaps_follow_the_transform(pyramid: preprocess.Pyramid)
 def test_ground_truth_overlaps_and_point_positives_use_source_to_target(pyramid: preprocess.Pyramid) -> None:
     """target = T @ source: the ground truth moves the source by T (the identity above cannot tell T from its
     inverse)."""
-    from regbench.methods.posdiffnet.losses import point_ground_truth
+    from regbench.methods.nn.losses import point_ground_truth
 
     T = se3.make_T(se3.rot_z(0.5), [6.0, -4.0, 1.0])
     fine = pyramid.points[1]
@@ -127,7 +130,7 @@ def test_ground_truth_overlaps_and_point_positives_use_source_to_target(pyramid:
 
 
 def test_knn_graph_matches_brute_force_and_chunks() -> None:
-    from regbench.methods.posdiffnet import graph
+    from regbench.methods.nn import graph
 
     x = torch.randn(300, 5)
     brute = torch.cdist(x, x).argsort(dim=1)[:, :7]
@@ -153,8 +156,8 @@ def test_kpconv_shapes_and_padding() -> None:
 
 
 def test_backbone_and_window_encoder_shapes(pyramid: preprocess.Pyramid) -> None:
-    from regbench.methods.posdiffnet.batch import CloudTensors
-    from regbench.methods.posdiffnet.kpconv import KPConvFPN
+    from regbench.methods.nn.batch import CloudTensors
+    from regbench.methods.nn.kpconv import KPConvFPN
 
     c = cfg(init_dim=8, fine_dim=16, patch_dim=16, window_width=8)
     cloud = CloudTensors.from_pyramid(pyramid)

@@ -11,11 +11,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from regbench import metrics, metrics_indoor, se3
-from regbench.datasets import input as method_input
-from regbench.datasets import protocols, refine
+from regbench import se3
+from regbench.datasets import method_input, protocols, refine
+from regbench.metrics import indoor as metrics_indoor
+from regbench.metrics import pose_error as metrics
+from regbench.metrics.pose_error import THRESHOLD_PRESETS, Thresholds, pair_errors, summarize
 from regbench.split import Split, read_split_file
-from regbench.metrics import THRESHOLD_PRESETS, Thresholds, pair_errors, summarize
 
 
 def _defaults(cls) -> dict:
@@ -125,7 +126,7 @@ def test_paper_input_setting():
 def test_perturbation_constants():
     """Noise sigma 0.25 m (the KITTI noise table); SE(3) ranges x+-1, y+-2, z+-0.5 m, roll/pitch 0-2, yaw 0-15."""
     from regbench.perturbations.noise import GaussianParams
-    from regbench.perturbations.se3 import SE3Params
+    from regbench.perturbations.synthetic_se3 import SE3Params
 
     assert GaussianParams().sigma == 0.25 and GaussianParams().clip == 0.0
     p = SE3Params()

@@ -12,8 +12,8 @@ from regbench import se3
 from regbench.datasets import kitti, pairlist
 from regbench.datasets.pairlist import PairEntry
 from regbench.datasets.protocols import ConsecutiveParams, DistanceParams, consecutive, distance
-from regbench.split import Split
 from regbench.errors import ConfigError, DataError, DataWarning, UnknownNameError
+from regbench.split import Split
 
 from .conftest import TR, write_kitti
 

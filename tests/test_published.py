@@ -8,7 +8,7 @@ from importlib import resources
 import pytest
 
 from regbench.errors import RegbenchError
-from regbench.metrics import THRESHOLD_PRESETS
+from regbench.metrics.pose_error import THRESHOLD_PRESETS
 from regbench.reports import build_report
 from regbench.reports.published import available, published_tables, published_values
 from regbench.reports.tables import SUMMARY_KEYS

@@ -8,7 +8,7 @@ import pytest
 from regbench.reports import build_report, write_plots
 from regbench.reports.curves import distance_frame, robustness_frame, robustness_series, sequence_frame
 from regbench.reports.tables import unique_runs
-from regbench.store import matrices
+from regbench.runs.store import matrices
 
 from .report_data import split_config, synthetic_pairs, synthetic_run
 from .test_reports import md_table

@@ -11,10 +11,10 @@ import pytest
 from click.testing import CliRunner
 
 from regbench.cli import main
+from regbench.metrics.pose_error import THRESHOLD_PRESETS
 from regbench.reports import build_report, load_runs
 from regbench.reports.html import show_command, worst_pairs
 from regbench.reports.tables import TABLES, summary_frame, unique_runs
-from regbench.metrics import THRESHOLD_PRESETS
 
 from .browser import render
 from .conftest import missing

@@ -11,11 +11,11 @@ import pytest
 from click.testing import CliRunner
 
 from regbench.cli import main
+from regbench.engine.runner import RunOptions, run
 from regbench.errors import RegbenchError
 from regbench.reports import build_report, load_runs
-from regbench.reports.labels import LABEL_KEY, check_label, expand_run_dirs, set_label, sweep_label
-from regbench.runner import RunOptions, run
-from regbench.store import read_run
+from regbench.runs.labels import LABEL_KEY, check_label, expand_run_dirs, set_label, sweep_label
+from regbench.runs.store import read_run
 
 from .report_data import split_config, synthetic_pairs, synthetic_run, write_run
 from .test_reports import md_table

@@ -12,11 +12,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from regbench.errors import RegbenchError
-from regbench.metrics import THRESHOLD_PRESETS, pair_errors
+from regbench.metrics.pose_error import THRESHOLD_PRESETS, pair_errors
 from regbench.reports import Run, build_report, load_runs, write_plots
 from regbench.reports.plots import ecdf
 from regbench.reports.tables import TABLES, build_table, summary_frame
-from regbench.store import PairResult, Store
+from regbench.runs.store import PairResult, Store
 
 N = 20
 FAILED = [0, 5, 9, 13]  # pairs of the "dcp" run on "sim" that fail and are scored at the identity initial guess

@@ -17,14 +17,14 @@ import pandas as pd
 import pytest
 
 from regbench import se3
-from regbench.split import Split
+from regbench.engine.pool import LocalPool
+from regbench.engine.runner import RunOptions, run
+from regbench.engine.worker import THREAD_VARS, PairEvaluator
 from regbench.errors import RegbenchError
-from regbench.pool import LocalPool
-from regbench.runner import RunOptions, run
-from regbench.metrics import pair_errors
+from regbench.metrics.pose_error import pair_errors
 from regbench.recipe import Recipe
-from regbench.worker import THREAD_VARS, PairEvaluator
-from regbench.store import matrices, read_run
+from regbench.runs.store import matrices, read_run
+from regbench.split import Split
 
 from .conftest import wait_for_pairs, write_split
 

@@ -9,8 +9,8 @@ import pytest
 from click.testing import CliRunner
 
 from regbench.cli import main
-from regbench.runner import RunOptions, run
-from regbench.store import read_run
+from regbench.engine.runner import RunOptions, run
+from regbench.runs.store import read_run
 
 PERTURB = ["--perturb", "dropout:fraction=0.5", "--perturb", "outliers:count=10,on=target",
            "--perturb", "se3:mode=compose"]

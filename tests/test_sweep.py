@@ -12,12 +12,12 @@ import pytest
 from click.testing import CliRunner
 
 from regbench.cli import main
+from regbench.engine.local import LocalEngine
+from regbench.engine.runner import RunOptions, plan_run, run
 from regbench.errors import ConfigError
 from regbench.reports import load_runs
-from regbench.runner import RunOptions, plan_run, run
-from regbench.store import read_run
+from regbench.runs.store import read_run
 from regbench.sweep.driver import dry_run, plan_cells, run_sweep
-from regbench.sweep.local import LocalEngine
 from regbench.sweep.spec import read_sweep
 
 from .conftest import wait_for_pairs, write_kitti

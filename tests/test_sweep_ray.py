@@ -14,10 +14,10 @@ os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # before ray is
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 ray = pytest.importorskip("ray")
 
-from regbench.store import read_run  # noqa: E402
+from regbench.engine.local import LocalEngine  # noqa: E402
+from regbench.engine.ray_engine import RayEngine  # noqa: E402
+from regbench.runs.store import read_run  # noqa: E402
 from regbench.sweep.driver import run_sweep  # noqa: E402
-from regbench.sweep.local import LocalEngine  # noqa: E402
-from regbench.sweep.ray_engine import RayEngine  # noqa: E402
 from regbench.sweep.spec import read_sweep  # noqa: E402
 
 from .test_sweep import FAULTY, PLUGINS, write_sweep  # noqa: E402
@@ -168,7 +168,7 @@ plugins = ["{PLUGINS / 'slow_build.py'}"]
 def test_a_method_that_cannot_be_built_in_time_fails_its_cell_alone(tiny_kitti, tmp_path, local_ray, monkeypatch):
     """Past the start-up limit (here 8 s, against a 60 s build) a worker hands its pairs back; after two such misses
     the cell fails with the reason, and the other cell runs (the limit covers a fresh worker's start too)."""
-    from regbench.sweep import ray_engine
+    from regbench.engine import ray_engine
 
     monkeypatch.setattr(ray_engine, "STARTUP_TIMEOUT_S", 8.0)
     root, split, _ = tiny_kitti

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from regbench import se3
-from regbench.split import Split
 from regbench.datasets.threedmatch import ThreeDMatchDataset, read_gt_info, read_gt_log, write_gt
 from regbench.errors import ConfigError, DataError, DataWarning
-from regbench.metrics_indoor import covariance_error
+from regbench.metrics.indoor import covariance_error
+from regbench.split import Split
 
 from .indoor_reference import IndoorPair, registration_recall
 
@@ -164,9 +164,9 @@ def test_registration_recall_is_averaged_per_scene():
 def test_a_3dmatch_run_stores_the_covariance_recall_and_reports_it(tmp_path):
     """End to end: the worker scores each pair's covariance error, summary.json and the report carry the recall,
     and it equals registration_recall computed independently from the stored transforms."""
+    from regbench.engine.runner import RunOptions, run
     from regbench.reports import build_report, load_runs
-    from regbench.runner import RunOptions, run
-    from regbench.store import matrices, read_run
+    from regbench.runs.store import matrices, read_run
 
     made = write_3dmatch(tmp_path / "3dm")
     sigma = {(i, j): s for i, j, _, s in made["info"]}
@@ -187,8 +187,8 @@ def test_a_3dmatch_run_stores_the_covariance_recall_and_reports_it(tmp_path):
 
 
 def test_an_outdoor_report_has_no_indoor_table(tiny_kitti, tmp_path):
+    from regbench.engine.runner import RunOptions, run
     from regbench.reports import build_report, load_runs
-    from regbench.runner import RunOptions, run
 
     root, split, _ = tiny_kitti
     result = run(RunOptions.make(method="identity", split=str(split), data_root=str(root), out=tmp_path / "r", threads=1))
@@ -201,7 +201,7 @@ def test_pairs_with_missing_fragments_count_as_misses(tmp_path):
     from click.testing import CliRunner
 
     from regbench.cli import main
-    from regbench.store import read_run
+    from regbench.runs.store import read_run
 
     write_3dmatch(tmp_path / "data")
     (tmp_path / "data" / SCENE / "cloud_bin_4.ply").unlink()  # pair (2, 4) loses its source

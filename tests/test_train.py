@@ -210,9 +210,8 @@ def test_paper_setting_weights_load_for_1024_points(name, ablation) -> None:
 
 
 def test_every_learned_method_follows_the_protocol() -> None:
-    from regbench.train.protocol import is_trainable
-
     from regbench.methods.posdiffnet.config import VARIANTS
+    from regbench.train.protocol import is_trainable
 
     learned = [n for n in methods.names() if n.startswith("posdiffnet")]
     assert len(learned) == len(VARIANTS) and all(is_trainable(methods.get(n)) for n in learned)
@@ -224,7 +223,7 @@ def test_validation_scores_pairs_with_an_initial_guess_as_a_benchmark_run_does()
     """With T_init != I a benchmark run scores ``estimate @ T_init`` against the split's T_gt (worker.py);
     validation must give the same numbers, not the errors of the moved-frame estimate."""
     from regbench import se3
-    from regbench.metrics import pair_errors
+    from regbench.metrics.pose_error import pair_errors
     from regbench.train.data import TrainPair
     from regbench.train.trainer import validate
 

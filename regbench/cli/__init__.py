@@ -16,7 +16,7 @@ if sys.argv[:1] == ["-m"] or os.path.basename(sys.argv[0]) == "regbench":  # the
     # ... nor a worker: one started by multiprocessing runs the program's script again to rebuild its __main__
     # (the console script `regbench` imports this module), with the program's sys.argv
     if not getattr(multiprocessing.process.current_process(), "_inheriting", False):
-        from .. import prefork
+        from ..engine import prefork
 
         prefork.start_for_command_line(sys.argv[1:])  # before click: the fork server's imports gate the first pair
 

@@ -85,8 +85,8 @@ def pairs(split_name, split_opts, data_root, no_refine, poses_only, out) -> None
 
     from ..config import parse_assignments
     from ..datasets import pairlist
-    from ..recipe import Recipe
     from ..errors import RegbenchError
+    from ..recipe import Recipe
 
     overrides = parse_assignments(split_opts, "-s")
     if no_refine:

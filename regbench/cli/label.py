@@ -15,7 +15,7 @@ from ..errors import RegbenchError
 @click.option("--clear", is_flag=True, help="Remove the label: the run's row is its method again.")
 def label(run_dir, name, clear) -> None:
     """Label the run in RUN_DIR: NAME becomes its row in every report. The run's identity does not change."""
-    from ..reports.labels import set_label
+    from ..runs.labels import set_label
 
     if clear == (name is not None):
         raise RegbenchError("give a NAME, or --clear to remove the label")

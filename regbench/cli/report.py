@@ -31,7 +31,7 @@ def report(run_dirs, fmt, out, thresholds, published, no_plots, plugins) -> None
     RUN_DIRS are run folders, or folders of run folders (a sweep's output, in the sweep file's order). Rows are
     runs' labels (their methods where they have none); columns are splits.
     """
-    from ..metrics import THRESHOLD_PRESETS
+    from ..metrics.pose_error import THRESHOLD_PRESETS
     from ..recipe import Recipe
     from ..reports import build_report, load_runs, write_plots
     from ..reports.published import published_values

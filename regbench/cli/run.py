@@ -8,8 +8,15 @@ from pathlib import Path
 import click
 
 from ..errors import RegbenchError
-from .options import (at_least, data_root_option, method_overrides_option, perturb_option, plugin_option,
-                      split_option, split_overrides_option)
+from .options import (
+    at_least,
+    data_root_option,
+    method_overrides_option,
+    perturb_option,
+    plugin_option,
+    split_option,
+    split_overrides_option,
+)
 
 
 @click.command()
@@ -48,7 +55,7 @@ from .options import (at_least, data_root_option, method_overrides_option, pertu
 def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opts, split_opts, perturb, data_root,
         checkpoint, gt_refine, resume, retry_failed, max_memory_gb, label, plugins) -> None:
     """Run METHOD over the pairs of SPLIT and store the results in a run folder."""
-    from .. import prefork
+    from ..engine import prefork
     from ..limits import check_positive, check_seed
 
     at_least("--workers", workers, 1)
@@ -62,10 +69,10 @@ def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opt
     prefork.start(threads)  # the workers' libraries load in the fork server while this process imports its own
 
     from ..config import parse_assignments
+    from ..engine.runner import RunOptions
+    from ..engine.runner import run as run_benchmark
     from ..recipe import Recipe
-    from ..reports.labels import check_label
-    from ..runner import RunOptions
-    from ..runner import run as run_benchmark
+    from ..runs.labels import check_label
     from .ui import RichProgress, print_summary
 
     split_overrides = parse_assignments(split_opts, "-s")

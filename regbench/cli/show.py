@@ -2,7 +2,7 @@
 
 The perturbed pair is exactly the one ``regbench run`` benchmarks with the same split, ``-s``, ``--perturb`` and
 ``--seed``: the perturbations draw from the pair's own stream, ``pair_seed(seed, pair_id)``, whose first spawned
-child feeds the perturbations in the worker as here (regbench.worker.PairEvaluator.evaluate).
+child feeds the perturbations in the worker as here (regbench.engine.worker.PairEvaluator.evaluate).
 """
 
 from __future__ import annotations

@@ -48,13 +48,13 @@ def sweep(sweep_file, engine, address, workers, limit, out, data_root, resume, d
     from ..sweep.driver import run_sweep
 
     if engine == "ray":
-        from ..sweep.ray_engine import RayEngine
+        from ..engine.ray_engine import RayEngine
 
         runner = RayEngine(address=address, num_cpus=None if address else workers, threads=spec.threads,
                            ship_data=ship_data)
     else:
-        from .. import prefork
-        from ..sweep.local import LocalEngine
+        from ..engine import prefork
+        from ..engine.local import LocalEngine
 
         prefork.start(spec.threads)  # the workers' libraries load in the fork server while the cells are prepared
         runner = LocalEngine(workers or spec.workers)

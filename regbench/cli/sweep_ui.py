@@ -5,7 +5,7 @@ from __future__ import annotations
 from rich.console import Console
 from rich.table import Table
 
-from ..store import PairResult
+from ..runs.store import PairResult
 from ..sweep.driver import DryRunCell, Outcome, SweepProgress
 from ..sweep.spec import Cell, Sweep
 from .ui import BarDisplay, console, fmt, progress_bar, rate

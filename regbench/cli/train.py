@@ -13,8 +13,7 @@ from typing import Any
 import click
 
 from ..errors import RegbenchError
-from .options import (data_root_option, method_overrides_option, plugin_option, split_option,
-                      split_overrides_option)
+from .options import data_root_option, method_overrides_option, plugin_option, split_option, split_overrides_option
 
 
 @click.command()
@@ -87,8 +86,14 @@ class RichTrainProgress:
     """Bars for epochs and for the pairs of the current epoch (mean loss so far), one printed line per epoch."""
 
     def __init__(self):
-        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
-                                   TimeRemainingColumn)
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
 
         from .ui import console
 

@@ -6,8 +6,8 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from ..runner import Progress as RunProgress
-from ..runner import RunResult
+from ..runs.folder import Progress as RunProgress
+from ..runs.folder import RunResult
 
 console = Console(stderr=True)
 

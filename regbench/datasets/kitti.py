@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import se3
 from ..core import Cloud
 from ..errors import DataError
-from .. import se3
 from .roots import CheckReport
 from .sequence import Sequence, SequenceDataset
 from .textfile import read_lines

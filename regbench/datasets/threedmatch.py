@@ -7,7 +7,7 @@
 
 ``gt.log`` holds, per pair, a line ``i j n_fragments`` and the 4x4 transform that maps fragment j into the frame
 of fragment i (the toolbox registers fragment 2 onto fragment 1), so target = i, source = j. ``gt.info`` holds,
-per pair, ``i j n`` and the 6x6 matrix Sigma of the recall criterion (``regbench.metrics_indoor``). The benchmark
+per pair, ``i j n`` and the 6x6 matrix Sigma of the recall criterion (``regbench.metrics.indoor``). The benchmark
 evaluates only pairs with j - i > 1; ``skip_consecutive`` (default) keeps that. Fragments have no poses of their
 own: the pairs come from gt.log (protocol ``listed``).
 """

@@ -16,8 +16,8 @@ Importing this module loads no heavy library; torch is imported by the functions
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np

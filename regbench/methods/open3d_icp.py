@@ -13,13 +13,7 @@ import numpy as np
 
 from ..core import Estimate
 from ..se3 import apply
-from ._common import (
-    check_non_negative,
-    check_positive,
-    estimate_normals,
-    limit_open3d_threads,
-    open3d_cloud,
-)
+from ._common import check_non_negative, check_positive, estimate_normals, limit_open3d_threads, open3d_cloud
 from .base import Method
 
 if TYPE_CHECKING:

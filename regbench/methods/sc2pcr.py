@@ -26,14 +26,7 @@ from ..core import Estimate
 from ..errors import ConfigError
 from ._common import check_fraction, check_non_negative, check_positive
 from .base import Method
-from .consensus import (
-    pairwise_distances,
-    power_iteration,
-    residuals,
-    row_chunks,
-    score_hypotheses,
-    weighted_rigid_fit,
-)
+from .consensus import pairwise_distances, power_iteration, residuals, row_chunks, score_hypotheses, weighted_rigid_fit
 from .fpfh import FpfhFeaturesConfig, fpfh_correspondences
 
 

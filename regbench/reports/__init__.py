@@ -4,7 +4,7 @@
     print(build_report(runs, fmt="md"))
     write_plots(runs, Path("reports/plots"))
 
-Every number comes from :func:`regbench.metrics.summarize` over a run's stored pairs. The submodules import
+Every number comes from :func:`regbench.metrics.pose_error.summarize` over a run's stored pairs. The submodules import
 pandas and matplotlib; this package imports them only when a name is first used, so the CLI starts fast.
 """
 

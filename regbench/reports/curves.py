@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from ..metrics import THRESHOLD_PRESETS, Thresholds
+from ..metrics.pose_error import THRESHOLD_PRESETS, Thresholds
 from .tables import Run, run_summary, unique_runs
 from .variants import differing_keys, flat_split_parameters
 

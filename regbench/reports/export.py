@@ -7,7 +7,7 @@ import re
 from collections.abc import Iterable
 
 from ..errors import RegbenchError, UnknownNameError
-from ..metrics import PAIR_COLUMNS, THRESHOLD_PRESETS, Thresholds
+from ..metrics.pose_error import PAIR_COLUMNS, THRESHOLD_PRESETS, Thresholds
 from .tables import Run, Table, build_tables, provenance_by_split, summary_frame, unique_runs
 
 FORMATS = ("md", "csv", "latex", "html")
@@ -46,7 +46,7 @@ def conventions(thresholds: Thresholds) -> list[str]:
 
 def input_by_split(runs: list[Run]) -> dict[str, str]:
     """What every method of each split was given (``full scans`` or the ``[input]`` setting), from the runs."""
-    from ..datasets.input import describe
+    from ..datasets.method_input import describe
 
     return {run.split_group: describe((run.meta.get("split_config") or {}).get("input")) for run in runs}
 

@@ -16,7 +16,7 @@ from datetime import datetime, timezone
 
 import numpy as np
 
-from ..metrics import Thresholds
+from ..metrics.pose_error import Thresholds
 from .curves import PlainTable, extra_sections
 from .export import conventions, input_by_split, published_notes
 from .plots import ecdf_figures, svg_markup

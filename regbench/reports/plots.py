@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import RegbenchError
-from ..metrics import THRESHOLD_PRESETS, Thresholds
+from ..metrics.pose_error import THRESHOLD_PRESETS, Thresholds
 from .tables import Run, unique_runs
 
 # (file tag, pairs column, axis label, Thresholds attribute, unit)

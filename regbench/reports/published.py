@@ -19,7 +19,7 @@ from functools import cache
 from importlib import resources
 
 from ..errors import RegbenchError, UnknownNameError
-from ..metrics import Thresholds
+from ..metrics.pose_error import Thresholds
 
 DAGGER = "†"
 # published convention -> (report table name, thresholds name it needs, or None)

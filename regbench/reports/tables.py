@@ -1,6 +1,6 @@
 """The numbers of the report tables: one tidy frame per table, built from a list of runs.
 
-Every number comes from a metric's :meth:`~regbench.metric.Metric.report` over a run's stored pairs (the
+Every number comes from a metric's :meth:`~regbench.metrics.contract.Metric.report` over a run's stored pairs (the
 tables are the metrics' ``tables``); this module lays the numbers out and ranks them.
 Presentation (Markdown, CSV, LaTeX) lives in :mod:`regbench.reports.export`.
 """
@@ -16,10 +16,10 @@ import numpy as np
 import pandas as pd
 
 from ..errors import RegbenchError
-from ..metric import Column, Metric, TableSpec, active_metrics
-from ..metrics import THRESHOLD_PRESETS, Thresholds
-from ..store import frame_columns, pairs_provenance, read_run
-from .labels import LABEL_KEY, expand_run_dirs, row_name
+from ..metrics.contract import Column, Metric, TableSpec, active_metrics
+from ..metrics.pose_error import THRESHOLD_PRESETS, Thresholds
+from ..runs.labels import LABEL_KEY, expand_run_dirs, row_name
+from ..runs.store import frame_columns, pairs_provenance, read_run
 from .variants import method_difference, split_groups, variant_order
 
 __all__ = ["Column", "TableSpec", "Table", "Run", "TABLES", "SUMMARY_KEYS", "build_table", "build_tables",
@@ -28,7 +28,7 @@ __all__ = ["Column", "TableSpec", "Table", "Run", "TABLES", "SUMMARY_KEYS", "bui
 
 @dataclass(frozen=True)
 class Run:
-    """One finished (or partial) run: its metadata and its pairs frame, as :func:`regbench.store.read_run` gives.
+    """One finished (or partial) run: its metadata and its pairs frame, as :func:`regbench.runs.store.read_run` gives.
 
     ``group`` is the column group the run's numbers go in (set by :func:`unique_runs`: the split name, with the
     differing parameters where runs of one split name ran it differently); None before that.

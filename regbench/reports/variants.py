@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-from .labels import _value_text
+from ..runs.labels import _value_text
 
 _NOT_PARAMETERS = ("name", "description")  # a split's name and wording change no number
 

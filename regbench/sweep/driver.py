@@ -3,7 +3,7 @@ compute rows and hand them back; a cell's folder is exactly what ``regbench run`
 
 Engines yield events in the order things happen: ``("start", folder, None)`` just before a cell's first pair is
 handed out (the driver then opens its store and records the session), ``("row", folder, result)`` for each
-finished pair (a :class:`~regbench.store.PairResult`), ``("failed", folder, message)`` when a cell cannot go on (a data error: the cell fails alone).
+finished pair (a :class:`~regbench.runs.store.PairResult`), ``("failed", folder, message)`` when a cell cannot go on (a data error: the cell fails alone).
 """
 
 from __future__ import annotations
@@ -13,10 +13,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..engine.runner import RunPlan, plan_run
 from ..errors import RegbenchError
-from ..runner import Progress, RunFolder, RunPlan, plan_run, stored_ids, write_outputs
-from ..store import PairResult
-from .order import write_order
+from ..runs.folder import Progress, RunFolder, stored_ids, write_outputs
+from ..runs.order import write_order
+from ..runs.store import PairResult
 from .spec import Cell, Sweep
 
 

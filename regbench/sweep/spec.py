@@ -1,5 +1,5 @@
 """A sweep file (TOML) -> the grid of cells, each one ``regbench run``: a :class:`~regbench.recipe.Recipe` and how to
-execute it (a :class:`~regbench.runner.RunOptions`).
+execute it (a :class:`~regbench.engine.runner.RunOptions`).
 
     description = "noise robustness on sim"
     out = "robustness-out"            # the cells' folder, beside this file [default: FILE-out]; --out replaces it
@@ -39,9 +39,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..engine.runner import RunOptions
 from ..errors import ConfigError, UnknownNameError
 from ..recipe import Recipe
-from ..runner import RunOptions
 
 TOP_KEYS = {"description", "out", "seeds", "limit", "workers", "threads", "timeout", "data_root", "plugins",
             "methods", "splits", "perturb", "exclude"}

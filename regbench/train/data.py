@@ -43,7 +43,8 @@ class PairSource:
 
     def __init__(self, split_name: str, overrides: dict[str, str] | None = None, limit: int | None = None,
                  augment: tuple[str, ...] = (), data_root: str | None = None, role: str = "training"):
-        from ..perturbations.base import build as build_perturbation, parse_spec
+        from ..perturbations.base import build as build_perturbation
+        from ..perturbations.base import parse_spec
         from ..recipe import Recipe
 
         if limit is not None and limit < 1:

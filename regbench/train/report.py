@@ -34,7 +34,7 @@ def _clean(value: Any) -> Any:
 
 
 def write(out: Path, history: list[dict], sessions: list[dict], facts: dict, best: dict | None) -> None:
-    from ..environment import describe_environment
+    from ..runs.environment import describe_environment
 
     _write_text(out / "history.json", json.dumps(_clean(history), indent=1))
     rows = [{k: v for k, v in r.items() if k != "step_losses"} for r in history]

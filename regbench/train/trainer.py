@@ -170,7 +170,7 @@ def _num(x: Any) -> float:
 
 def validate(method, model, val: PairSource, seed: int, progress: TrainProgress, epoch: int) -> dict[str, Any]:
     """Register every validation pair with ``model`` (eval mode): recall (5 deg / 2 m), RTE / RRE RMSE."""
-    from ..metrics import pair_errors, summarize
+    from ..metrics.pose_error import pair_errors, summarize
 
     model.eval()
     errors, ok, times = [], [], []

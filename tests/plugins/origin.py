@@ -14,7 +14,7 @@ class Origin(Method):
     description = "identity, with the worker's parent and what the fork server had imported, if it came from one"
 
     def register(self, source: np.ndarray, target: np.ndarray) -> Estimate:
-        preloaded = sys.modules.get("regbench._preloaded")
+        preloaded = sys.modules.get("regbench.engine._preloaded")
         return Estimate(np.eye(4), {
             "ppid": os.getppid(), "forked": preloaded is not None,
             "server_threads": getattr(preloaded, "THREADS", None),

@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .meshes import Mesh, MeshSet, instances, unit_box, unit_cylinder, unit_sphere
-from .scene import (MATERIAL, PARKING_OFFSET, ROAD_HALF_WIDTH, SIDEWALK_EDGE, StreetGrid, Terrain,
-                    street_point)
+from .scene import MATERIAL, PARKING_OFFSET, ROAD_HALF_WIDTH, SIDEWALK_EDGE, StreetGrid, Terrain, street_point
 
 GROUND_STEP_M = 2.0
 FACADES = ("concrete", "brick", "plaster", "glass")

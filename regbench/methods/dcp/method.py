@@ -84,7 +84,7 @@ class DCPConfig(PresetConfig):
 
 def sample_cloud(points: np.ndarray, config: DCPConfig, rng: np.random.Generator) -> np.ndarray:
     """The (n <= num_points, 3) float32 network input of a cloud (N, 3), in units of ``config.scale``."""
-    from ..posdiffnet.preprocess import voxel_downsample
+    from ..nn.pyramid import voxel_downsample
 
     kept = crop_range(points, config.max_range)
     if config.voxel_size > 0 and len(kept):

@@ -1,10 +1,10 @@
 """DCP-v2's network (Wang & Solomon, ICCV 2019, "Deep Closest Point"); equations in docs/learned-baselines.md.
 
-    embedding   F_X = DGCNN(X), F_Y = DGCNN(Y)                      (regbench's DGCNN of posdiffnet/window.py)
+    embedding   F_X = DGCNN(X), F_Y = DGCNN(Y)                      (regbench's DGCNN of nn/edgeconv.py)
     pointer     Phi_X = F_X + phi(F_X, F_Y),  Phi_Y = F_Y + phi(F_Y, F_X)
                 phi(a, b) = Decoder(a, Encoder(b)): pre-norm transformer, shared by both directions
     soft map    m(x_i, Y) = softmax(Phi_Y Phi_{x_i}^T / sqrt(d));  y^_i = Y^T m(x_i, Y)
-    SVD head    R, t = argmin sum_i |R x_i + t - y^_i|^2 (Kabsch, posdiffnet/registration.weighted_svd)
+    SVD head    R, t = argmin sum_i |R x_i + t - y^_i|^2 (Kabsch, nn/lgr.weighted_svd)
     loss        ||R^T R_gt - I||^2 + ||t - t_gt||^2 (means over the entries; the paper's weight decay
                 is the optimiser's) [+ cycle_weight * cycle consistency of the Y -> X estimate]
 """
@@ -16,9 +16,9 @@ import math
 import torch
 from torch import nn
 
-from ..posdiffnet.graph import check_shape
-from ..posdiffnet.registration import weighted_svd
-from ..posdiffnet.window import DGCNN
+from ..nn.edgeconv import DGCNN
+from ..nn.graph import check_shape
+from ..nn.lgr import weighted_svd
 
 
 class PreNormLayer(nn.Module):

@@ -1,7 +1,7 @@
 """The registry's ``geotransformer``: GeoTransformer (Qin et al., CVPR 2022) behind ``register(P, Q)``.
 
 Importing this module loads no torch. The network (model.py) reuses PosDiffNet's voxel pyramid and KPConv-FPN
-(posdiffnet/preprocess.py, kpconv.py), its dual-normalised superpoint scores, Sinkhorn, mutual top-k, LGR and
+(nn/pyramid.py, kpconv.py), its dual-normalised superpoint scores, Sinkhorn, mutual top-k, LGR and
 circle / NLL losses; GeoTransformer's own parts are the geometric structure embedding, the geometric transformer
 and the point-to-node partition of the fine points into patches (each point in the patch of its nearest node).
 
@@ -176,7 +176,7 @@ class GeoTransformer(LearnedMethod):
 
     def __init__(self, config: GeoTransformerConfig | None = None, threads: int = 1):
         super().__init__(config, threads)
-        from ..posdiffnet.preprocess import PyramidCache, PyramidParams
+        from ..nn.pyramid import PyramidCache, PyramidParams
 
         self._cache = PyramidCache()
         self._params = PyramidParams.from_config(self.config)
@@ -188,7 +188,7 @@ class GeoTransformer(LearnedMethod):
 
     def _prepare(self, source: np.ndarray, target: np.ndarray, cached: bool = True):
         """Both clouds' voxel pyramids with the point-to-node patches (from the scan cache when ``cached``)."""
-        from ..posdiffnet.preprocess import build_pyramid
+        from ..nn.pyramid import build_pyramid
         from .model import node_partition
 
         pyramid = self._cache.get if cached else build_pyramid

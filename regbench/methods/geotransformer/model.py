@@ -1,15 +1,15 @@
 """GeoTransformer's network (Qin et al., CVPR 2022, "Geometric Transformer for Fast and Robust Point Cloud
 Registration"); the equations and where each lives are in docs/learned-baselines.md.
 
-    backbone     KPConv-FPN (posdiffnet/kpconv.py): superpoint features (last level) and dense point features
+    backbone     KPConv-FPN (nn/kpconv.py): superpoint features (last level) and dense point features
     patches      every dense point joins the patch of its nearest superpoint (point-to-node partition), at most
                  ``patch_points`` per patch, nearest first (:func:`node_partition`)
     embedding    r_ij = W_D g_D(rho_ij / sigma_d) + max_x W_A g_A(alpha^x_ijk / sigma_a)   (sinusoidal g)
     transformer  ``blocks`` x [geometric self-attention (e_ij = (x_i W_Q)(x_j W_K + r_ij W_R)^T / sqrt(d)),
                  feature cross-attention], each followed by a two-layer FFN with residual and LayerNorm
-    matching     superpoints: dual-normalised exp(-||h_i - h_j||^2), top-k (posdiffnet/matching.py); points:
-                 Sinkhorn with a dustbin on F_i F_j^T / sqrt(d), mutual top-k; LGR (posdiffnet/registration.py)
-    losses       overlap-aware circle loss on superpoints + NLL of the Sinkhorn assignment (posdiffnet/losses.py)
+    matching     superpoints: dual-normalised exp(-||h_i - h_j||^2), top-k (nn/matching.py); points:
+                 Sinkhorn with a dustbin on F_i F_j^T / sqrt(d), mutual top-k; LGR (nn/lgr.py)
+    losses       overlap-aware circle loss on superpoints + NLL of the Sinkhorn assignment (nn/losses.py)
 """
 
 from __future__ import annotations
@@ -23,14 +23,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..posdiffnet import matching
-from ..posdiffnet.batch import CloudTensors
-from ..posdiffnet.graph import check_shape, pad_row
-from ..posdiffnet.kpconv import KPConvFPN
-from ..posdiffnet.losses import circle_loss, point_ground_truth, sinkhorn_nll
-from ..posdiffnet.preprocess import Pyramid
-from ..posdiffnet.registration import local_to_global
-from ..posdiffnet.supervision import group_overlap, membership
+from ..nn import matching
+from ..nn.batch import CloudTensors
+from ..nn.graph import check_shape, pad_row
+from ..nn.kpconv import KPConvFPN
+from ..nn.lgr import local_to_global
+from ..nn.losses import circle_loss, point_ground_truth, sinkhorn_nll
+from ..nn.pyramid import Pyramid
+from ..nn.supervision import group_overlap, membership
 
 
 def node_partition(pyramid: Pyramid, config) -> Pyramid:

@@ -56,7 +56,7 @@ def tap_features(method, cloud: np.ndarray) -> tuple[dict[str, np.ndarray], dict
     """The source-side module features of ``cloud`` (registered against itself) and their node positions."""
     import torch
 
-    from .batch import make_batch
+    from ..nn.batch import make_batch
 
     src, tgt, _, _ = method._prepare(cloud, cloud)
     model = method.model

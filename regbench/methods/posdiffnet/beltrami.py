@@ -13,7 +13,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .graph import check_shape, knn_graph
+from ..nn.graph import check_shape, knn_graph
 from .graph_learners import make_learner
 from .ode import ODESettings, State, integrate
 

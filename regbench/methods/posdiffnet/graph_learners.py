@@ -14,7 +14,7 @@ import math
 import torch
 from torch import nn
 
-from .graph import check_shape
+from ..nn.graph import check_shape
 
 
 def edge_linear(linear: nn.Linear, x: torch.Tensor, graph: torch.Tensor,

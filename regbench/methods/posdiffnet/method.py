@@ -26,8 +26,8 @@ from ... import se3
 from ...core import Estimate
 from ...errors import ConfigError
 from .._learned import UNTRAINED, LearnedMethod, check_shipped  # noqa: F401 - UNTRAINED: also this module's name
+from ..nn.pyramid import PyramidCache, PyramidParams, build_pyramid, frame_origin
 from .config import VARIANTS, PosDiffNetConfig
-from .preprocess import PyramidCache, PyramidParams, build_pyramid, frame_origin
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 # The weights shipped in the package, per ablation; each is for the ``mini`` preset without overrides, trained on
@@ -129,7 +129,7 @@ class PosDiffNet(LearnedMethod):
 
     def training_losses(self, model, source: np.ndarray, target: np.ndarray, T_gt: np.ndarray) -> dict:
         """The loss terms of one pair (``target ~ T_gt @ source``), in the network's frame as inference sees it."""
-        from .batch import make_batch
+        from ..nn.batch import make_batch
 
         src, tgt, o_s, o_t = self._prepare(source, target)
         T_local = se3.make_T(t=-o_t) @ np.asarray(T_gt, dtype=np.float64) @ se3.make_T(t=o_s)
@@ -141,7 +141,7 @@ class PosDiffNet(LearnedMethod):
         :meth:`prepare`'s pyramids when given."""
         import torch
 
-        from .batch import make_batch
+        from ..nn.batch import make_batch
 
         src, tgt, o_s, o_t = prepared if prepared is not None else self._prepare(source, target)
         device = next(model.parameters()).device

@@ -19,14 +19,14 @@ from typing import Any
 import torch
 from torch import nn
 
-from . import matching
-from .batch import CloudTensors, PairBatch
+from ..nn import matching
+from ..nn.batch import CloudTensors, PairBatch
+from ..nn.geometric import GeometricTransformer
+from ..nn.graph import pad_row
+from ..nn.kpconv import KPConvFPN
+from ..nn.lgr import local_to_global
+from ..nn.losses import BalancedLoss, circle_loss, point_ground_truth, sinkhorn_nll
 from .beltrami import BeltramiDiffusion, seed_positions
-from .geometric import GeometricTransformer
-from .graph import pad_row
-from .kpconv import KPConvFPN
-from .losses import BalancedLoss, circle_loss, point_ground_truth, sinkhorn_nll
-from .registration import local_to_global
 from .transformer import FeaturePositionTransformer
 from .window import WindowEncoder
 

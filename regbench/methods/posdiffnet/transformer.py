@@ -27,8 +27,8 @@ import math
 import torch
 from torch import nn
 
-from .geometric import GeometricStructureEmbedding
-from .graph import check_shape
+from ..nn.geometric import GeometricStructureEmbedding
+from ..nn.graph import check_shape
 from .ode import ODESettings, State, integrate
 
 

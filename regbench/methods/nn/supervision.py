@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .preprocess import Pyramid
+from .pyramid import Pyramid
 
 if TYPE_CHECKING:
     from scipy.sparse import csr_matrix

@@ -23,7 +23,7 @@ WATCH_INTERVAL_S = 0.5
 def die_with_parent(parent_pid: int) -> None:
     """Make this worker end within about a second of the main process (``parent_pid``) ending. A spawned worker is
     the main process's child: the kernel's death signal follows it. A worker forked from the fork server
-    (:mod:`regbench.prefork`) is the server's child: its signal follows the server, whose own signal follows the
+    (:mod:`regbench.engine.prefork`) is the server's child: its signal follows the server, whose own signal follows the
     main process. (The kernel's signal follows the parent *thread* that started a process: the pool starts workers,
     and the server, from its main thread.) A thread also waits on the main process's end of the pipe the worker
     was started through, which closes when the main process ends: the fallback where there is no death signal."""

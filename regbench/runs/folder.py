@@ -1,55 +1,154 @@
-"""(method, split) -> a run folder: resolve, prepare, schedule the pairs not done yet, store, summarise.
+"""What keeps a run folder the evidence of one run: one owner at a time, the data it was computed from, and no
+temporaries left behind by an owner that was killed.
 
-    run_dir/results.sqlite   the store (one row per pair; the source of truth)
-    run_dir/pairs.csv        every pair: est_0..est_11, gt_0..gt_11 (3x4 row-major), errors, time, status
-    run_dir/summary.json     run metadata + aggregated metrics (both conventions, both recall presets)
+- **Owner lock.** ``run_dir/.lock`` is held with ``flock`` by the one process writing the folder. The kernel drops
+  the lock when that process dies, however it dies (``kill -9`` included), so a lock can never go stale; a
+  second process is refused with the owner's PID.
+- **Data fingerprint.** Every stored pair records a hash of what it was computed from (frames, ground truth, and
+  the scan files it read: paths, sizes, modification times), so a resume over other data is refused.
+- **Temporaries.** Files a killed owner was writing (``pairs.csv.tmpPID``...) are removed by the next owner.
 """
 
 from __future__ import annotations
 
+import fcntl
+import hashlib
 import json
 import os
 import shutil
-from dataclasses import dataclass, field
+import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..errors import DataWarning, RegbenchError
 from .environment import describe_environment
-from .errors import RegbenchError
 from .failures import to_rerun
-from .limits import check_seed
-from .recipe import Recipe
-from .reports.labels import LABEL_KEY, check_label
-from .runfolder import OwnerLock, check_same_data, pair_fingerprints, remove_temporaries, warn_changed_threads
+from .labels import LABEL_KEY, check_label
 from .store import PairResult, Store, pairs_provenance
 
-DEFAULT_RUNS_DIR = Path("runs")
+LOCK_NAME = ".lock"
+# what a writer of this folder leaves while it writes: removed by the next owner (the writer is dead by then)
+TEMPORARY_GLOBS = ("pairs.csv.tmp*", "summary.json.tmp*", "results.sqlite.tmp*")
 
 
-@dataclass(frozen=True)
-class RunOptions:
-    """One ``regbench run`` invocation: the recipe (what decides the numbers) and how to execute it.
-    The counts are checked by the caller (the CLI words the errors); ``run`` refuses nonsense with ValueError."""
+class OwnerLock:
+    """Exclusive ownership of a run folder, for as long as this object is open (or this process lives)."""
 
-    recipe: Recipe
-    limit: int | None = None
-    workers: int = 1
-    threads: int = 1
-    timeout_s: float = 600.0
-    out: Path | None = None
-    resume: bool = False
-    command: tuple[str, ...] = field(default=())
-    retry_failed: bool = False  # with resume: rerun every failed pair, not only the machine's failures
-    max_memory_gb: float | None = None  # per worker, beyond its start-up size (lifeline.limit_memory)
+    def __init__(self, run_dir: Path | str):
+        self.run_dir = Path(run_dir)
+        self._fd: int | None = None
+        path = self.run_dir / LOCK_NAME
+        while self._fd is None:
+            try:
+                self.run_dir.mkdir(parents=True, exist_ok=True)
+                fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            except OSError as exc:
+                raise RegbenchError(f"cannot use {self.run_dir} as a run folder: {exc.strerror or exc}") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                owner = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+                os.close(fd)
+                raise RegbenchError(f"{self.run_dir} is in use by another regbench process (PID {owner}); wait for "
+                                    f"it to finish (or stop it), or choose another --out") from None
+            if _same_file(fd, path):
+                self._fd = fd
+            else:  # the previous owner removed the folder (it stored nothing) after we opened its lock: again
+                os.close(fd)
+        os.ftruncate(self._fd, 0)
+        os.pwrite(self._fd, f"{os.getpid()}\n".encode(), 0)
 
-    @classmethod
-    def make(cls, method: str, split: str, *, seed: int = 0, method_overrides=None, split_overrides=None,
-             perturb=(), plugins=(), data_root: str | None = None, label: str | None = None,
-             **execution: Any) -> RunOptions:
-        """Options from the recipe's fields and the execution's, by keyword (for scripts and tests)."""
-        recipe = Recipe(method, method_overrides or {}, split, split_overrides or {}, seed, tuple(perturb),
-                        tuple(plugins), data_root, label)
-        return cls(recipe, **execution)
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing the last descriptor drops the lock
+            self._fd = None
+
+    def __enter__(self) -> OwnerLock:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    try:
+        return os.path.samestat(os.fstat(fd), os.stat(path))
+    except FileNotFoundError:
+        return False
+
+
+def remove_temporaries(run_dir: Path) -> list[Path]:
+    """Remove what a killed owner was writing; call only while holding the :class:`OwnerLock`."""
+    removed = []
+    for pattern in TEMPORARY_GLOBS:
+        for path in Path(run_dir).glob(pattern):
+            try:
+                path.unlink()
+                removed.append(path)
+            except OSError:
+                pass
+    return removed
+
+
+def pair_fingerprints(dataset, specs) -> dict[str, str]:
+    """What each pair is computed from, as a short hash per pair id: its frames, ground truth and provenance, and
+    the scan files it reads (path relative to the dataset root, size, modification time) where the dataset says
+    where its scans are (``scan_path``)."""
+    scan_path = getattr(dataset, "scan_path", None)
+    root = getattr(dataset, "root", None)
+    stats: dict[tuple[str, int], Any] = {}
+
+    def scan_facts(seq: str, frame: int) -> Any:
+        if scan_path is None:
+            return None
+        if (seq, frame) not in stats:
+            path = Path(scan_path(seq, frame))
+            try:
+                st = path.stat()
+                facts: Any = [st.st_size, st.st_mtime_ns]
+            except OSError:
+                facts = None
+            name = str(path.relative_to(root)) if root is not None and path.is_relative_to(root) else str(path)
+            stats[(seq, frame)] = [name, facts]
+        return stats[(seq, frame)]
+
+    out = {}
+    for spec in specs:
+        facts = [spec.pair_id, spec.seq, spec.target_frame, spec.source_frame,
+                 [float(v) for v in spec.T_gt.ravel()], spec.gt_provenance,
+                 scan_facts(spec.seq, spec.target_frame), scan_facts(spec.seq, spec.source_frame)]
+        out[spec.pair_id] = hashlib.sha256(json.dumps(facts).encode()).hexdigest()[:16]
+    return out
+
+
+def check_same_data(run_dir: Path, stored: dict[str, str | None], current: dict[str, str]) -> None:
+    """Refuse to resume over other data. ``stored``: pair id -> the fingerprint its row was computed from (None in
+    folders written before fingerprints existed: those pairs are resumed unchecked, with a warning)."""
+    if not stored:
+        return
+    unknown = [p for p, h in stored.items() if h is None]
+    if unknown:
+        warnings.warn(f"{run_dir}: {len(unknown)} stored pairs predate data fingerprints, so the data they were "
+                      f"computed from cannot be checked against this run's; new pairs record it", DataWarning,
+                      stacklevel=2)
+    if not set(stored) & set(current):
+        raise RegbenchError(f"{run_dir} holds none of this run's pairs: it was run over other data (another "
+                            f"--data-root or pair list?); resume with the data it was run on, or choose another --out")
+    changed = sorted(p for p, h in stored.items() if h is not None and p in current and current[p] != h)
+    if changed:
+        raise RegbenchError(f"{run_dir}: {len(changed)} stored pairs (e.g. {changed[0]}) were computed from other "
+                            f"data (other ground truth, or scan files of another size or modification time: another "
+                            f"--data-root, or rewritten scans?); resume with the data it was run on, or choose "
+                            f"another --out")
+
+
+def warn_changed_threads(run_dir: Path, sessions: list[dict[str, Any]], threads: int) -> None:
+    before = sorted({s.get("threads") for s in sessions if s.get("threads") is not None})
+    if before and before != [threads]:
+        warnings.warn(f"{run_dir}: earlier pairs were computed with --threads {', '.join(map(str, before))}, these "
+                      f"with --threads {threads}; methods whose results depend on their thread count may differ "
+                      f"(each session's threads are recorded)", DataWarning, stacklevel=2)
 
 
 @dataclass
@@ -69,40 +168,13 @@ class Progress:
     def refining(self, done: int, total: int) -> None: ...
 
 
-@dataclass
-class RunPlan:
-    """A run resolved but not started: its method, split, identity and folder (validation only, no data read)."""
-
-    opts: RunOptions
-    method: Any
-    split: Any
-    identity: dict[str, Any]
-    fingerprint: str
-    run_dir: Path
-
-
-def plan_run(opts: RunOptions, runs_dir: Path = DEFAULT_RUNS_DIR) -> RunPlan:
-    """Build the recipe's method and split (validating every option) and name the run: the recipe's fingerprint
-    is its identity, the folder ``runs_dir/METHOD_SPLIT_seedS_HASH`` unless ``opts.out`` names one."""
-    _check_counts(opts)
-    recipe = opts.recipe
-    if recipe.label is not None:
-        check_label(recipe.label)  # a table row: one printable line
-    method = recipe.build_method(opts.threads)  # loads the plugins; validates -o before any work
-    split = recipe.build_split()
-    fingerprint, identity = recipe.fingerprint(method, split)
-    run_dir = Path(opts.out) if opts.out else \
-        Path(runs_dir) / f"{recipe.method}_{split.name}_seed{recipe.seed}_{fingerprint[:6]}"
-    return RunPlan(opts, method, split, identity, fingerprint, run_dir)
-
-
 class RunFolder:
     """A planned run with its data prepared and its pairs listed: which are stored already (``done``), which
     failed pairs are evaluated again (``rerun``: the machine's failures, or all with ``retry_failed``) and which
     are left (``todo``). :meth:`begin` takes the folder's owner lock and opens the store for writing; this process
     is then its only writer, until :meth:`finish` or :meth:`abort`."""
 
-    def __init__(self, plan: RunPlan, progress: Progress | None = None):
+    def __init__(self, plan, progress: Progress | None = None):
         self.plan, self.progress = plan, progress or Progress()
         self.store: Store | None = None
         self.owner: OwnerLock | None = None
@@ -122,7 +194,7 @@ class RunFolder:
 
     def begin(self) -> None:
         """Own the folder, open the store, record this session in the run's metadata, start the progress display."""
-        from .metric import active_metrics
+        from ..metrics.contract import active_metrics
 
         self.owner = OwnerLock(self.plan.run_dir)  # released by the kernel however this process ends
         try:
@@ -168,36 +240,6 @@ class RunFolder:
             self.owner = None
 
 
-def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
-    """Run a method over a split; an existing run folder is continued only with ``resume``."""
-    _check_counts(opts)
-    pool = _pool(opts)
-    # the workers (or the fork server they are forked from) import their libraries and build the method and the
-    # split while this process resolves the run and prepares the data
-    pool.start(at_most=opts.limit, background=True)
-    folder = None
-    try:
-        plan = plan_run(opts)
-        _check_resume(plan, opts.resume)
-        folder = RunFolder(plan, progress)
-        folder.begin()
-        for result in pool.imap(folder.todo):
-            folder.add(result)
-    except BaseException:
-        pool.close()
-        if folder is not None:
-            folder.abort()
-        raise
-    pool.close()
-    return folder.finish()
-
-
-def _check_counts(opts: RunOptions) -> None:
-    if opts.workers < 1 or opts.threads < 1 or not opts.timeout_s > 0 or (opts.limit is not None and opts.limit < 1):
-        raise ValueError(f"run needs workers, threads, limit >= 1 and timeout_s > 0: {opts}")
-    check_seed(opts.recipe.seed)
-
-
 def _metric_columns(metrics) -> tuple[str, ...]:
     return tuple(dict.fromkeys(c for metric in metrics for c in metric.columns))
 
@@ -214,16 +256,14 @@ def _unique(specs: list, split_name: str) -> list:
     return specs
 
 
-def _meta(store: Store, plan: RunPlan, retried: int = 0) -> dict:
+def _meta(store: Store, plan, retried: int = 0) -> dict:
     """The run's metadata. Each invocation (the first and every --resume) is kept in ``sessions``, so a resumed
     run still says which versions, threads and revision produced which pairs (and a change of threads is said)."""
-    from .worker import method_device
-
     opts, split = plan.opts, plan.split
     session = {"command": list(opts.command), "limit": opts.limit, "workers": opts.workers, "threads": opts.threads,
                "timeout_s": opts.timeout_s, "max_memory_gb": opts.max_memory_gb, "data_root": opts.recipe.data_root,
                "pairs_done_before": len(store.done_ids()), "failed_pairs_retried": retried,
-               **describe_environment(opts.threads, method_device(plan.method))}
+               **describe_environment(opts.threads, plan.device)}
     before = store.read_meta().get("sessions", [])
     if store.done_ids():
         warn_changed_threads(plan.run_dir, before, opts.threads)
@@ -270,26 +310,10 @@ def _open_store(run_dir: Path, fingerprint: str, metric_columns: tuple[str, ...]
     return store
 
 
-def _check_resume(plan: RunPlan, resume: bool) -> None:
-    if plan.run_dir.is_dir():  # a folder in use is refused first, naming its owner, whatever it holds
-        OwnerLock(plan.run_dir).release()
-    n = len(stored_ids(plan.run_dir, plan.fingerprint))
-    if n and not resume:
-        raise RegbenchError(f"{plan.run_dir} already holds {n} finished pairs: add --resume to continue it, "
-                            f"or choose another --out")
-
-
-def _pool(opts: RunOptions):
-    from .pool import LocalPool
-
-    return LocalPool(opts.recipe, threads=opts.threads, workers=opts.workers, timeout_s=opts.timeout_s,
-                     max_memory_gb=opts.max_memory_gb)
-
-
 def write_outputs(run_dir: Path) -> dict[str, Any]:
     """(Re)write pairs.csv and summary.json from the store; returns the summary. Every registered metric
     (plugins loaded in this process included) summarises the run."""
-    from .metric import summarize_run
+    from ..metrics.contract import summarize_run
 
     with Store(run_dir) as store:
         meta = store.read_meta()

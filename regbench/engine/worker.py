@@ -19,14 +19,13 @@ from typing import Any
 
 import numpy as np
 
-from . import se3
-from .failures import METHOD
-from .methods.base import Method
-from .metric import ScoredPair, active_metrics, score_pair
+from .. import se3
+from ..methods.base import Method
+from ..metrics.contract import ScoredPair, active_metrics, score_pair
+from ..recipe import Recipe
+from ..runs.failures import METHOD
+from ..runs.store import PairResult
 from .prefork import THREAD_VARS
-from .recipe import Recipe
-from .store import PairResult
-
 
 
 def limit_threads(threads: int) -> None:
@@ -166,7 +165,7 @@ class PairEvaluator:
     def score(self, spec, pair, result: PairResult, with_dataset: bool = True) -> PairResult:
         """Register a pair loaded by :func:`load_scored_pair` and complete its result (``with_dataset=False``:
         the metrics that read the dataset leave their columns NULL, for the caller to score)."""
-        from .split import pair_seed
+        from ..split import pair_seed
 
         method_seq = pair_seed(self.recipe.seed, spec.pair_id).spawn(2)[1]  # [0] is the data's stream
         # Methods that use global random state get a stream of their own per pair.
@@ -214,7 +213,7 @@ def load_scored_pair(split, seed: int, spec, clouds=None):
     """(the pair as the method will see it, its result so far): the scans read (or ``clouds``, the prepared
     source and target an engine shipped), perturbed with the pair's data stream; the result is what a lost pair
     is scored from (its initial guess as the estimate)."""
-    from .split import pair_seed
+    from ..split import pair_seed
 
     data_seq = pair_seed(seed, spec.pair_id).spawn(2)[0]
     pair = split.load_pair(spec, np.random.default_rng(data_seq), clouds)

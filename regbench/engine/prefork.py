@@ -7,7 +7,7 @@ Forking is only safe from a process that runs no other thread: a thread that hel
 for ever in the child (the OpenMP / TBB deadlock that made the pool use ``spawn``). The server is a fresh interpreter
 (multiprocessing's ``forkserver``), born with every thread variable at 1 and never running a pair; importing these
 libraries with those variables starts no thread (numpy's OpenBLAS starts its pool at import when it may use more
-than one thread), and the server checks that it is so after its imports (:mod:`regbench._preloaded`). A worker
+than one thread), and the server checks that it is so after its imports (:mod:`regbench.engine._preloaded`). A worker
 refuses to start from a server that ran other threads or imported another copy of regbench, and the pool falls back
 to ``spawn`` (:func:`disable`). Workers with ``--threads`` above 1 are always spawned: their libraries must be
 loaded with those limits. Open3D's TBB sizes its pool when it first computes, after the fork, from the worker's
@@ -25,7 +25,7 @@ import os
 import sys
 import threading
 
-PRELOAD = "regbench._preloaded"
+PRELOAD = "regbench.engine._preloaded"
 #: Set in the server's environment when the server may die with its parent (started from the main thread).
 DEATH_SIGNAL_VAR = "REGBENCH_PREFORK_PDEATHSIG"
 

@@ -3,7 +3,7 @@
 The store owns the row schema: a pair travels from the worker as a :class:`PairResult` holding whole 4x4
 transforms, and only this module turns them into ``est_0..est_11`` / ``gt_0..gt_11`` columns (3x4 row-major)
 and back (:func:`matrices`), and decides the column order of ``pairs.csv`` (:meth:`Store.write_csv`). Metric
-columns come from the registered metrics (:mod:`regbench.metric`); a plugin metric's columns are added to the
+columns come from the registered metrics (:mod:`regbench.metrics.contract`); a plugin metric's columns are added to the
 table when a run first uses it.
 
 Every finished pair is committed at once, so a run killed at any point (even ``kill -9``) keeps every pair it
@@ -24,9 +24,9 @@ from typing import Any, Literal
 
 import numpy as np
 
-from . import se3
-from .errors import RegbenchError
-from .metric import PAIR_ERROR_COLUMNS
+from .. import se3
+from ..errors import RegbenchError
+from ..metrics.contract import PAIR_ERROR_COLUMNS
 
 DB_NAME = "results.sqlite"
 MATRIX_COLUMNS = tuple(f"est_{k}" for k in range(12)) + tuple(f"gt_{k}" for k in range(12))
@@ -286,8 +286,8 @@ class Store:
         return rows
 
     def run_columns(self, rows: list[tuple] | None = None):
-        """The stored pairs column by column, for the metrics' summaries (:class:`regbench.metric.RunColumns`)."""
-        from .metric import RunColumns
+        """The stored pairs column by column, for the metrics' summaries (:class:`regbench.metrics.contract.RunColumns`)."""
+        from ..metrics.contract import RunColumns
 
         rows = self.rows() if rows is None else rows
         column = {name: [row[k] for row in rows] for k, name in enumerate(self.columns)}
@@ -310,10 +310,10 @@ def _json_default(value: Any) -> Any:
 
 
 def frame_columns(df):
-    """A pairs DataFrame column by column, for the metrics (:class:`regbench.metric.RunColumns`)."""
+    """A pairs DataFrame column by column, for the metrics (:class:`regbench.metrics.contract.RunColumns`)."""
     import pandas as pd
 
-    from .metric import RunColumns
+    from ..metrics.contract import RunColumns
 
     skip = set(_KEY_COLUMNS + _TAIL_COLUMNS + _TEXT_COLUMNS)
     values = {name: pd.to_numeric(df[name], errors="coerce").to_numpy(dtype=np.float64)

@@ -2,7 +2,7 @@
 (a segfault in native code) comes back as a failed row, the worker is replaced, and the run goes on.
 
 Single-threaded workers are forked from a fork server that has imported the heavy libraries once
-(:mod:`regbench.prefork`); workers with more threads are spawned (a fresh interpreter each), as every worker was.
+(:mod:`regbench.engine.prefork`); workers with more threads are spawned (a fresh interpreter each), as every worker was.
 
 ``concurrent.futures`` cannot do this: one dead worker breaks the whole executor. Here each worker has its own
 pipe; the parent waits on the pipes and the process sentinels together, with the nearest deadline as timeout.
@@ -23,12 +23,12 @@ from multiprocessing.connection import wait
 
 import numpy as np
 
+from ..errors import DataWarning, RegbenchError
+from ..recipe import Recipe
+from ..runs.failures import MACHINE, METHOD, kind_of_exit
+from ..runs.store import PairResult
 from . import prefork
-from .errors import DataWarning, RegbenchError
-from .failures import MACHINE, METHOD, kind_of_exit
 from .lifeline import die_with_parent, limit_memory
-from .recipe import Recipe
-from .store import PairResult
 from .worker import PairEvaluator, pin_cpus, score_failure
 
 STARTUP_TIMEOUT_S = 300.0
@@ -134,9 +134,9 @@ def _exit_reason(code: int | None) -> str:
 
 class LocalPool:
     """Evaluate pair specs of ``recipe`` on ``workers`` processes (``threads`` each); yields one
-    :class:`~regbench.store.PairResult` per spec, in completion order. The caller checks the counts
+    :class:`~regbench.runs.store.PairResult` per spec, in completion order. The caller checks the counts
     (``workers >= 1``, ``timeout_s > 0``); a ValueError here is a programming error. ``max_memory_gb``: what each
-    worker may allocate after its start-up (:func:`regbench.lifeline.limit_memory`)."""
+    worker may allocate after its start-up (:func:`regbench.engine.lifeline.limit_memory`)."""
 
     def __init__(self, recipe: Recipe, threads: int = 1, workers: int = 1, timeout_s: float = 600.0,
                  max_memory_gb: float | None = None):

@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from . import se3
-from .metric import Column, Metric, RunColumns, ScoredPair, TableSpec
-from .metrics import Thresholds
+from .. import se3
+from .contract import Column, Metric, RunColumns, ScoredPair, TableSpec
+from .pose_error import Thresholds
 
 
 def covariance_error(T_est: np.ndarray, T_gt: np.ndarray, sigma: np.ndarray) -> float:
@@ -79,7 +79,7 @@ class IndoorRecall(Metric):
     def score(self, pair: ScoredPair) -> dict[str, float | None]:
         if pair.dataset is None or pair.spec is None:  # a pair whose worker died: no covariance at hand
             return {}
-        from .errors import DataError
+        from ..errors import DataError
 
         try:
             sigma = pair.dataset.covariance(pair.spec.seq, pair.spec.target_frame, pair.spec.source_frame)

@@ -1,17 +1,17 @@
-"""The local engine: each cell on a :class:`~regbench.pool.LocalPool`, exactly as ``regbench run`` runs it."""
+"""The local engine: each cell on a :class:`~regbench.engine.pool.LocalPool`, exactly as ``regbench run`` runs it."""
 
 from __future__ import annotations
 
 from collections.abc import Iterator
 
 from ..errors import RegbenchError
-from ..pool import LocalPool
-from ..runner import RunFolder
+from ..runs.folder import RunFolder
+from .pool import LocalPool
 
 
 class LocalEngine:
     """Cells one after the other, each on ``workers`` processes; the next cell's workers start while the current
-    cell's last pairs run. Single-threaded workers are forks of one fork server (:mod:`regbench.prefork`) for the
+    cell's last pairs run. Single-threaded workers are forks of one fork server (:mod:`regbench.engine.prefork`) for the
     whole sweep, so a cell's new workers cost a few milliseconds, not an interpreter and its imports each."""
 
     name = "local"

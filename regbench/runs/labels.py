@@ -70,7 +70,7 @@ def set_label(run_dir: Path | str, label: str | None) -> str | None:
 
     The store is the source of truth; ``summary.json`` (when the run wrote one) is updated to say the same.
     """
-    from ..store import DB_NAME, Store
+    from .store import DB_NAME, Store
 
     run_dir = Path(run_dir)
     if not (run_dir / DB_NAME).is_file():
@@ -103,9 +103,9 @@ def set_label(run_dir: Path | str, label: str | None) -> str | None:
 def expand_run_dirs(paths: Iterable[Path | str]) -> list[Path]:
     """Run folders from the paths given: a run folder stands for itself, a folder of run folders (a sweep's
     output) for its run folders, in the sweep file's order where a sweep recorded it
-    (:mod:`regbench.sweep.order`), else in name order. Anything else is an error that says what a run folder is."""
-    from ..store import DB_NAME
-    from ..sweep.order import in_grid_order
+    (:mod:`regbench.runs.order`), else in name order. Anything else is an error that says what a run folder is."""
+    from .order import in_grid_order
+    from .store import DB_NAME
 
     out: list[Path] = []
     for path in map(Path, paths):

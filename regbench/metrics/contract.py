@@ -1,6 +1,6 @@
 """The metric contract: what a metric stores per pair, how it scores a pair, summarises a run and lays out its
 report table. The built-in metrics (paper convention, isotropic, recall, compute; the 3DMatch covariance recall
-in :mod:`regbench.metrics_indoor`) are registered through it like any plugin: the entry-point group
+in :mod:`regbench.metrics.indoor`) are registered through it like any plugin: the entry-point group
 ``regbench.metrics`` or a ``--plugin FILE.py`` that defines a :class:`Metric` subclass with a ``name``.
 
 A metric's ``columns`` become REAL columns of the store and of ``pairs.csv`` (the store adds them to older run
@@ -18,7 +18,7 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from .metrics import PAIR_COLUMNS, THRESHOLD_PRESETS, Thresholds, pair_errors, summarize
+from .pose_error import PAIR_COLUMNS, THRESHOLD_PRESETS, Thresholds, pair_errors, summarize
 
 
 @dataclass(frozen=True)
@@ -84,7 +84,7 @@ class RunColumns:
         return {name: self.column(name) for name in PAIR_ERROR_COLUMNS}
 
     def summary(self, thresholds: Thresholds) -> dict[str, Any]:
-        """:func:`regbench.metrics.summarize` of these pairs (the built-in metrics' numbers), computed once."""
+        """:func:`regbench.metrics.pose_error.summarize` of these pairs (the built-in metrics' numbers), computed once."""
         key = (thresholds.rot_deg, thresholds.trans_m, thresholds.name)
         cache = self.__dict__.setdefault("_summaries", {})
         if key not in cache:
@@ -126,7 +126,7 @@ class Metric:
 
 
 class _Section(Metric):
-    """A built-in metric whose summary is one section of :func:`regbench.metrics.summarize` (``section``) and
+    """A built-in metric whose summary is one section of :func:`regbench.metrics.pose_error.summarize` (``section``) and
     whose report numbers are that section's values in report units: ``units`` maps a table column key to
     (the section's key, scale)."""
 
@@ -240,7 +240,7 @@ class Compute(Metric):
 def active_metrics() -> list[Metric]:
     """One instance of every registered metric: the built-ins in their report order, then entry points and
     plugin files in the order they were registered."""
-    from .registry import metrics
+    from ..registry import metrics
 
     return [metrics.get(name)() for name in metrics.ordered_names()]
 

@@ -1,4 +1,4 @@
-"""Imported by the fork server alone (:mod:`regbench.prefork`), once, before it forks any worker: what every
+"""Imported by the fork server alone (:mod:`regbench.engine.prefork`), once, before it forks any worker: what every
 single-threaded worker needs, so that a forked worker starts with it imported. Not for any other process."""
 
 from __future__ import annotations
@@ -19,7 +19,9 @@ try:
     import open3d  # noqa: F401, E402 - about 0.3 s, the most of a worker's start-up
 except ImportError:  # an install without it: methods that need it say so
     pass
-from . import metric, metrics, pool, recipe, split  # noqa: F401, E402 - what a worker runs
+from .. import recipe, split  # noqa: F401, E402
+from ..metrics import contract, pose_error  # noqa: F401, E402 - what a worker runs
+from . import pool  # noqa: F401, E402 - what a worker runs
 
 #: Threads this process runs after its imports; a worker forked from a server with more than one refuses to start.
 THREADS = len(os.listdir("/proc/self/task")) if os.path.isdir("/proc/self/task") else 0

@@ -33,8 +33,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ..errors import RegbenchError
-from ..runner import RunFolder
-from ..worker import THREAD_VARS, load_scored_pair, missing_result, score_failure
+from ..runs.folder import RunFolder
+from .worker import THREAD_VARS, load_scored_pair, missing_result, score_failure
 
 MAX_RETRIES = 3  # Ray runs a call whose actor's process died again this many times (on the restarted actor)
 EVALUATORS_PER_WORKER = 4  # cells whose method + split an actor keeps built
@@ -54,14 +54,14 @@ class PairActor:
         import warnings
 
         from ..errors import DataWarning
-        from ..worker import pin_cpus
+        from .worker import pin_cpus
 
         warnings.simplefilter("ignore", DataWarning)  # the driver has said it once
         pin_cpus(threads, os.getpid())  # held to its share of the CPUs, as a pool worker is (which share: by pid)
         self.evaluators: OrderedDict[str, Any] = OrderedDict()
 
     def _evaluator(self, key: str, recipe, threads: int):
-        from ..worker import PairEvaluator
+        from .worker import PairEvaluator
 
         evaluator = self.evaluators.get(key)
         if evaluator is None:
@@ -73,7 +73,7 @@ class PairActor:
 
     def prepare(self, key: str, recipe, threads: int) -> tuple[str, Any]:
         """Build a cell's method and split: ("ready", None), or ("fatal", message) for a data error."""
-        from ..pool import _one_line
+        from .pool import _one_line
 
         try:
             self._evaluator(key, recipe, threads)
@@ -84,7 +84,7 @@ class PairActor:
     def evaluate(self, key: str, recipe, threads: int, spec, clouds) -> tuple[str, Any]:
         """("done", row), or ("fatal", message) for a data error. Builds the evaluator itself where the actor lost
         it (restarted after its process died)."""
-        from ..pool import _one_line
+        from .pool import _one_line
 
         try:
             evaluator = self._evaluator(key, recipe, threads)
@@ -343,7 +343,7 @@ class RayEngine:
 def _rescored(folder: RunFolder, spec, result) -> dict[str, Any]:
     """A shipped pair's scores: the worker's, with the columns it left NULL (the metrics that read the dataset,
     e.g. 3DMatch's gt.info, which a worker without the data cannot) scored here with the driver's dataset."""
-    from ..metric import ScoredPair, score_pair
+    from ..metrics.contract import ScoredPair, score_pair
 
     s = result.scores
     here = score_pair(ScoredPair(result.pair_id, result.T_est, result.T_gt, result.T_init, result.status == "ok",

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .preprocess import Pyramid
+from .pyramid import Pyramid
 from .supervision import pair_overlaps
 
 
