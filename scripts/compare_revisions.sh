@@ -5,7 +5,7 @@
 #
 # Checks out both revisions into temporary git worktrees and runs the same small set of `regbench run` commands
 # with each (several splits and methods, a few pairs each; KITTI on ../shared/data/kitti when present, a generated
-# 3DMatch fixture). It compares what the runs stored: pairs.csv less the wall-clock and memory columns (which
+# 3DMatch fixture). It compares what the runs stored: pairs.csv less the wall-clock (time_s, prep_s) and memory columns (which
 # differ between any two runs), summary.json's metrics (key order included) less time and memory, the run
 # identity (fingerprint, folder name, resolved config) and `regbench list` output. Then it gives B's stores A's
 # timings and metadata and compares `regbench report` in md / csv / latex (both threshold presets) byte for byte.
@@ -95,7 +95,7 @@ import csv, json, sqlite3, sys
 from pathlib import Path
 
 a, b = Path(sys.argv[1]), Path(sys.argv[2])
-VOLATILE = {"time_s", "mem_mb", "finished_at"}
+VOLATILE = {"time_s", "prep_s", "mem_mb", "finished_at"}
 bad = 0
 
 def say(msg):
@@ -137,8 +137,9 @@ for name in runs:
         say(f"{name}/summary.json meta keys differ: {list(ma)} vs {list(mb)}")
     # B gets A's timings and metadata (environment, dates, revision)
     with sqlite3.connect(a / name / "results.sqlite") as da, sqlite3.connect(b / name / "results.sqlite") as db:
-        for pair_id, t, m, f in da.execute("SELECT pair_id, time_s, mem_mb, finished_at FROM pairs"):
-            db.execute("UPDATE pairs SET time_s = ?, mem_mb = ?, finished_at = ? WHERE pair_id = ?", (t, m, f, pair_id))
+        for pair_id, t, p, m, f in da.execute("SELECT pair_id, time_s, prep_s, mem_mb, finished_at FROM pairs"):
+            db.execute("UPDATE pairs SET time_s = ?, prep_s = ?, mem_mb = ?, finished_at = ? WHERE pair_id = ?",
+                       (t, p, m, f, pair_id))
         db.execute("DELETE FROM run")
         db.executemany("INSERT INTO run VALUES (?, ?)", da.execute("SELECT key, value FROM run").fetchall())
 for f in ("list-methods.txt", "list-splits.txt", "list-perturbations.txt"):
