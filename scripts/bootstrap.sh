@@ -49,3 +49,19 @@ if [ ${#missing[@]} -gt 0 ]; then
          "without them those tests are skipped" >&2
   fi
 fi
+
+# The suite runs under the Turkish locale as well (its dotless I once broke every run's store): CI needs tr_TR.UTF-8.
+if ! locale -a 2>/dev/null | grep -qi '^tr_TR\.utf-\?8$'; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "generating the tr_TR.UTF-8 locale (for the locale tests)"
+    if [ ! -f /etc/locale.gen ] || ! command -v locale-gen >/dev/null; then
+      (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq locales) >/dev/null
+    fi
+    sed -i 's/^# *tr_TR.UTF-8/tr_TR.UTF-8/' /etc/locale.gen
+    grep -q '^tr_TR.UTF-8' /etc/locale.gen || echo 'tr_TR.UTF-8 UTF-8' >> /etc/locale.gen
+    locale-gen >/dev/null
+  else
+    echo "warning: the locale tests need tr_TR.UTF-8: run 'sudo apt-get install locales' and generate it" \
+         "(locale-gen); without it those tests are skipped" >&2
+  fi
+fi

@@ -135,11 +135,12 @@ class Store:
         if self.read_only:
             if not self.path.is_file():
                 raise RegbenchError(f"{self.path.parent} has no results store ({DB_NAME})")
-            self.db = sqlite3.connect(f"{self.path.resolve().as_uri()}?mode=ro", uri=True, timeout=30)
+            self.db = sqlite3.connect(f"{self.path.resolve().as_uri()}?mode=ro", uri=True, timeout=30,
+                                      isolation_level=None)
         else:
             if not self.path.exists():
                 self._create()
-            self.db = sqlite3.connect(self.path, timeout=30)
+            self.db = sqlite3.connect(self.path, timeout=30, isolation_level=None)
             self.db.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable against process death
         self._check_tables()
         self._add_missing_columns(metric_columns)
@@ -179,7 +180,7 @@ class Store:
         ones before the tail."""
         have = [row[1] for row in self.db.execute("PRAGMA table_info(pairs)")]
         if not self.read_only:
-            with self.db:
+            with self._writing():
                 for column in dict.fromkeys(_REAL_COLUMNS + tuple(metric_columns) + _TEXT_COLUMNS):
                     if column not in have:
                         _check_identifier(column)
@@ -194,6 +195,19 @@ class Store:
     def _select(self, columns: tuple[str, ...]) -> str:
         """A select list of ``columns``; those an older store lacks (opened read-only, so not added) are NULL."""
         return ", ".join(f'"{c}"' if c in self._have else f'NULL AS "{c}"' for c in columns)
+
+    @contextlib.contextmanager
+    def _writing(self):
+        """One explicit transaction. The connection is in autocommit mode: Python's sqlite3 would otherwise open
+        transactions (and count changed rows) from the statement's text as the process locale case-folds it,
+        and under tr_TR an INSERT is not a statement that changes rows."""
+        self.db.execute("BEGIN IMMEDIATE")
+        try:
+            yield
+        except BaseException:
+            self.db.execute("ROLLBACK")
+            raise
+        self.db.execute("COMMIT")
 
     @contextlib.contextmanager
     def _reading(self):
@@ -213,12 +227,12 @@ class Store:
         self.close()
 
     def write_meta(self, meta: dict[str, Any]) -> None:
-        with self.db:
+        with self._writing():
             self.db.executemany("INSERT OR REPLACE INTO run VALUES (?, ?)",
                                 [(k, json.dumps(v, default=str)) for k, v in meta.items()])
 
     def delete_meta(self, key: str) -> None:
-        with self.db:
+        with self._writing():
             self.db.execute("DELETE FROM run WHERE key = ?", (key,))
 
     def read_meta(self) -> dict[str, Any]:
@@ -254,10 +268,11 @@ class Store:
             values.append(value)
         names = ", ".join(f'"{c}"' for c in self.columns)
         updates = ", ".join(f'"{c}" = excluded."{c}"' for c in self.columns if c != "pair_id")
-        with self.db:
-            changed = self.db.execute(f"INSERT INTO pairs ({names}) VALUES ({', '.join('?' * len(self.columns))}) "
-                                      f"ON CONFLICT (pair_id) DO UPDATE SET {updates} WHERE pairs.status = 'failed'",
-                                      values).rowcount
+        with self._writing():
+            self.db.execute(f"INSERT INTO pairs ({names}) VALUES ({', '.join('?' * len(self.columns))}) "
+                            f"ON CONFLICT (pair_id) DO UPDATE SET {updates} WHERE pairs.status = 'failed'", values)
+            # SQLite's own count, never cursor.rowcount (see _writing)
+            changed = self.db.execute("SELECT changes()").fetchone()[0]
         if changed != 1:
             raise RegbenchError(f"pair {result.pair_id} is already stored in {self.path} as finished")
 
