@@ -53,3 +53,73 @@ def test_a_run_and_its_resume_store_every_pair_whatever_the_locale(tiny_kitti, t
     assert done.returncode == 0, done.stderr
     meta, df = read_run(out)
     assert sorted(df["idx"]) == [0, 1, 2, 3, 4] and df["status"].eq("ok").all()
+
+
+def _cli(*args: str):
+    from click.testing import CliRunner
+
+    from regbench.cli import main
+
+    result = CliRunner().invoke(main, list(args))
+    return result.exit_code, result.output
+
+
+def _assert_one_line_error(code: int, out: str, *needles: str) -> None:
+    assert code == 2 and "Traceback" not in out, out
+    assert any(line.startswith("error:") for line in out.splitlines()), out
+    for needle in needles:
+        assert needle in out, out
+
+
+@pytest.fixture
+def tiny_run(tiny_kitti, tmp_path) -> tuple[Path, tuple[str, ...]]:
+    """A finished identity run of the tiny KITTI split (3 pairs) and the arguments that made it."""
+    root, split, _ = tiny_kitti
+    args = ("--method", "identity", "--split", str(split), "--data-root", str(root), "--limit", "3")
+    out = tmp_path / "run"
+    code, text = _cli("run", *args, "--out", str(out))
+    assert code == 0, text
+    return out, args
+
+
+def test_the_run_lock_never_writes_through_a_link(tiny_kitti, tmp_path):
+    """The owner lock followed a symlink at RUN/.lock and truncated its target (and wrote its PID into it)."""
+    root, split, _ = tiny_kitti
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious\n")
+    for kind in ("symlink", "hardlink"):
+        out = tmp_path / f"run-{kind}"
+        out.mkdir()
+        (out / ".lock").symlink_to(victim) if kind == "symlink" else os.link(victim, out / ".lock")
+        code, text = _cli("run", "--method", "identity", "--split", str(split), "--data-root", str(root),
+                          "--limit", "2", "--out", str(out))
+        _assert_one_line_error(code, text, ".lock")
+        assert victim.read_text() == "precious\n"
+
+
+def test_a_report_never_replaces_a_store_or_a_run_folders_files(tiny_run, tmp_path):
+    run, _ = tiny_run
+    store = run / "results.sqlite"
+    before = store.read_bytes()
+    link = tmp_path / "innocent.md"
+    link.symlink_to(store)
+    for out in (store, run / "pairs.csv", run / "summary.json", link, run / ".." / run.name / "results.sqlite"):
+        code, text = _cli("report", str(run), "--out", str(out), "--no-plots")
+        _assert_one_line_error(code, text, "--out")
+    assert store.read_bytes() == before and link.is_symlink()
+    code, text = _cli("report", str(run), "--out", str(tmp_path / "fine.md"), "--no-plots")
+    assert code == 0 and (tmp_path / "fine.md").read_text().startswith("#"), text
+
+
+def test_a_run_inside_a_sweep_folder_must_be_one_of_its_cells(tiny_run, tmp_path):
+    from regbench.runs.order import write_order
+
+    run, args = tiny_run
+    sweep = tmp_path / "sweep"
+    write_order(sweep, [sweep / "cell-a"], "grid.toml")
+    for out in (sweep / "stranger", sweep):
+        code, text = _cli("run", *args, "--out", str(out))
+        _assert_one_line_error(code, text, "sweep")
+        assert not (out / "results.sqlite").exists()
+    code, text = _cli("run", *args, "--out", str(sweep / "cell-a"))  # the sweep's own cell: allowed
+    assert code == 0, text

@@ -38,6 +38,10 @@ def report(run_dirs, fmt, out, thresholds, published, no_plots, plugins) -> None
 
     if fmt == "html" and out is None:
         raise RegbenchError("--format html writes a file: add --out report.html")
+    if out is not None:
+        from ..runs.places import check_report_target
+
+        check_report_target(out)
     for spec in published:  # a misspelt name is reported before any run is read
         published_values(spec)
     Recipe(plugins=tuple(plugins)).load_plugins()
@@ -47,9 +51,11 @@ def report(run_dirs, fmt, out, thresholds, published, no_plots, plugins) -> None
         click.echo(text)
         plot_dir = Path("report-plots")
     else:
+        from ..files import write_atomically
+
         try:
             out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(text, encoding="utf-8")
+            write_atomically(out, text)
         except OSError as exc:
             raise RegbenchError(f"cannot write the report to {out}: {exc.strerror or exc}") from None
         click.echo(f"report written to {out}", err=True)

@@ -16,6 +16,7 @@ from ..limits import check_seed
 from ..recipe import Recipe
 from ..runs.folder import OwnerLock, Progress, RunFolder, RunResult, stored_ids
 from ..runs.labels import check_label
+from ..runs.places import check_run_place
 
 DEFAULT_RUNS_DIR = Path("runs")
 
@@ -111,6 +112,7 @@ def _check_counts(opts: RunOptions) -> None:
 
 
 def _check_resume(plan: RunPlan, resume: bool) -> None:
+    check_run_place(plan.run_dir)
     if plan.run_dir.is_dir():  # a folder in use is refused first, naming its owner, whatever it holds
         OwnerLock(plan.run_dir).release()
     n = len(stored_ids(plan.run_dir, plan.fingerprint))

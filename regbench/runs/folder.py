@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import DataWarning, RegbenchError
+from ..files import open_lock, write_atomically
 from .environment import describe_environment
 from .failures import to_rerun
 from .labels import LABEL_KEY, check_label
@@ -42,7 +43,7 @@ class OwnerLock:
         while self._fd is None:
             try:
                 self.run_dir.mkdir(parents=True, exist_ok=True)
-                fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+                fd = open_lock(path)
             except OSError as exc:
                 raise RegbenchError(f"cannot use {self.run_dir} as a run folder: {exc.strerror or exc}") from None
             try:
@@ -326,7 +327,6 @@ def write_outputs(run_dir: Path) -> dict[str, Any]:
         with Store(run_dir) as store:
             store.write_meta({"gt_provenance": meta["gt_provenance"]})
     summary = {"meta": meta, "metrics": summarize_run(columns)}
-    tmp = Path(run_dir) / f"summary.json.tmp{os.getpid()}"
-    tmp.write_text(json.dumps(summary, indent=2, default=str, allow_nan=True))
-    os.replace(tmp, Path(run_dir) / "summary.json")
+    write_atomically(Path(run_dir) / "summary.json", json.dumps(summary, indent=2, default=str, allow_nan=True),
+                     tmp=Path(run_dir) / f"summary.json.tmp{os.getpid()}")
     return summary

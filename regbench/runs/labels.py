@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import RegbenchError
+from ..files import write_atomically
 
 LABEL_KEY = "label"  # the run-metadata key (results.sqlite table `run`, and summary.json's "meta")
 MAX_LABEL_CHARS = 80
@@ -92,9 +93,8 @@ def set_label(run_dir: Path | str, label: str | None) -> str | None:
                 meta.pop(LABEL_KEY, None)
             else:
                 meta[LABEL_KEY] = text
-            tmp = summary_path.with_name(f"summary.json.tmp{os.getpid()}")
-            tmp.write_text(json.dumps(summary, indent=2, default=str, allow_nan=True))
-            os.replace(tmp, summary_path)
+            write_atomically(summary_path, json.dumps(summary, indent=2, default=str, allow_nan=True),
+                             tmp=summary_path.with_name(f"summary.json.tmp{os.getpid()}"))
         except (OSError, ValueError) as exc:
             raise RegbenchError(f"labelled the store, but cannot update {summary_path}: {exc}") from None
     return text

@@ -16,6 +16,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from ..errors import RegbenchError
+from ..files import write_atomically
 
 ORDER_FILE = "sweep.json"
 
@@ -29,8 +30,8 @@ def write_order(out: Path, run_dirs: Iterable[Path], sweep_file: Path | str) -> 
     tmp = out / f".{ORDER_FILE}.{os.getpid()}.tmp"
     try:
         out.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(json.dumps({"sweep": str(sweep_file), "runs": names + earlier}, indent=1) + "\n")
-        os.replace(tmp, out / ORDER_FILE)
+        write_atomically(out / ORDER_FILE, json.dumps({"sweep": str(sweep_file), "runs": names + earlier}, indent=1)
+                         + "\n", tmp=tmp)
     except OSError as exc:
         raise RegbenchError(f"cannot write the sweep's cells into {out}: {exc.strerror or exc}") from None
 

@@ -26,6 +26,7 @@ import numpy as np
 
 from .. import se3
 from ..errors import RegbenchError
+from ..files import _create_new, atomic_open
 from ..metrics.contract import PAIR_ERROR_COLUMNS
 
 DB_NAME = "results.sqlite"
@@ -152,7 +153,7 @@ class Store:
     def _create(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(f"{DB_NAME}.tmp{os.getpid()}")
-        tmp.unlink(missing_ok=True)
+        os.close(_create_new(tmp))  # sqlite would follow a link planted at the name
         db = sqlite3.connect(tmp)
         try:
             db.execute("PRAGMA journal_mode=WAL")
@@ -293,11 +294,10 @@ class Store:
         order = list(CSV_FIRST) + [c for c in self.columns if c not in CSV_FIRST]
         position = [self.columns.index(c) for c in order]
         tmp = Path(path).with_name(f"{Path(path).name}.tmp{os.getpid()}")
-        with open(tmp, "w", newline="") as f:
+        with atomic_open(path, "w", tmp=tmp, newline="") as f:
             writer = csv.writer(f)
             writer.writerow(order)
             writer.writerows([row[k] for k in position] for row in rows)
-        os.replace(tmp, path)
         return rows
 
     def run_columns(self, rows: list[tuple] | None = None):

@@ -1,0 +1,76 @@
+"""Creating the harness's own files without following links: a symlink (or a second hard link) planted where a run
+folder's lock, temporary or output goes must never make the harness truncate or overwrite what it points to.
+
+- :func:`open_lock`: a lock file opened with ``O_NOFOLLOW``, refused unless it is a regular file with one link.
+- :func:`atomic_open` / :func:`write_atomically`: a temporary created with ``O_CREAT | O_EXCL | O_NOFOLLOW`` beside
+  the target, renamed onto it (the rename replaces a link at the target's name, never its target); the temporary
+  is removed when writing fails (a full disk leaves the old file as it was).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import stat
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO
+
+from .errors import RegbenchError
+
+_CREATE_NEW = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC
+
+
+def open_lock(path: Path) -> int:
+    """A descriptor of the lock file ``path`` (created when missing), read-write. A symlink, a directory, a
+    device or a file with other hard links at that name is refused: truncating it would write elsewhere."""
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC | os.O_NONBLOCK, 0o644)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:  # the name is a symlink
+            raise RegbenchError(f"{path} is a symbolic link: regbench never writes through one; remove it") from None
+        raise
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
+        os.close(fd)
+        what = "not a regular file" if not stat.S_ISREG(st.st_mode) else f"a file with {st.st_nlink} hard links"
+        raise RegbenchError(f"{path} is {what}: regbench's lock must be its own file; remove it")
+    os.set_blocking(fd, True)
+    return fd
+
+
+def _create_new(tmp: Path) -> int:
+    """A new file at ``tmp``; a leftover at that name (a dead writer's, or a planted link) is unlinked first."""
+    try:
+        return os.open(tmp, _CREATE_NEW, 0o644)
+    except FileExistsError:
+        os.unlink(tmp)  # unlinks a symlink itself, never its target
+        return os.open(tmp, _CREATE_NEW, 0o644)
+
+
+@contextlib.contextmanager
+def atomic_open(path: Path | str, mode: str = "w", *, tmp: Path | None = None,
+                newline: str | None = None) -> Iterator[IO]:
+    """A file object to write ``path``'s new content into; on success it replaces ``path`` in one rename.
+    ``tmp``: the temporary's name (default ``.NAME.PID.tmp`` beside ``path``)."""
+    path = Path(path)
+    tmp = Path(tmp) if tmp is not None else path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    if path.is_dir() and not path.is_symlink():
+        raise RegbenchError(f"{path} is a folder where regbench writes a file: move it away, and run again")
+    fd = _create_new(tmp)
+    try:
+        kwargs = {} if "b" in mode else {"encoding": "utf-8", "newline": newline}
+        with os.fdopen(fd, mode, **kwargs) as f:
+            yield f
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def write_atomically(path: Path | str, data: str | bytes, *, tmp: Path | None = None) -> None:
+    """Replace ``path``'s content with ``data`` in one rename (see :func:`atomic_open`)."""
+    with atomic_open(path, "wb" if isinstance(data, bytes) else "w", tmp=tmp) as f:
+        f.write(data)
