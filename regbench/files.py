@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import hashlib
 import os
 import stat
 from collections.abc import Iterator
@@ -68,6 +69,28 @@ def atomic_open(path: Path | str, mode: str = "w", *, tmp: Path | None = None,
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+
+
+_DIGESTS: dict[tuple, str] = {}
+
+
+def file_digest(path: Path | str) -> str | None:
+    """The sha256 of the regular file ``path`` (None when there is none), memoised per (inode, size, mtime)."""
+    path = Path(path).expanduser()
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    if not stat.S_ISREG(st.st_mode):
+        return None
+    key = (str(path.resolve()), st.st_ino, st.st_size, st.st_mtime_ns)
+    if key not in _DIGESTS:
+        digest = hashlib.sha256()
+        with open(path, "rb") as f:
+            while chunk := f.read(1 << 20):
+                digest.update(chunk)
+        _DIGESTS[key] = digest.hexdigest()
+    return _DIGESTS[key]
 
 
 def write_atomically(path: Path | str, data: str | bytes, *, tmp: Path | None = None) -> None:

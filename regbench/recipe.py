@@ -96,5 +96,8 @@ class Recipe:
         is the same run. The label is not part of it."""
         identity = {"method": self.method, "method_config": cfg.as_dict(method.config), "split": split.resolved(),
                     "seed": self.seed}
+        content = getattr(method, "content_identity", dict)()
+        if content:  # absent without a file, so that the identity of every other run is what it was
+            identity["method_files_sha256"] = content
         return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:12], identity
 

@@ -123,3 +123,25 @@ def test_a_run_inside_a_sweep_folder_must_be_one_of_its_cells(tiny_run, tmp_path
         assert not (out / "results.sqlite").exists()
     code, text = _cli("run", *args, "--out", str(sweep / "cell-a"))  # the sweep's own cell: allowed
     assert code == 0, text
+
+
+def test_other_weights_behind_the_same_checkpoint_path_are_another_run(tiny_kitti, tmp_path):
+    """Only the checkpoint's path was in the run identity: new weights behind it, resumed, mixed two models."""
+    from regbench.runs.store import read_run
+
+    root, split, _ = tiny_kitti
+    weights = tmp_path / "model.txt"
+    weights.write_text("0.5")
+    plugin = str(REPO / "tests" / "plugins" / "weighted.py")
+    args = ("run", "--plugin", plugin, "--method", "test-weighted", "-o", f"checkpoint={weights}", "--split",
+            str(split), "--data-root", str(root), "--out", str(tmp_path / "run"))
+    code, text = _cli(*args, "--limit", "2")
+    assert code == 0, text
+    weights.write_text("0.7")
+    code, text = _cli(*args, "--resume")
+    _assert_one_line_error(code, text, "weights")
+    assert len(read_run(tmp_path / "run")[1]) == 2
+    weights.write_text("0.5")  # the same content again: the same run, resumed
+    code, text = _cli(*args, "--resume")
+    assert code == 0, text
+    assert read_run(tmp_path / "run")[1]["est_3"].eq(0.5).all()

@@ -251,3 +251,33 @@ def test_validation_scores_pairs_with_an_initial_guess_as_a_benchmark_run_does()
     dt = np.array([expected[f"dt_{a}_m"] for a in "xyz"])
     assert got["val_rte_rmse_m"] == pytest.approx(float(np.sqrt(np.mean(dt**2))))
     assert got["val_rte_median_m"] == pytest.approx(float(expected["rte_m"]))
+
+
+def test_one_trainer_per_folder_at_once(cache, tmp_path) -> None:
+    """Two `regbench train` into one --out both finished and one model was lost: the folder has an owner lock."""
+    from regbench.runs.folder import OwnerLock
+
+    out = tmp_path / "owned"
+    with OwnerLock(out), pytest.raises(RegbenchError, match="in use by another regbench process"):
+        train(options(out, epochs=1))
+    assert not list(out.glob("epoch-*.pt"))
+
+
+def test_resume_falls_back_to_the_last_good_epoch(full_run, tmp_path) -> None:
+    """A truncated last epoch file (a crash in the middle of a copy, a full disk) or another run's file in its
+    place made --resume a traceback: the epoch before it is resumed from, with a warning, and the result is the
+    uninterrupted run's."""
+    from regbench.errors import DataWarning
+
+    out = tmp_path / "damaged"
+    with pytest.raises(KeyboardInterrupt):
+        train(options(out), StopAfter(2))
+    last = out / "epoch-002.pt"
+    last.write_bytes(last.read_bytes()[:1000])
+    notes = Notes()
+    with pytest.warns(DataWarning, match="epoch-002.pt cannot be resumed from"):
+        resumed = train(options(out, resume=True), notes)
+    assert any("resuming from epoch 1" in n for n in notes.notes), notes.notes
+    assert [r["train_loss"] for r in resumed.history] == [r["train_loss"] for r in full_run.history]
+    a, b = state(out / "epoch-003.pt"), state(full_run.out / "epoch-003.pt")
+    assert all(torch.equal(v, b["state_dict"][k]) for k, v in a["state_dict"].items())

@@ -34,6 +34,8 @@ class Method:
     Config: ClassVar[type] = NoConfig
     #: Modules :meth:`warm_up` imports, so that no pair's timing pays for a library's import.
     libraries: ClassVar[tuple[str, ...]] = ()
+    #: Config fields naming a file whose content decides the results (weights): see :meth:`content_identity`.
+    content_fields: ClassVar[tuple[str, ...]] = ("checkpoint",)
 
     def __init__(self, config: Any | None = None, threads: int = 1):
         self.config = config if config is not None else self.Config()
@@ -66,6 +68,21 @@ class Method:
         """Facts of a learned method's model for the compute table: ``parameters`` (count) and
         ``checkpoint_mb`` (size of the weights file). Called after :meth:`warm_up`. Default: none."""
         return {}
+
+    def content_identity(self) -> dict[str, str]:
+        """``{field: sha256}`` of each file a :attr:`content_fields` config field names: part of the run
+        identity, so that other weights behind the same path are another run (and a resume over them is
+        refused), not a second model mixed into this one."""
+        from ..files import file_digest
+
+        out = {}
+        for name in self.content_fields:
+            value = getattr(self.config, name, None)
+            if isinstance(value, str) and value:
+                digest = file_digest(value)
+                if digest is not None:
+                    out[name] = digest
+        return out
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.config!r})"

@@ -292,7 +292,7 @@ def stored_outcomes(run_dir: Path, fingerprint: str) -> list[tuple]:
     with Store(run_dir, read_only=True) as store:
         meta, outcomes = store.read_meta(), store.outcomes()
     if meta.get("fingerprint", fingerprint) != fingerprint:
-        raise RegbenchError(f"{run_dir} holds a run with another method, split, config or seed; "
+        raise RegbenchError(f"{run_dir} holds a run with another method, split, config, weights or seed; "
                             f"choose another --out")
     return outcomes
 
@@ -307,7 +307,7 @@ def _open_store(run_dir: Path, fingerprint: str, metric_columns: tuple[str, ...]
     store = Store(run_dir, metric_columns)
     if store.read_meta().get("fingerprint", fingerprint) != fingerprint:
         store.close()
-        raise RegbenchError(f"{run_dir} holds a run with another method, split, config or seed; choose another --out")
+        raise RegbenchError(f"{run_dir} holds a run with another method, split, config, weights or seed; choose another --out")
     return store
 
 

@@ -14,9 +14,10 @@ that of an uninterrupted run.
 from __future__ import annotations
 
 import math
-import os
 import re
+import shutil
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,8 +25,10 @@ from typing import Any
 import numpy as np
 
 from .. import config as cfg
-from ..errors import ConfigError, RegbenchError
+from ..errors import ConfigError, DataWarning, RegbenchError
+from ..files import atomic_open
 from ..recipe import Recipe
+from ..runs.folder import LOCK_NAME, OwnerLock
 from .data import PairSource
 from .protocol import require_trainable
 
@@ -143,13 +146,8 @@ def atomic_save(obj: Any, path: Path) -> None:
     """torch.save into a temporary file beside ``path``, then rename: a reader never sees half a checkpoint."""
     import torch
 
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_open(path, "wb") as f:
+        torch.save(obj, f)
 
 
 def _better(record: dict[str, Any], best: dict[str, Any] | None) -> bool:
@@ -199,16 +197,29 @@ def validate(method, model, val: PairSource, seed: int, progress: TrainProgress,
 
 def train(opts: TrainOptions, progress: TrainProgress | None = None) -> TrainResult:
     """Train ``opts.method`` on ``opts.split``; see the module docstring for the files."""
-    import torch
-
-    from . import report
-
     progress = progress or TrainProgress()
     _check_options(opts)
     method = build_trainable(opts)
     data, val = _pair_sources(opts)
     out = Path(opts.out) if opts.out else default_out(opts, method)
     identity = _identity(opts, method, data, val)
+    new_folder = not out.exists()
+    owner = OwnerLock(out)  # one trainer per folder: a second one at once would lose one of the two models
+    try:
+        return _train_in(opts, progress, method, data, val, out, identity)
+    finally:
+        if new_folder and sorted(p.name for p in out.iterdir()) == [LOCK_NAME]:  # it stored nothing: as it was
+            shutil.rmtree(out, ignore_errors=True)  # still owned: a waiting trainer sees its lock file go
+        owner.release()
+
+
+def _train_in(opts: TrainOptions, progress: TrainProgress, method, data: PairSource, val: PairSource | None,
+              out: Path, identity: dict[str, Any]) -> TrainResult:
+    """:func:`train` in the folder ``out``, whose owner lock this process holds."""
+    import torch
+
+    from . import report
+
     existing = epoch_files(out)
     if existing and not opts.resume:
         raise RegbenchError(f"{out} already holds a training run (epochs 1..{max(existing)}); "
@@ -317,17 +328,36 @@ def _resume(opts: TrainOptions, out: Path, existing: dict[int, Path], identity: 
         return _State()
     if not existing:
         raise RegbenchError(f"nothing to resume: {out} holds no epoch-NNN.pt checkpoint")
-    last = existing[max(existing)]
-    state = torch.load(last, map_location="cpu", weights_only=True)
-    trainer = state.get("trainer", {}) if isinstance(state, dict) else {}
-    if trainer.get("format") != TRAINER_FORMAT:
-        raise RegbenchError(f"{last} is not a regbench training checkpoint")
-    _check_same_run(out, trainer["identity"], identity, progress)
-    method.load_state(model, state, str(last))
-    optimizer.load_state_dict(trainer["optimizer"])
-    scheduler.load_state_dict(trainer["scheduler"])
-    return _State(list(trainer["history"]), trainer.get("best"), list(trainer.get("sessions", [])),
-                  int(trainer["epoch"]) + 1)
+    refusal = None
+    for epoch in sorted(existing, reverse=True):  # the last good epoch: a truncated or foreign file is passed over
+        path = existing[epoch]
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+            trainer = state.get("trainer", {}) if isinstance(state, dict) else {}
+            if trainer.get("format") != TRAINER_FORMAT or int(trainer.get("epoch", -1)) != epoch:
+                raise ValueError("not this run's regbench training checkpoint of that epoch")
+            try:
+                _check_same_run(out, trainer["identity"], identity, progress)
+            except RegbenchError as exc:
+                refusal = refusal or exc
+                raise ValueError(f"another run's checkpoint ({exc})") from None
+            method.load_state(model, state, str(path))
+            optimizer.load_state_dict(trainer["optimizer"])
+            scheduler.load_state_dict(trainer["scheduler"])
+            resumed = _State(list(trainer["history"]), trainer.get("best"), list(trainer.get("sessions", [])),
+                             epoch + 1)
+        except Exception as exc:  # noqa: BLE001 - any unreadable checkpoint: the one before it is tried
+            warnings.warn(f"{path} cannot be resumed from ({type(exc).__name__}: {str(exc)[:200]}); trying the "
+                          f"epoch before it", DataWarning, stacklevel=2)
+            continue
+        if epoch != max(existing):
+            progress.note(f"resuming from epoch {epoch}, the last good checkpoint in {out}; the later epochs are "
+                          f"trained again")
+        return resumed
+    if refusal is not None:
+        raise refusal
+    raise RegbenchError(f"nothing to resume: no epoch checkpoint in {out} can be read (truncated or not "
+                        f"regbench's); move them away to train afresh")
 
 
 def _train_epoch(method, model, optimizer, scheduler, data: PairSource, seed: int, epoch: int,
