@@ -10,19 +10,24 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 from .errors import ConfigError, UnknownNameError
+from .limits import check_field
 
 _TRUE = {"1", "true", "yes", "on"}
 _FALSE = {"0", "false", "no", "off"}
 
 
 def parse_assignments(items: Iterable[str], flag: str) -> dict[str, str]:
-    """Turn ``["a=1", "b=x"]`` into ``{"a": "1", "b": "x"}``; a malformed item is a ConfigError."""
+    """Turn ``["a=1", "b=x"]`` into ``{"a": "1", "b": "x"}``; a malformed item, or a key given twice (which value
+    was meant?), is a ConfigError."""
     out: dict[str, str] = {}
     for item in items:
         key, sep, value = item.partition("=")
         key = key.strip()
         if not sep or not key:
             raise ConfigError(f"{flag} expects key=value, got {item!r}")
+        if key in out:
+            raise ConfigError(f"{flag}: {key} is given twice ({key}={out[key]} and {key}={value.strip()}); give it "
+                              f"once")
         out[key] = value.strip()
     return out
 
@@ -56,11 +61,11 @@ def coerce(value: Any, tp: Any, key: str) -> Any:
         if tp is int:
             if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
                 raise ValueError("expected an integer")
-            return int(value)
+            return check_field(int(value), key)
         if tp is float:
             if isinstance(value, bool):
                 raise ValueError("expected a number")
-            return float(value)
+            return check_field(float(value), key)
         if tp is str:
             return str(value)
         if typing.get_origin(tp) is typing.Literal:

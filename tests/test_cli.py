@@ -124,7 +124,7 @@ def test_unknown_command_suggests():
     (["-o", "voxel_size"], ["-o expects key=value"]),
     (["-s", "sequencs=00"], ["unknown split parameter 'sequencs'", "'sequences'"]),
     (["-s", "stride=0"], ["stride and every must be >= 1"]),
-    (["--perturb", "gaussian:sigma=-1"], ["sigma must be >= 0"]),
+    (["--perturb", "gaussian:sigma=-1"], ["sigma must be in [0, 1000]"]),
     (["--perturb", "gausian"], ["unknown perturbation 'gausian'", "'gaussian'"]),
     (["--limit", "0"], ["--limit must be >= 1"]),
 ])

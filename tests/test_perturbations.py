@@ -314,7 +314,7 @@ def test_each_perturbation_is_seeded_records_itself_and_leaves_its_input_alone(n
     ("crop", {"fov_deg": "360"}, "nothing to crop"),
     ("crop", {"min_range_m": "30", "max_range_m": "20"}, "min_range_m < max_range_m"),
     ("se3", {"keep": "0.8"}, "share no point"),
-    ("gaussian", {"sigma": "-1"}, "sigma must be >= 0"),
+    ("gaussian", {"sigma": "-1"}, "sigma must be in [0, 1000]"),
 ])
 def test_invalid_parameters_and_units_are_rejected_clearly(name, params, needle):
     with pytest.raises(ConfigError) as info:

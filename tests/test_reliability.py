@@ -145,3 +145,76 @@ def test_other_weights_behind_the_same_checkpoint_path_are_another_run(tiny_kitt
     code, text = _cli(*args, "--resume")
     assert code == 0, text
     assert read_run(tmp_path / "run")[1]["est_3"].eq(0.5).all()
+
+
+@pytest.mark.parametrize("perturb, needle", [
+    ("gaussian:sigma=0.1,sigma=0.2", "given twice"),
+    ("gaussian:sigma=1e39", "sigma"),
+    ("gaussian:sigma=nan", "finite"),
+    ("se3:x_m=inf", "finite"),
+    ("se3:yaw_deg=1e30", "yaw_deg"),
+    ("dropout:fraction=nan", "finite"),
+    ("outliers:count=99999999999999999999999", "count"),
+])
+def test_a_perturbation_parameter_out_of_bounds_or_repeated_is_refused(tiny_kitti, perturb, needle):
+    root, split, _ = tiny_kitti
+    code, text = _cli("run", "--method", "identity", "--split", str(split), "--data-root", str(root),
+                      "--perturb", perturb, "--limit", "1")
+    _assert_one_line_error(code, text, needle)
+
+
+def test_a_pair_the_perturbations_leave_empty_is_a_data_failure_never_ok(tiny_kitti, tmp_path):
+    """`crop:max_range_m=0.001` handed methods empty clouds, and ICP scored them "ok"."""
+    from regbench.runs.store import read_run
+
+    root, split, _ = tiny_kitti
+    out = tmp_path / "run"
+    code, text = _cli("run", "--method", "icp", "--split", str(split), "--data-root", str(root),
+                      "--perturb", "crop:max_range_m=0.001", "--limit", "2", "--out", str(out))
+    assert code == 0, text
+    df = read_run(out)[1]
+    assert df["status"].eq("failed").all() and df["failure"].eq("data").all(), df[["status", "failure", "error"]]
+    assert df["error"].str.contains("perturbed source cloud is empty").all()
+    assert df["error"].str.contains("crop").all()
+
+
+@pytest.mark.parametrize("command, args, needle", [
+    ("run", ["--timeout", "2200000"], "--timeout"),
+    ("run", ["--max-memory", "1e300"], "--max-memory"),
+    ("run", ["--max-memory", "1e-12"], "--max-memory"),
+    ("run", ["-o", "voxel_size=1e400"], "finite"),
+    ("run", ["-o", "max_iterations=99999999999999999999999"], "max_iterations"),
+    ("show", ["--extent", "1e308"], "--extent"),
+    ("analyze", ["--seed", "-1"], "--seed"),
+    ("train", ["--lr", "inf"], "--lr"),
+    ("train", ["--weight-decay", "nan"], "--weight-decay"),
+    ("train", ["--lr-gamma", "nan"], "--lr-gamma"),
+])
+def test_every_number_at_the_door_is_range_checked_in_one_line(tiny_kitti, tmp_path, command, args, needle):
+    root, split, _ = tiny_kitti
+    common = ["--split", str(split), "--data-root", str(root)]
+    argv = {"run": ["run", "--method", "icp", *common, "--limit", "1", "--out", str(tmp_path / "r")],
+            "show": ["show", *common, "--pair", "0", "--out", str(tmp_path / "v.png")],
+            "analyze": ["analyze", "features", *common, "--out", str(tmp_path / "a")],
+            "train": ["train", "--method", "posdiffnet", *common, "--out", str(tmp_path / "t"), "--epochs", "1"]}
+    code, text = _cli(*argv[command], *args)
+    _assert_one_line_error(code, text, needle)
+
+
+@pytest.mark.parametrize("timeout", ["nan", "inf", "3e6"])
+def test_a_sweep_files_timeout_is_range_checked(tmp_path, timeout):
+    sweep = tmp_path / "grid.toml"
+    sweep.write_text(f'methods = ["identity"]\nsplits = ["sim"]\ntimeout = {timeout}\n')
+    code, text = _cli("sweep", str(sweep), "--dry-run")
+    _assert_one_line_error(code, text, "timeout")
+
+
+def test_model_facts_that_are_not_numbers_are_one_line(tiny_kitti, tmp_path):
+    root, split, _ = tiny_kitti
+    plugin = tmp_path / "chatty.py"
+    plugin.write_text("from regbench.methods.base import Identity\n\n"
+                      "class Chatty(Identity):\n    name = 'test-chatty'\n\n"
+                      "    def model_facts(self):\n        return 'a big model'\n")
+    code, text = _cli("run", "--plugin", str(plugin), "--method", "test-chatty", "--split", str(split),
+                      "--data-root", str(root), "--limit", "1", "--out", str(tmp_path / "r"))
+    _assert_one_line_error(code, text, "model_facts()")

@@ -91,7 +91,7 @@ def test_a_cell_is_exactly_the_run_of_the_same_options(tiny_kitti, tmp_path):
     ('methods = ["identity"]\nseeds = ["a"]', "seeds: expected int values"),
     ('methods = ["identity"]\nseeds = []', "seeds is empty"),
     ('methods = ["identity"]\nlimit = 0', "limit must be an integer >= 1"),
-    ('methods = ["identity"]\ntimeout = -1', "timeout must be a number of seconds > 0"),
+    ('methods = ["identity"]\ntimeout = -1', "timeout must be a finite number in (0, 604800] seconds"),
     ('methods = ["identity"]\n[[exclude]]\nmethod = "icp"', "exclude rule 1 (method = 'icp') matches no cell"),
     ('methods = ["identity"]\n[[exclude]]\nsigma = 1', "unknown exclude key"),
     ('methods = ["identity"]\n[[exclude]]\nmethod = "identity"', "the exclude rules leave no cell"),
@@ -111,7 +111,7 @@ def test_a_bad_sweep_file_is_one_line_and_exit_2(tiny_kitti, tmp_path, body, mes
 
 @pytest.mark.parametrize("body, message", [
     ('[[methods]]\nname = "icp-p2l"\nconfig = { voxel_sise = 0.3 }', "unknown icp-p2l option 'voxel_sise'"),
-    ('methods = ["identity"]\n[perturb.gaussian]\nsigma = [-1]', "sigma must be >= 0"),
+    ('methods = ["identity"]\n[perturb.gaussian]\nsigma = [-1]', "sigma must be in [0, 1000]"),
 ])
 def test_bad_values_are_found_before_any_cell_runs(tiny_kitti, tmp_path, body, message):
     root, split, _ = tiny_kitti

@@ -53,6 +53,9 @@ def features(method, split, noise, pairs, method_opts, split_opts, data_root, se
     from ..methods.posdiffnet.analysis import feature_distances
     from ..recipe import Recipe
 
+    from ..limits import check_seed
+
+    check_seed(seed)
     sigmas = _sigmas(noise)
     if pairs < 1:
         raise RegbenchError(f"--pairs must be >= 1, got {pairs}")

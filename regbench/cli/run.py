@@ -56,14 +56,14 @@ def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opt
         checkpoint, gt_refine, resume, retry_failed, max_memory_gb, label, plugins) -> None:
     """Run METHOD over the pairs of SPLIT and store the results in a run folder."""
     from ..engine import prefork
-    from ..limits import check_positive, check_seed
+    from ..limits import MAX_MEMORY_GB, TIMEOUT_S, check_seed
 
     at_least("--workers", workers, 1)
     at_least("--threads", threads, 1)
     at_least("--limit", limit, 1)
     check_seed(seed)
-    check_positive(timeout_s, "--timeout")
-    check_positive(max_memory_gb, "--max-memory")
+    TIMEOUT_S.check(timeout_s, "--timeout")
+    MAX_MEMORY_GB.check(max_memory_gb, "--max-memory")
     if retry_failed and not resume:
         raise RegbenchError("--retry-failed continues a run: add --resume")
     prefork.start(threads)  # the workers' libraries load in the fork server while this process imports its own

@@ -39,15 +39,14 @@ SOURCE_COLOUR, TARGET_COLOUR = "#e4572e", "#2e86ab"
 @plugin_option("A Python file defining extra perturbations; repeatable.")
 def show(split, index, perturb, split_opts, seed, data_root, out, save_clouds, extent_m, plugins) -> None:
     """Render pair K of SPLIT before and after its perturbations (bird's-eye view, ground truth applied)."""
-    from ..limits import check_seed
+    from ..limits import EXTENT_M, check_seed
     from ..recipe import Recipe
 
     check_seed(seed)  # before any data is read or simulated
     recipe = Recipe(split=split, split_overrides=cfg.parse_assignments(split_opts, "-s"), seed=seed,
                     perturb=tuple(perturb), plugins=tuple(plugins), data_root=data_root)
     recipe.load_plugins()
-    if extent_m is not None and not extent_m > 0:
-        raise RegbenchError(f"--extent is a half-width in metres and must be > 0, got {extent_m}")
+    EXTENT_M.check(extent_m, "--extent")
     resolved = recipe.build_split()
     clean, perturbed = load_views(resolved, index, seed)
     chain = " -> ".join(_spec(p) for p in resolved.perturbations) or "no perturbations"

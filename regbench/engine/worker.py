@@ -20,10 +20,12 @@ from typing import Any
 import numpy as np
 
 from .. import se3
+from ..errors import DataError
+from ..limits import check_facts
 from ..methods.base import Method
 from ..metrics.contract import ScoredPair, active_metrics, score_pair
 from ..recipe import Recipe
-from ..runs.failures import METHOD
+from ..runs.failures import DATA, METHOD
 from ..runs.store import PairResult
 from .prefork import THREAD_VARS
 
@@ -135,7 +137,7 @@ class PairEvaluator:
         self.recipe = recipe
         self.method = recipe.build_method(threads)
         self.method.warm_up()
-        self.model_facts = _json_safe(self.method.model_facts())
+        self.model_facts = _json_safe(check_facts(self.method.model_facts(), recipe.method))
         self.prepares = type(self.method).prepare is not Method.prepare  # only those report a prep time
         self.split = recipe.build_split()
         self.metrics = active_metrics()
@@ -178,7 +180,10 @@ class PairEvaluator:
             else pair.source.points
         T, status, error, info = pair.T_init, "ok", None, {}
         elapsed = mem = prep = float("nan")
+        unusable = _unusable(pair)
         try:
+            if unusable:
+                raise DataError(unusable)
             with _PeakMemory(self.device) as peak:
                 begin = time.perf_counter()
                 prepared = self.method.prepare(source, pair.target.points)
@@ -198,9 +203,20 @@ class PairEvaluator:
                                        self.split.dataset if with_dataset else None, prep, self.model_facts),
                            self.metrics)
         result.T_est, result.status, result.error, result.info, result.scores = T, status, error, info, scores
-        result.failure = METHOD if status == "failed" else None
+        result.failure = (DATA if unusable else METHOD) if status == "failed" else None
         result.finished_at = time.time()
         return result
+
+
+def _unusable(pair) -> str | None:
+    """Why the perturbed pair is not data a method can be given (None: it is), e.g. a crop that kept nothing."""
+    for side, cloud in (("source", pair.source), ("target", pair.target)):
+        try:
+            cloud.validate(f"the perturbed {side} cloud")
+        except DataError as exc:
+            applied = [p.get("name") for p in pair.meta.get("perturbations", []) if isinstance(p, dict)]
+            return f"{exc} (after {', '.join(map(str, applied)) or 'loading'})"
+    return None
 
 
 def missing_result(spec) -> PairResult | None:

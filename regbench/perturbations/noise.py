@@ -12,6 +12,9 @@ from ..errors import ConfigError
 from .base import PointwisePerturbation, check_side
 
 
+MAX_SIGMA_M = 1e3  # metres: far beyond any scene (the paper's figure goes to 1.5 m); float32 stays finite
+
+
 @dataclass(frozen=True)
 class GaussianParams:
     """sigma: standard deviation per coordinate, metres (0.25 m is the paper's KITTI noise table);
@@ -22,10 +25,11 @@ class GaussianParams:
     on: str = "both"
 
     def __post_init__(self) -> None:
-        if not np.isfinite(self.sigma) or self.sigma < 0:
-            raise ConfigError(f"gaussian: sigma must be >= 0 metres, got {self.sigma}")
-        if self.clip < 0:
-            raise ConfigError(f"gaussian: clip must be >= 0 metres (0 = no clipping), got {self.clip}")
+        if not 0 <= self.sigma <= MAX_SIGMA_M:
+            raise ConfigError(f"gaussian: sigma must be in [0, {MAX_SIGMA_M:g}] metres, got {self.sigma}")
+        if not 0 <= self.clip <= MAX_SIGMA_M:
+            raise ConfigError(f"gaussian: clip must be in [0, {MAX_SIGMA_M:g}] metres (0 = no clipping), "
+                              f"got {self.clip}")
         check_side(self.on)
 
 

@@ -14,6 +14,9 @@ from .base import Perturbation, _copy_meta
 MODES = ("same-scan", "compose")
 
 
+MAX_SHIFT_M = 1e4  # a larger shift leaves float32 coordinates with no centimetres
+
+
 @dataclass(frozen=True)
 class SE3Params:
     """Per-axis uniform ranges: translation in metres (x, y, z in [-max, max]); rotation in degrees
@@ -37,9 +40,10 @@ class SE3Params:
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ConfigError(f"se3: mode={self.mode!r}, expected one of {', '.join(MODES)}")
-        for key in ("x_m", "y_m", "z_m", "roll_deg", "pitch_deg", "yaw_deg"):
-            if getattr(self, key) < 0:
-                raise ConfigError(f"se3: {key} is a range half-width and must be >= 0, got {getattr(self, key)}")
+        for key, high in (("x_m", MAX_SHIFT_M), ("y_m", MAX_SHIFT_M), ("z_m", MAX_SHIFT_M), ("roll_deg", 180.0),
+                          ("pitch_deg", 180.0), ("yaw_deg", 180.0)):
+            if not 0 <= getattr(self, key) <= high:
+                raise ConfigError(f"se3: {key} is a range half-width in [0, {high:g}], got {getattr(self, key)}")
         if not 0 < self.keep <= 0.5:
             raise ConfigError(f"se3: keep is the fraction of the scan each side gets, in (0, 0.5] so that source "
                               f"and target share no point, got {self.keep}")

@@ -4,6 +4,9 @@
   SIGABRT, a non-zero exit...) or ran past the timeout. Rerunning it gives the same failure: it is a result.
 - ``machine``: the worker was killed from outside (SIGKILL from the OOM killer or a user, SIGTERM, SIGHUP): the
   method did not get to finish. ``--resume`` retries these; ``--retry-failed`` retries every failed pair.
+- ``data``: the pair the method would be given is not data: a cloud left empty or with non-finite coordinates
+  by the perturbations (a crop that keeps nothing, noise that overflows float32). The method is not called;
+  rerunning gives the same failure.
 """
 
 from __future__ import annotations
@@ -12,7 +15,8 @@ import signal
 
 METHOD = "method"
 MACHINE = "machine"
-KINDS = (METHOD, MACHINE)
+DATA = "data"
+KINDS = (METHOD, MACHINE, DATA)
 # signals a process gets from outside; SIGSEGV, SIGBUS, SIGFPE, SIGILL, SIGABRT come from its own code
 EXTERNAL_SIGNALS = frozenset({signal.SIGKILL, signal.SIGTERM, signal.SIGHUP, signal.SIGINT, signal.SIGQUIT,
                               signal.SIGPIPE, signal.SIGUSR1, signal.SIGUSR2, signal.SIGALRM})

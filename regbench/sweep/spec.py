@@ -41,6 +41,7 @@ from typing import Any
 
 from ..engine.runner import RunOptions
 from ..errors import ConfigError, UnknownNameError
+from ..limits import TIMEOUT_S
 from ..recipe import Recipe
 
 TOP_KEYS = {"description", "out", "seeds", "limit", "workers", "threads", "timeout", "data_root", "plugins",
@@ -115,9 +116,7 @@ def read_sweep(path: Path | str, limit: int | None = None, out: Path | None = No
     cap = min((v for v in (file_limit, limit) if v is not None), default=None)
     workers = _optional_int(raw.get("workers", 1), f"{where}: workers")
     threads = _optional_int(raw.get("threads", 1), f"{where}: threads")
-    timeout = raw.get("timeout", 600.0)
-    if isinstance(timeout, bool) or not isinstance(timeout, (int, float)) or timeout <= 0:
-        raise ConfigError(f"{where}: timeout must be a number of seconds > 0, got {timeout!r}")
+    timeout = TIMEOUT_S.check(raw.get("timeout", 600.0), f"{where}: timeout")
     data_root = raw.get("data_root")
     if data_root is not None and not isinstance(data_root, str):
         raise ConfigError(f"{where}: data_root must be a folder name, got {data_root!r}")

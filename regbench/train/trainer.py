@@ -27,6 +27,7 @@ import numpy as np
 from .. import config as cfg
 from ..errors import ConfigError, DataWarning, RegbenchError
 from ..files import atomic_open
+from ..limits import LEARNING_RATE, LR_GAMMA, WEIGHT_DECAY, check_seed
 from ..recipe import Recipe
 from ..runs.folder import LOCK_NAME, OwnerLock
 from .data import PairSource
@@ -93,14 +94,12 @@ class TrainProgress:
 def _check_options(opts: TrainOptions) -> None:
     if opts.epochs < 1:
         raise RegbenchError(f"--epochs must be >= 1, got {opts.epochs}")
-    if not opts.lr > 0:
-        raise RegbenchError(f"--lr must be > 0, got {opts.lr}")
-    if opts.weight_decay < 0:
-        raise RegbenchError(f"--weight-decay must be >= 0, got {opts.weight_decay}")
-    if opts.lr_step_epochs < 1 or not 0 < opts.lr_gamma <= 1:
-        raise RegbenchError("the learning-rate schedule needs step >= 1 epoch and 0 < gamma <= 1")
-    if opts.seed < 0:
-        raise RegbenchError(f"--seed must be >= 0, got {opts.seed}")
+    LEARNING_RATE.check(opts.lr, "--lr")
+    WEIGHT_DECAY.check(opts.weight_decay, "--weight-decay")
+    LR_GAMMA.check(opts.lr_gamma, "--lr-gamma")
+    if opts.lr_step_epochs < 1:
+        raise RegbenchError(f"--lr-step must be >= 1 epoch, got {opts.lr_step_epochs}")
+    check_seed(opts.seed)
     if opts.threads < 1:
         raise RegbenchError(f"--threads must be >= 1, got {opts.threads}")
 
