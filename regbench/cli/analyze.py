@@ -50,10 +50,9 @@ def _sigmas(text: str) -> list[float]:
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Output folder.")
 def features(method, split, noise, pairs, method_opts, split_opts, data_root, seed, out) -> None:
     """Feature distance clean vs noisy (PNG / SVG figures, CSV numbers) for a PosDiffNet variant."""
+    from ..limits import check_seed
     from ..methods.posdiffnet.analysis import feature_distances
     from ..recipe import Recipe
-
-    from ..limits import check_seed
 
     check_seed(seed)
     sigmas = _sigmas(noise)

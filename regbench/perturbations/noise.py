@@ -11,7 +11,6 @@ from ..core import Cloud
 from ..errors import ConfigError
 from .base import PointwisePerturbation, check_side
 
-
 MAX_SIGMA_M = 1e3  # metres: far beyond any scene (the paper's figure goes to 1.5 m); float32 stays finite
 
 
