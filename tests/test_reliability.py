@@ -218,3 +218,32 @@ def test_model_facts_that_are_not_numbers_are_one_line(tiny_kitti, tmp_path):
     code, text = _cli("run", "--plugin", str(plugin), "--method", "test-chatty", "--split", str(split),
                       "--data-root", str(root), "--limit", "1", "--out", str(tmp_path / "r"))
     _assert_one_line_error(code, text, "model_facts()")
+
+
+def test_every_string_reaching_a_report_is_escaped_for_its_format(tiny_kitti, tmp_path):
+    """A newline in a run folder's name ended a LaTeX comment (pdflatex then ran ``\\input``), a label starting
+    with ``=`` was a formula in the CSV report, and HTML tags in a label landed raw in the Markdown report."""
+    import io
+
+    import pandas as pd
+
+    root, split, _ = tiny_kitti
+    evil = tmp_path / "evil\n\\input{passwd.txt}"
+    formula = tmp_path / "formula"
+    for out, label in ((evil, "<img src=x onerror=alert(1)>"), (formula, "=HYPERLINK(\"http://x\")")):
+        code, text = _cli("run", "--method", "identity", "--split", str(split), "--data-root", str(root),
+                          "--limit", "1", "--out", str(out), "--label", label)
+        assert code == 0, text
+    reports = {}
+    for fmt in ("latex", "csv", "md"):
+        code, text = _cli("report", str(evil), str(formula), "--format", fmt, "--no-plots",
+                          "--out", str(tmp_path / f"report.{fmt}"))
+        assert code == 0, text
+        reports[fmt] = (tmp_path / f"report.{fmt}").read_text()
+    assert not any(line.lstrip().startswith("\\input") for line in reports["latex"].splitlines())
+    assert "\\x0a" in reports["latex"] or "textbackslash{}x0a" in reports["latex"]
+    cells = pd.read_csv(io.StringIO(reports["csv"]), dtype=str).fillna("").to_numpy().ravel()
+    assert not any(str(c).startswith(("=", "+", "@")) for c in cells)
+    assert "'=HYPERLINK" in reports["csv"]
+    assert "<img" not in reports["md"] and "&lt;img src=x onerror=alert(1)&gt;" in reports["md"]
+    assert not any(line.startswith("\\input") for line in reports["md"].splitlines())

@@ -8,6 +8,7 @@ from collections.abc import Iterable
 
 from ..errors import RegbenchError, UnknownNameError
 from ..metrics.pose_error import PAIR_COLUMNS, THRESHOLD_PRESETS, Thresholds
+from . import escape
 from .tables import Run, Table, build_tables, provenance_by_split, summary_frame, unique_runs
 
 FORMATS = ("md", "csv", "latex", "html")
@@ -108,7 +109,7 @@ def published_notes(runs: list[Run], thresholds: Thresholds, published: list | N
 # --- Markdown -------------------------------------------------------------------------------------------------
 
 def _md_escape(text: str) -> str:
-    return str(text).replace("|", "\\|").replace("*", "\\*")
+    return escape.markdown(text)
 
 
 def _md_table(header: list[str], rows: list[list[str]], numeric: bool = True) -> list[str]:
@@ -127,7 +128,8 @@ def _md_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
     inputs = input_by_split(runs)
     for split, provenance in provenance_by_split(runs).items():
         description = f" — {descriptions[split]}" if descriptions.get(split) else ""
-        lines.append(f"- `{split}`: {provenance}; input: {inputs[split]}{description}")
+        lines.append(f"- `{_md_escape(split)}`: {_md_escape(provenance)}; input: {_md_escape(inputs[split])}"
+                     f"{_md_escape(description)}")
     lines += ["", f"## Runs ({len(runs)})", ""]
     rows = [[_md_escape(run.run_id), _md_escape(run.label or ""), _md_escape(run.method), _md_escape(run.split_group),
              str(run.meta.get("seed", "")), str(run.meta.get("created", "")), _md_escape(run.meta.get("device", "")),
@@ -158,15 +160,8 @@ def _md_plain(table) -> list[str]:
 
 # --- LaTeX ----------------------------------------------------------------------------------------------------
 
-_LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
-                  "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}", "|": r"\textbar{}",
-                  "<": r"$<$", ">": r"$>$", "†": r"$^\dagger$", "∼": r"$\sim$", "–": "--", "²": r"$^2$",
-                  "≤": r"$\le$"}
-
-
 def _tex(text: str) -> str:
-    escaped = re.sub(r"[\\&%$#_{}~^|<>†∼–²≤]", lambda m: _LATEX_SPECIAL[m.group()], str(text))
-    return escaped.replace("(deg)", "($^\\circ$)")
+    return escape.latex(text).replace("(deg)", "($^\\circ$)")
 
 
 def _spans(labels: list[str], start: int) -> list[tuple[str, int, int]]:
@@ -212,7 +207,8 @@ def _latex_render(table: Table, thresholds: Thresholds) -> list[str]:
     caption = f"{spec.title}. {spec.note.format(thresholds=thresholds.label())}"
     lines += ["\\bottomrule", "\\end{tabular}"]
     lines += [f"\\par\\footnotesize {_tex(note)}" for note in table.footnotes()]
-    lines += [f"\\caption{{{_tex(caption)}}}", f"\\label{{tab:regbench_{spec.name}}}", "\\end{table}"]
+    label = re.sub(r"[^A-Za-z0-9]+", "_", spec.name).strip("_")
+    lines += [f"\\caption{{{_tex(caption)}}}", f"\\label{{tab:regbench_{label}}}", "\\end{table}"]
     return lines
 
 
@@ -243,7 +239,8 @@ def _latex_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
     lines += [f"% - {run.run_id}: {run.row} ({run.method}) on {run.split_group} (seed {run.meta.get('seed', '?')}, "
               f"device {run.meta.get('device', '?')}, created {run.meta.get('created', '?')})" for run in runs]
     lines += [f"% Note: {note}" for note in _run_notes(runs)]
-    return lines
+    # a comment ends at a newline: every line above must stay one line, or what follows it is LaTeX
+    return [escape.latex_comment(line) for line in lines]
 
 
 # --- the report -----------------------------------------------------------------------------------------------
@@ -280,7 +277,7 @@ def build_report(runs: Iterable[Run], fmt: str = "md",
         raise RegbenchError("no runs to report")
     values = [v for spec in published for v in published_values(spec)]
     if fmt == "csv":
-        return summary_frame(runs, thresholds).to_csv(index=False)
+        return escape.csv_frame(summary_frame(runs, thresholds)).to_csv(index=False)
     if fmt == "html":
         from .html import build_html
 
@@ -297,7 +294,7 @@ def build_report(runs: Iterable[Run], fmt: str = "md",
             lines += ["", *_md_plain(table)]
     else:
         lines = _latex_header(runs, thresholds)
-        lines += [f"% Published: {note}" for note in notes]
+        lines += [escape.latex_comment(f"% Published: {note}") for note in notes]
         for table in tables:
             lines += ["", *_latex_render(table, thresholds)]
         for table in extra:
