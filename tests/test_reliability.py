@@ -8,7 +8,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+from regbench.errors import DataError
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -247,3 +250,73 @@ def test_every_string_reaching_a_report_is_escaped_for_its_format(tiny_kitti, tm
     assert "'=HYPERLINK" in reports["csv"]
     assert "<img" not in reports["md"] and "&lt;img src=x onerror=alert(1)&gt;" in reports["md"]
     assert not any(line.startswith("\\input") for line in reports["md"].splitlines())
+
+
+def _edit_line(path: Path, number: int, edit) -> None:
+    lines = path.read_text().splitlines()
+    lines[number - 1] = edit(lines[number - 1])
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize("damage, needle", [
+    ("calib-nan", "calib.txt:1: the velodyne-to-camera calibration Tr has NaN"),
+    ("calib-zero", "calib.txt:1: the velodyne-to-camera calibration Tr is not rigid"),
+    ("pose-scaled", "00.txt:3: the pose is not rigid"),
+    ("poses-short", "has 4 poses, but"),
+])
+def test_kitti_data_that_is_not_data_is_refused_at_load_naming_the_file_and_line(tiny_kitti, damage, needle):
+    from regbench.datasets import kitti
+
+    root, split, _ = tiny_kitti
+    calib, poses = root / "sequences" / "00" / "calib.txt", root / "poses" / "00.txt"
+    if damage == "calib-nan":
+        _edit_line(calib, 1, lambda line: line.replace(line.split()[1], "nan", 1))
+    elif damage == "calib-zero":
+        calib.write_text("Tr: " + " ".join(["0"] * 12) + "\n")
+    elif damage == "pose-scaled":  # a rotation scaled by 1.01: not rigid
+        _edit_line(poses, 3, lambda line: " ".join(f"{float(v) * (1.01 if k % 4 != 3 else 1):.9e}"
+                                                   for k, v in enumerate(line.split())))
+    else:
+        poses.write_text("\n".join(poses.read_text().splitlines()[:4]) + "\n")
+    code, text = _cli("run", "--method", "identity", "--split", str(split), "--data-root", str(root), "--limit", "1",
+                      "--out", str(root.parent / "run"))
+    _assert_one_line_error(code, text, needle)
+    code, text = _cli("data", "check", "kitti", "--data-root", str(root), "--deep")
+    reported = "beyond the last pose" if damage == "poses-short" else needle.split(": ", 1)[1]
+    assert code != 0 and "Traceback" not in text and reported in text, text
+    if damage != "poses-short":
+        with pytest.raises(DataError, match=needle.split(":")[0]):
+            kitti.read_calib_tr(calib), kitti.read_poses(poses)
+
+
+@pytest.mark.parametrize("header", ["-1 2 5", "0 7 5", "3 3 5", "0 1"])
+def test_a_3dmatch_gt_log_with_impossible_indices_is_a_data_error_naming_the_line(tmp_path, header):
+    from regbench.datasets.threedmatch import read_gt_log, write_gt
+
+    path = tmp_path / "gt.log"
+    write_gt(path, [(0, 1, 5, np.eye(4)), (1, 2, 5, np.eye(4))])
+    _edit_line(path, 6, lambda line: header)
+    with pytest.raises(DataError, match=r"gt.log:6: .*(indices|header)"):
+        read_gt_log(path)
+
+
+def test_a_truncated_ply_is_a_data_error_naming_the_file(tmp_path):
+    """Open3D reads a truncated PLY without an error (the missing points are garbage); a run then counted it as a
+    method failure."""
+    import open3d as o3d
+
+    from regbench.datasets.generic import read_point_file
+
+    rng = np.random.default_rng(0)
+    path = tmp_path / "cloud_bin_0.ply"
+    o3d.t.io.write_point_cloud(str(path), o3d.t.geometry.PointCloud(rng.random((500, 3), dtype=np.float32)))
+    whole = read_point_file(path)
+    assert len(whole) == 500
+    path.write_bytes(path.read_bytes()[:-700])
+    with pytest.raises(DataError, match="cloud_bin_0.ply: truncated"):
+        read_point_file(path)
+    text = tmp_path / "short.ply"
+    text.write_text("ply\nformat ascii 1.0\nelement vertex 5\nproperty float x\nproperty float y\nproperty float z\n"
+                    "end_header\n1 2 3\n4 5 6\n")
+    with pytest.raises(DataError, match="short.ply: 2 data lines, its header declares 5"):
+        read_point_file(text)

@@ -32,6 +32,7 @@ from .pairlist import PairEntry
 from .protocols import Track
 from .roots import CheckReport
 from .sequence import Sequence, SequenceDataset
+from .validate import check_ply
 
 SCAN_SUFFIXES = (".bin", ".ply", ".pcd")
 LAYOUT = """expected generic layout (one sequence per sub-folder, or ROOT itself as sequence '.'):
@@ -51,12 +52,16 @@ def read_point_file(path: Path, bin_fields: int = 4) -> Cloud:
         raise DataError(f"scan file not found: {path}")
     import open3d as o3d
 
+    # Open3D reads a truncated PLY without an error (the missing points are garbage): its header is checked first
+    declared = check_ply(path) if path.suffix.lower() == ".ply" else None
     pcd = o3d.t.io.read_point_cloud(str(path))
     if "positions" not in pcd.point or pcd.is_empty():
         if path.stat().st_size > 0 and not _empty_header(path):
             raise DataError(f"corrupt point cloud {path}: Open3D could not read it")
         return Cloud(np.zeros((0, 3), dtype=np.float32))
     points = pcd.point.positions.numpy()
+    if declared is not None and len(points) != declared:
+        raise DataError(f"corrupt point cloud {path}: {len(points)} points read, its header declares {declared}")
     attrs = {"intensity": pcd.point.intensity.numpy().reshape(-1).astype(np.float32)} \
         if "intensity" in pcd.point else {}
     return Cloud(points, attrs)
@@ -136,7 +141,8 @@ class GenericSequence(Sequence):
         self.frame_file: dict[int, Path] = {}
         if self.pose_file is None or self.pose_file.name == "poses.txt":
             # the same numbering with or without poses.txt, so a pairs.txt means the same scans either way
-            self.lidar_poses = read_poses(self.pose_file) if self.pose_file is not None else None
+            # a user's pose file may print rotations with 6 decimals (errors up to ~3e-6): 1e-5, not KITTI's 1e-6
+            self.lidar_poses = read_poses(self.pose_file, tol=1e-5) if self.pose_file is not None else None
             if stems and all(s.isdigit() for s in stems):
                 self.frame_file = {int(s): f for s, f in self.files.items()}
             else:

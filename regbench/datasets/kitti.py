@@ -25,6 +25,7 @@ from ..errors import DataError
 from .roots import CheckReport
 from .sequence import Sequence, SequenceDataset
 from .textfile import read_lines
+from .validate import RIGID_TOL, check_pose
 
 LAYOUT = """expected KITTI odometry layout:
   ROOT/sequences/XX/velodyne/NNNNNN.bin  (float32 x, y, z, reflectance)
@@ -55,8 +56,8 @@ def write_bin(path: Path, points: np.ndarray, intensity: np.ndarray) -> None:
     os.replace(tmp, path)
 
 
-def read_poses(path: Path) -> np.ndarray:
-    """(F, 4, 4) poses from a KITTI pose file."""
+def read_poses(path: Path, tol: float = RIGID_TOL) -> np.ndarray:
+    """(F, 4, 4) poses from a KITTI pose file, each rigid to ``tol`` (a line that is not is a DataError)."""
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # an empty file is reported below, as a DataError
@@ -73,6 +74,11 @@ def read_poses(path: Path) -> np.ndarray:
         raise DataError(f"corrupt pose file {path}: {values.shape[1]} numbers per line, expected 12")
     poses = np.tile(np.eye(4), (len(values), 1, 1))
     poses[:, :3, :4] = values.reshape(-1, 3, 4)
+    R = poses[:, :3, :3]
+    errors = np.maximum(np.abs(R.transpose(0, 2, 1) @ R - np.eye(3)).max(axis=(1, 2)), np.abs(np.linalg.det(R) - 1))
+    if (errors > tol).any():
+        line = int(np.argmax(errors > tol))
+        check_pose(poses[line], f"{path}:{line + 1}", tol=tol)
     return poses
 
 
@@ -82,13 +88,14 @@ def write_poses(path: Path, poses: np.ndarray) -> None:
 
 def read_calib_tr(path: Path) -> np.ndarray:
     """The velodyne -> cam0 transform from a calib.txt ``Tr:`` line."""
-    for line in read_lines(path, "calibration", LAYOUT):
+    for number, line in enumerate(read_lines(path, "calibration", LAYOUT), 1):
         key, _, rest = line.partition(":")
         if key.strip() == "Tr":
             try:
-                return se3.from_3x4_row([float(v) for v in rest.split()])
+                Tr = se3.from_3x4_row([float(v) for v in rest.split()])
             except ValueError:
                 break
+            return check_pose(Tr, f"{path}:{number}", "velodyne-to-camera calibration Tr")
     raise DataError(f"{path} has no valid 'Tr:' line (12 numbers)")
 
 
@@ -113,7 +120,13 @@ class KittiSequence(Sequence):
         self.cam_poses = read_poses(self.root / "poses" / f"{seq}.txt")
         self.lidar_poses = se3.inv(self.Tr)[None] @ self.cam_poses @ self.Tr[None]
         self.has_scan = np.zeros(len(self.cam_poses), dtype=bool)
-        self.has_scan[[f for f in self._scan_numbers() if f < len(self.cam_poses)]] = True
+        numbers = self._scan_numbers()
+        beyond = [f for f in numbers if f >= len(self.cam_poses)]
+        if beyond:  # a short poses file: those scans would be dropped without a word
+            raise DataError(f"{self.root / 'poses' / f'{seq}.txt'} has {len(self.cam_poses)} poses, but "
+                            f"{self.scan_dir} has {len(beyond)} scan(s) beyond them (frame {beyond[0]} and on): "
+                            f"the pose file is truncated, or belongs to another sequence")
+        self.has_scan[numbers] = True
         self.frames = [int(f) for f in np.flatnonzero(self.has_scan)]
         if require_scans:
             self.require_scans()

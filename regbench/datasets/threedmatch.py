@@ -21,7 +21,6 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .. import se3
 from ..core import Cloud
 from ..errors import ConfigError, DataError, DataWarning
 from .base import DiskDataset
@@ -29,6 +28,7 @@ from .generic import read_point_file
 from .pairlist import PairEntry
 from .roots import CheckReport
 from .textfile import read_lines
+from .validate import check_pose
 
 BENCHMARKS = ("3DMatch", "3DLoMatch")
 TEST_SCENES = (
@@ -51,7 +51,12 @@ def _blocks(path: Path, rows: int) -> list[tuple[int, int, int, np.ndarray]]:
     out = []
     for start in range(0, len(lines), rows + 1):
         try:
-            i, j, n = (int(v) for v in lines[start].split()[:3])
+            header = lines[start].split()
+            if len(header) < 3:
+                raise ValueError(f"expected a header line 'i j n', got {lines[start].strip()!r}")
+            i, j, n = (int(v) for v in header[:3])
+            if not (0 <= i < n and 0 <= j < n and i != j):
+                raise ValueError(f"pair {i} {j} of {n} fragments: indices must be distinct, in [0, {n})")
             values = [[float(v) for v in line.split()] for line in lines[start + 1:start + 1 + rows]]
             if any(len(row) != rows for row in values) or not np.isfinite(values).all():
                 raise ValueError(f"expected a finite {rows}x{rows} matrix after the header line")
@@ -65,9 +70,13 @@ def _blocks(path: Path, rows: int) -> list[tuple[int, int, int, np.ndarray]]:
 def read_gt_log(path: Path) -> list[tuple[int, int, int, np.ndarray]]:
     """(i, j, n_fragments, T maps fragment j into fragment i) per pair."""
     blocks = _blocks(path, 4)
-    for i, j, _, T in blocks:
-        if se3.rigidity_error(T) > 1e-3:
-            raise DataError(f"corrupt ground-truth file {path}: the transform of pair {i} {j} is not rigid")
+    for k, (i, j, _, T) in enumerate(blocks):  # the toolbox prints its matrices with 8 digits: 1e-3 is generous
+        check_pose(T, f"corrupt ground-truth file {path}:{5 * k + 1}", f"transform of pair {i} {j}", tol=1e-3)
+    seen: set[tuple[int, int]] = set()
+    for k, (i, j, _, _) in enumerate(blocks):
+        if (i, j) in seen:
+            raise DataError(f"corrupt ground-truth file {path}:{5 * k + 1}: pair {i} {j} is listed twice")
+        seen.add((i, j))
     return blocks
 
 
