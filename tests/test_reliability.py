@@ -16,11 +16,19 @@ from regbench.errors import DataError
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _program(*args: str, env: dict[str, str] | None = None, timeout: float = 300) -> subprocess.CompletedProcess:
-    """``regbench ARGS`` in a fresh interpreter, with ``env`` over this process's environment."""
+def _program(*args: str, env: dict[str, str] | None = None, timeout: float = 300,
+             file_size_limit: int | None = None) -> subprocess.CompletedProcess:
+    """``regbench ARGS`` in a fresh interpreter, with ``env`` over this process's environment (and ``ulimit -f``
+    in bytes where ``file_size_limit`` is given)."""
+    import resource
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (file_size_limit, file_size_limit))
+
     code = f"import sys; sys.argv = ['regbench', *{list(args)!r}]\nfrom regbench.cli import main\nmain()\n"
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout,
-                          env={**os.environ, "PYTHONPATH": str(REPO), **(env or {})})
+                          env={**os.environ, "PYTHONPATH": str(REPO), **(env or {})},
+                          preexec_fn=limit if file_size_limit is not None else None)
 
 
 def _have_locale(name: str) -> bool:
@@ -320,3 +328,28 @@ def test_a_truncated_ply_is_a_data_error_naming_the_file(tmp_path):
                     "end_header\n1 2 3\n4 5 6\n")
     with pytest.raises(DataError, match="short.ply: 2 data lines, its header declares 5"):
         read_point_file(text)
+
+
+def test_resources_are_one_line_naming_the_path_and_the_run_stays_resumable(tiny_kitti, tmp_path):
+    """A file-size limit (ulimit -f; a full disk reads the same) killed the run with SIGXFSZ or a traceback, and a
+    home the simulator cache cannot be made in was a traceback."""
+    from regbench.runs.store import read_run
+
+    root, split, _ = tiny_kitti
+    out = tmp_path / "run"
+    args = ("run", "--method", "identity", "--split", str(split), "--data-root", str(root), "--out", str(out))
+    done = _program(*args, file_size_limit=20_000)
+    assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
+    assert "error: file too large writing" in done.stderr or "results store cannot" in done.stderr, done.stderr
+    assert len(done.stderr.strip().splitlines()[-1]) < 400
+    done = _program(*args, "--resume")
+    assert done.returncode == 0, done.stderr
+    assert sorted(read_run(out)[1]["idx"]) == [0, 1, 2, 3, 4]
+
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    env = {"HOME": str(blocker / "home"), "REGBENCH_CACHE": ""}
+    done = _program("run", "--method", "identity", "--split", "sim", "--limit", "1", "--out", str(tmp_path / "s"),
+                    env=env)
+    assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
+    assert "REGBENCH_CACHE=" in done.stderr and str(blocker / "home") in done.stderr

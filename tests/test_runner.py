@@ -123,7 +123,7 @@ def test_rerun_without_resume_is_refused_and_resume_skips_done_pairs(tiny_kitti,
         run(_opts(root, split, tmp_path))
     result = run(_opts(root, split, tmp_path, resume=True))
     assert (result.new_pairs, result.skipped_pairs) == (3, 2)
-    with pytest.raises(RegbenchError, match="another method, split, config or seed"):
+    with pytest.raises(RegbenchError, match="another method, split, config, weights or seed"):
         run(_opts(root, split, tmp_path, resume=True, seed=3))
 
 
@@ -171,7 +171,7 @@ def test_bad_pool_options_leave_no_run_folder(tiny_kitti, tmp_path):
 
     result = CliRunner().invoke(main, ["run", "-m", "identity", "--split", str(split), "--data-root", str(root),
                                        "--out", str(tmp_path / "run"), "--timeout", "-1"])
-    assert result.exit_code == 2 and "error: --timeout must be > 0" in result.output, result.output
+    assert result.exit_code == 2 and "error: --timeout must be a finite number in (0, " in result.output, result.output
     with pytest.raises(ValueError):  # the library refuses it too, before making the folder
         run(_opts(root, split, tmp_path, timeout_s=-1))
     assert not (tmp_path / "run").exists()  # else a later `regbench report runs/*` meets an empty store

@@ -98,11 +98,20 @@ class _Group(click.Group):
     def invoke(self, ctx):
         import warnings
 
+        from ..resources import describe, ignore_file_size_signal
+
         warnings.showwarning = _show_warning
+        ignore_file_size_signal()
         try:
             return super().invoke(ctx)
         except RegbenchError as exc:
             click.echo(f"error: {exc}", err=True)
+            sys.exit(2)
+        except Exception as exc:  # a full disk, a read-only home...: one line naming the path and what to do
+            message = describe(exc)
+            if message is None:
+                raise
+            click.echo(f"error: {message}", err=True)
             sys.exit(2)
         except KeyboardInterrupt:
             click.echo("interrupted", err=True)

@@ -28,6 +28,7 @@ from .. import se3
 from ..errors import RegbenchError
 from ..files import _create_new, atomic_open
 from ..metrics.contract import PAIR_ERROR_COLUMNS
+from ..resources import describe as describe_resource
 
 DB_NAME = "results.sqlite"
 MATRIX_COLUMNS = tuple(f"est_{k}" for k in range(12)) + tuple(f"gt_{k}" for k in range(12))
@@ -123,6 +124,8 @@ class Store:
             self._connect(metric_columns)
         except sqlite3.DatabaseError as exc:
             self._close_quietly()
+            if (resource := describe_resource(exc)) is not None:  # a full disk, a file-size limit: not damage
+                raise RegbenchError(f"{self.path}: {resource}") from None
             raise RegbenchError(f"results store {self.path} is unreadable ({exc}): it may be damaged; keep a copy, "
                                 f"and rerun into another --out") from None
         except OSError as exc:
@@ -202,13 +205,19 @@ class Store:
         """One explicit transaction. The connection is in autocommit mode: Python's sqlite3 would otherwise open
         transactions (and count changed rows) from the statement's text as the process locale case-folds it,
         and under tr_TR an INSERT is not a statement that changes rows."""
-        self.db.execute("BEGIN IMMEDIATE")
         try:
-            yield
-        except BaseException:
-            self.db.execute("ROLLBACK")
+            self.db.execute("BEGIN IMMEDIATE")
+            try:
+                yield
+            except BaseException:
+                if self.db.in_transaction:
+                    self.db.execute("ROLLBACK")
+                raise
+            self.db.execute("COMMIT")
+        except sqlite3.OperationalError as exc:
+            if (resource := describe_resource(exc)) is not None:  # nothing committed is lost: --resume continues
+                raise RegbenchError(f"{self.path}: {resource}") from None
             raise
-        self.db.execute("COMMIT")
 
     @contextlib.contextmanager
     def _reading(self):
