@@ -353,3 +353,35 @@ def test_resources_are_one_line_naming_the_path_and_the_run_stays_resumable(tiny
                     env=env)
     assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
     assert "REGBENCH_CACHE=" in done.stderr and str(blocker / "home") in done.stderr
+
+
+def test_a_huge_grid_is_counted_first_and_its_dry_run_streams(tmp_path, monkeypatch):
+    """A 1 M-cell sweep's --dry-run took 1.1 GB and 90 s before printing anything."""
+    import time
+
+    from regbench.cli import sweep_ui
+    from regbench.engine import runner
+    from regbench.sweep import driver
+    from regbench.sweep.spec import read_sweep
+
+    huge = tmp_path / "huge.toml"
+    huge.write_text('methods = ["identity", "icp"]\nsplits = ["sim"]\nseeds = [' + ", ".join(map(str, range(1000)))
+                    + ']\n[perturb.gaussian]\nsigma = [' + ", ".join(f"{k / 1000:.3f}" for k in range(500)) + "]\n")
+    start = time.perf_counter()
+    code, text = _cli("sweep", str(huge), "--dry-run")
+    _assert_one_line_error(code, text, "1,000,000 cells", "--yes")
+    assert time.perf_counter() - start < 5
+
+    small = tmp_path / "small.toml"
+    small.write_text('methods = ["identity"]\nsplits = [{ name = "sim", set = { frames = 4 } }]\nseeds = [0, 1, 2]\n')
+    sweep = read_sweep(small)
+    planned = []
+    plan_run = runner.plan_run
+    monkeypatch.setattr(driver, "plan_run", lambda *a, **k: planned.append(1) or plan_run(*a, **k))
+    first = next(driver.iter_dry_run(sweep))  # the first cell's line is ready once it alone is planned
+    assert len(planned) == 1 and first.stored == 0
+    monkeypatch.setattr(sweep_ui, "TABLE_CELLS", 1)
+    code, text = _cli("sweep", str(small), "--dry-run")
+    assert code == 0, text
+    lines = [line for line in text.splitlines() if line[:2] in ("1.", "2.", "3.")]
+    assert len(lines) == 3 and all("new" in line for line in lines), text

@@ -26,10 +26,12 @@ from .options import at_least, data_root_option
               help="Folder of the cells' run folders [default: the file's `out`, else FILE-out beside it].")
 @data_root_option("Root folder of a real dataset [default: the file's data_root, $REGBENCH_*_ROOT, the config].")
 @click.option("--resume", is_flag=True, help="Continue the cells a killed sweep left half done.")
-@click.option("--dry-run", is_flag=True, help="List the cells, their run folders and what is already done.")
+@click.option("--dry-run", is_flag=True, help="List the cells, their run folders and what is already done (a long "
+              "grid streams one line per cell).")
+@click.option("--yes", is_flag=True, help="Go on with a grid of more than 10,000 cells (it is counted first).")
 @click.option("--ship-data", is_flag=True,
               help="Ray: the driver reads each pair's scans and ships them to the workers (no shared data disk).")
-def sweep(sweep_file, engine, address, workers, limit, out, data_root, resume, dry_run, ship_data) -> None:
+def sweep(sweep_file, engine, address, workers, limit, out, data_root, resume, dry_run, yes, ship_data) -> None:
     """Run the grid of SWEEP_FILE (methods x splits x perturbation axes x seeds); finished cells are reused."""
     from ..sweep.spec import read_sweep
     from .sweep_ui import SweepDisplay, print_dry_run, print_sweep_summary
@@ -39,11 +41,11 @@ def sweep(sweep_file, engine, address, workers, limit, out, data_root, resume, d
     if ship_data and engine != "ray":
         raise RegbenchError("--ship-data needs --engine ray (the local engine reads the scans in its workers)")
     at_least("--workers", workers, 1)
-    spec = read_sweep(sweep_file, limit=limit, out=out, data_root_arg=data_root)
+    spec = read_sweep(sweep_file, limit=limit, out=out, data_root_arg=data_root, yes=yes)
     if dry_run:
-        from ..sweep.driver import dry_run as list_cells
+        from ..sweep.driver import iter_dry_run
 
-        print_dry_run(spec, list_cells(spec))
+        print_dry_run(spec, iter_dry_run(spec))
         return
     from ..sweep.driver import run_sweep
 

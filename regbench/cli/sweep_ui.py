@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 from rich.console import Console
 from rich.table import Table
 
@@ -81,9 +83,17 @@ def _out() -> Console:
     return out if out.is_terminal else Console(width=160)  # piped: no terminal width to squeeze into
 
 
-def print_dry_run(sweep: Sweep, cells: list[DryRunCell]) -> None:
-    table, axes = _table(sweep, "run folder", "state", title=f"{sweep.path}: {len(cells)} cells "
-                         f"({sweep.excluded} excluded), limit {cells[0].cell.opts.limit or 'none'}")
+#: a longer listing streams one line per cell as it is planned, instead of one table at the end
+TABLE_CELLS = 200
+
+
+def print_dry_run(sweep: Sweep, cells: Iterable[DryRunCell]) -> None:
+    title = (f"{sweep.path}: {len(sweep.cells)} cells ({sweep.excluded} excluded), limit "
+             f"{sweep.cells[0].opts.limit or 'none'}")
+    table, axes = _table(sweep, "run folder", "state", title=title)
+    stream = len(sweep.cells) > TABLE_CELLS
+    if stream:
+        _out().print(title)
     states = {"new": 0, "done": 0, "partial": 0}
     for k, item in enumerate(cells, start=1):
         if not item.stored:
@@ -95,10 +105,15 @@ def print_dry_run(sweep: Sweep, cells: list[DryRunCell]) -> None:
         states[state] += 1
         text = {"new": "new", "done": f"done ({item.stored} pairs)",
                 "partial": f"partial ({item.stored} of {item.total} pairs)"}[state]
-        table.add_row(*_row(sweep, item.cell, axes), str(item.run_dir), text)
-    _out().print(table)
+        if stream:
+            _out().print("  ".join([f"{k}.", *_row(sweep, item.cell, axes), str(item.run_dir), text]),
+                         markup=False, highlight=False)
+        else:
+            table.add_row(*_row(sweep, item.cell, axes), str(item.run_dir), text)
+    if not stream:
+        _out().print(table)
     console.print(f"{states['done']} done (reused), {states['partial']} partial (continued with --resume), "
-                  f"{states['new']} new; each cell is `{cells[0].cell.command()}` with its own values")
+                  f"{states['new']} new; each cell is `{sweep.cells[0].command()}` with its own values")
 
 
 def print_sweep_summary(sweep: Sweep, outcomes: list[Outcome]) -> None:

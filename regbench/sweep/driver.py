@@ -9,6 +9,7 @@ finished pair (a :class:`~regbench.runs.store.PairResult`), ``("failed", folder,
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -53,7 +54,12 @@ class DryRunCell:
 
 def plan_cells(sweep: Sweep) -> list[tuple[Cell, RunPlan]]:
     """Validate every cell (method options, split parameters, perturbations) and name its run folder."""
-    planned, seen = [], {}
+    return list(iter_plans(sweep))
+
+
+def iter_plans(sweep: Sweep) -> Iterator[tuple[Cell, RunPlan]]:
+    """:func:`plan_cells` one cell at a time (a listing can show each as soon as it is planned)."""
+    seen = {}
     for cell in sweep.cells:
         try:
             plan = plan_run(cell.opts, runs_dir=sweep.out)
@@ -63,18 +69,20 @@ def plan_cells(sweep: Sweep) -> list[tuple[Cell, RunPlan]]:
             raise RegbenchError(f"{sweep.path}: cells {seen[plan.run_dir]} and {cell.name} are the same run "
                                 f"({plan.run_dir}); drop one")
         seen[plan.run_dir] = cell.name
-        planned.append((cell, plan))
-    return planned
+        yield cell, plan
 
 
 def dry_run(sweep: Sweep) -> list[DryRunCell]:
     """The cells, their run folders and how much of each is stored; reads no scans for new cells."""
-    out = []
-    for cell, plan in plan_cells(sweep):
+    return list(iter_dry_run(sweep))
+
+
+def iter_dry_run(sweep: Sweep) -> Iterator[DryRunCell]:
+    """:func:`dry_run` one cell at a time, as each is planned."""
+    for cell, plan in iter_plans(sweep):
         stored = len(stored_ids(plan.run_dir, plan.fingerprint))
         total = len(RunFolder(plan).specs) if stored else None
-        out.append(DryRunCell(cell, plan.run_dir, stored, total))
-    return out
+        yield DryRunCell(cell, plan.run_dir, stored, total)
 
 
 class _CellProgress(Progress):

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -91,10 +92,16 @@ class Sweep:
     excluded: int  # cells dropped by the exclude rules
 
 
+#: cells a grid may have without --yes: each is planned (its method and split built) before the first one runs
+MAX_CELLS = 10_000
+
+
 def read_sweep(path: Path | str, limit: int | None = None, out: Path | None = None,
-               data_root_arg: str | None = None) -> Sweep:
+               data_root_arg: str | None = None, yes: bool = False) -> Sweep:
     """Parse and validate a sweep file; ``limit`` caps every cell's pairs, ``out`` and ``data_root_arg`` (the
-    command line's) replace the file's. Every mistake is one ConfigError line that names the file and the key."""
+    command line's) replace the file's. Every mistake is one ConfigError line that names the file and the key.
+    A grid of more than :data:`MAX_CELLS` cells is counted (from the axes' lengths, before any cell is made)
+    and refused unless ``yes``."""
     path = Path(path)
     try:
         raw = tomllib.loads(path.read_text())
@@ -133,6 +140,11 @@ def read_sweep(path: Path | str, limit: int | None = None, out: Path | None = No
     splits = _splits(raw["splits"], path)
     axes, fixed = _perturb(raw.get("perturb", {}), where)
     rules = _rules(raw.get("exclude", []), where, {name for name, _ in axes})
+    size = len(methods) * len(splits) * len(seeds) * math.prod(len(vals) for _, vals in axes)
+    if size > MAX_CELLS and not yes:
+        raise ConfigError(f"{where}: the grid has {size:,} cells (before exclusions), more than {MAX_CELLS:,}: "
+                          f"each is planned before the first runs (its method and split built), which takes "
+                          f"minutes and memory in proportion; add --yes to go on, or narrow an axis")
 
     cells, hits = [], [0] * len(rules)
     for (mlabel, mname, overrides), (slabel, sname, sset), values, seed in itertools.product(
