@@ -385,3 +385,42 @@ def test_a_huge_grid_is_counted_first_and_its_dry_run_streams(tmp_path, monkeypa
     assert code == 0, text
     lines = [line for line in text.splitlines() if line[:2] in ("1.", "2.", "3.")]
     assert len(lines) == 3 and all("new" in line for line in lines), text
+
+
+#: what docs/design.md ("Determinism") promises: every method repeats its results bit for bit at --threads 1;
+#: at --threads > 1 these were seen to differ between two identical runs (parallel reductions in Open3D's and
+#: small_gicp's thread pools sum in another order), and no method is promised to repeat.
+DIFFER_WITH_THREADS = ("gicp", "vgicp", "small-gicp", "kiss-icp", "fpfh-ransac")
+#: genz-icp's native library keeps state across its fresh pipelines: a pair's result depends on the pairs its
+#: worker registered before (so on --workers and --resume), at any thread count. Documented as not repeatable.
+HISTORY_DEPENDENT = ("genz-icp",)
+CLASSICAL = ("icp", "icp-p2l", "gicp", "vgicp", "small-gicp", "kiss-icp", "kiss-matcher", "fpfh-ransac", "fpfh-mac",
+             "fpfh-sc2pcr")
+#: fewer correspondences for the global methods, so that the test stays short (their code paths are the same)
+SMALL = {"fpfh-mac": {"max_keypoints": "600", "max_correspondences": "400"},
+         "fpfh-sc2pcr": {"max_keypoints": "600", "max_points": "600"}, "fpfh-ransac": {"max_keypoints": "600"}}
+
+
+def test_every_classical_method_repeats_its_results_bit_for_bit_at_one_thread(tiny_kitti):
+    """Two workers of --threads 1 (pinned to one CPU, as the pool's are) give the same transforms, whatever the
+    worker computed before (here: the other evaluator's pairs)."""
+    from regbench.engine.worker import PairEvaluator
+    from regbench.recipe import Recipe
+    from regbench.registry import methods
+
+    root, split, _ = tiny_kitti
+    assert set(DIFFER_WITH_THREADS) <= set(CLASSICAL) and set(CLASSICAL + HISTORY_DEPENDENT) <= set(methods.names())
+    saved = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(saved)})
+    try:
+        for name in CLASSICAL:
+            runs = []
+            for _ in range(2):
+                recipe = Recipe(name, SMALL.get(name, {}), str(split), {}, 0, (), (), str(root))
+                evaluator = PairEvaluator(recipe, threads=1)
+                runs.append([evaluator.evaluate(spec) for spec in evaluator.split.pairs(limit=2)])
+            for a, b in zip(*runs):
+                assert a.status == b.status == "ok", (name, a.error, b.error)
+                assert np.array_equal(a.T_est, b.T_est), name
+    finally:
+        os.sched_setaffinity(0, saved)
