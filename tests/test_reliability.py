@@ -64,6 +64,13 @@ def test_a_run_and_its_resume_store_every_pair_whatever_the_locale(tiny_kitti, t
     assert done.returncode == 0, done.stderr
     meta, df = read_run(out)
     assert sorted(df["idx"]) == [0, 1, 2, 3, 4] and df["status"].eq("ok").all()
+    grid = tmp_path / "grid.toml"
+    grid.write_text(f'methods = ["identity"]\nsplits = ["{split}"]\nseeds = [0, 1]\nlimit = 3\n'
+                    f'data_root = "{root}"\n')
+    done = _program("sweep", str(grid), "--out", str(tmp_path / "sweep"), env=env)
+    assert done.returncode == 0, done.stderr
+    cells = sorted(p for p in (tmp_path / "sweep").iterdir() if p.is_dir())
+    assert len(cells) == 2 and all(len(read_run(c)[1]) == 3 for c in cells)
 
 
 def _cli(*args: str):
