@@ -17,7 +17,6 @@ the sampled points, never before sampling. See docs/datasets.md.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 
@@ -50,16 +49,6 @@ class InputParams:
     @property
     def active(self) -> bool:
         return self.points > 0
-
-
-def describe(p: InputParams | dict[str, Any] | None) -> str:
-    """One line for reports: ``full scans`` or ``1024 points per cloud (random subset, padded)``."""
-    if isinstance(p, dict):
-        p = InputParams(**{k: v for k, v in p.items() if k in ("points", "sampling", "pad")})
-    if p is None or not p.active:
-        return "full scans"
-    rule = "random subset" if p.sampling == "random" else "first points in file order"
-    return f"{p.points} points per cloud ({rule}{', padded' if p.pad else ''})"
 
 
 def sample_cloud(cloud: Cloud, p: InputParams, rng: np.random.Generator) -> Cloud:

@@ -15,7 +15,7 @@ from typing import Any
 
 __all__ = ["Run", "load_runs", "build_report", "write_plots"]
 
-_HOMES = {"Run": "tables", "load_runs": "tables", "build_report": "export", "write_plots": "plots"}
+_HOMES = {"Run": "tables", "load_runs": "tables", "build_report": "render", "write_plots": "plots"}
 
 
 def __getattr__(name: str) -> Any:

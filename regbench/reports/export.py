@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Iterable
+from typing import Any
 
 from ..errors import RegbenchError, UnknownNameError
 from ..metrics.pose_error import PAIR_COLUMNS, THRESHOLD_PRESETS, Thresholds
@@ -46,9 +47,18 @@ def conventions(thresholds: Thresholds) -> list[str]:
 
 def input_by_split(runs: list[Run]) -> dict[str, str]:
     """What every method of each split was given (``full scans`` or the ``[input]`` setting), from the runs."""
-    from ..datasets.method_input import describe
+    return {run.split_group: describe_input((run.meta.get("split_config") or {}).get("input")) for run in runs}
 
-    return {run.split_group: describe((run.meta.get("split_config") or {}).get("input")) for run in runs}
+
+def describe_input(setting: dict[str, Any] | None) -> str:
+    """One line from a run's recorded ``[input]`` setting (``split_config.input``, as
+    :class:`regbench.datasets.method_input.InputParams` resolved it): ``full scans`` or ``1024 points per cloud
+    (random subset, padded)``. Runs recorded before the setting existed have none: full scans."""
+    points = int((setting or {}).get("points") or 0)
+    if points <= 0:
+        return "full scans"
+    rule = "random subset" if setting.get("sampling", "random") == "random" else "first points in file order"
+    return f"{points} points per cloud ({rule}{', padded' if setting.get('pad', True) else ''})"
 
 
 def _run_notes(runs: list[Run]) -> list[str]:
@@ -97,6 +107,18 @@ def _grid(table: Table, fmt: str) -> list[tuple[str, list[str]]]:
                 row.append("" if text is None else PUBLISHED_MARKUP[fmt].format(text))
         rows.append((published.name, row))
     return rows
+
+
+def report_inputs(runs: Iterable[Run], fmt: str, published: Iterable[str]) -> tuple[list[Run], list]:
+    """The runs of a report (one per row and split, checked) and the published values it places beside them."""
+    from .published import published_values
+
+    if fmt not in FORMATS:
+        raise UnknownNameError("report format", fmt, FORMATS)
+    runs = unique_runs(runs)
+    if not runs:
+        raise RegbenchError("no runs to report")
+    return runs, [v for spec in published for v in published_values(spec)]
 
 
 def published_notes(runs: list[Run], thresholds: Thresholds, published: list | None) -> list[str]:
@@ -248,43 +270,16 @@ def _latex_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
 
 # --- the report -----------------------------------------------------------------------------------------------
 
-def build_report(runs: Iterable[Run], fmt: str = "md",
-                 thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
-                 published: Iterable[str] = ()) -> str:
-    """The whole report over ``runs`` as text: a header, then the accuracy (paper and isotropic), recall and
-    compute tables, with one row per label (or method) and one column group per split, then the robustness,
-    distance and per-sequence tables where the runs make them.
-
-    Args:
-        runs: the order of first appearance orders the rows and the split groups.
-        fmt: ``"md"`` (GitHub Markdown), ``"latex"`` (booktabs tables, the header as ``%`` comments), ``"html"``
-            (one self-contained page, :mod:`regbench.reports.html`) or ``"csv"`` (one row per (row, split) with
-            every number in report units, no markup; the conventions are in the column names: ``paper_*`` /
-            ``iso_*``, units ``_cm`` / ``_deg`` / ``_pct`` / ``_ms`` / ``_mb``, the recall thresholds in
-            ``rr_thresholds``; published numbers are not part of it).
-        thresholds: registration-recall thresholds.
-        published: ``--published`` arguments (``posdiffnet_aaai24``, ``posdiffnet_aaai24:kitti_training``):
-            published rows beside the measured ones of the same split and convention.
-
-    Raises:
-        RegbenchError: no runs, an unknown format or published set, or two different runs that would share a
-            row (same label, or same method unlabelled, on one split).
-    """
+def build_text_report(runs: Iterable[Run], fmt: str = "md",
+                      thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+                      published: Iterable[str] = ()) -> str:
+    """The report as Markdown, LaTeX or CSV (:func:`regbench.reports.render.build_report` documents the arguments;
+    the HTML page is :mod:`regbench.reports.html`)."""
     from .curves import extra_sections
-    from .published import published_values
 
-    if fmt not in FORMATS:
-        raise UnknownNameError("report format", fmt, FORMATS)
-    runs = unique_runs(runs)
-    if not runs:
-        raise RegbenchError("no runs to report")
-    values = [v for spec in published for v in published_values(spec)]
+    runs, values = report_inputs(runs, fmt, published)
     if fmt == "csv":
         return summary_frame(runs, thresholds).to_csv(index=False)
-    if fmt == "html":
-        from .html import build_html
-
-        return build_html(runs, thresholds, values)
     tables = build_tables(runs, thresholds, values)
     extra = extra_sections(runs, thresholds, figures=False)[0]
     notes = published_notes(runs, thresholds, values)

@@ -30,10 +30,11 @@ from ... import se3
 from ...errors import DataError
 from ..kitti import write_bin, write_calib_tr, write_poses
 from .params import SimParams
-from .scene import Scene, StreetGrid, Terrain, build_scene
+from .scene import Scene, StreetGrid, Terrain
 from .sensor import Scan, Sensor, Targets
 from .temporaries import before_publish, remove_abandoned, remove_abandoned_files, writing
 from .trajectory import MAX_SPEED, Trajectory, drive
+from .world import build_scene
 
 SIM_VERSION = 1
 DT_S = 0.1

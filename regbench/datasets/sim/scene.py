@@ -138,22 +138,3 @@ class Scene:
 
     def triangle_count(self) -> int:
         return int(sum(len(T) for _, T in self.static.values()))
-
-
-def build_scene(entropy: list[int], grid: StreetGrid, terrain: Terrain,
-                extent: tuple[float, float, float, float], dynamic: bool) -> Scene:
-    """Lay out the static world in ``extent`` and, if ``dynamic``, its moving agents.
-
-    Args:
-        entropy: the scene's seed words; every part of the layout extends them with its own key.
-        grid: the street grid the ego trajectory was planned on.
-        terrain: the ground relief.
-        extent: (xmin, xmax, ymin, ymax) box to fill.
-        dynamic: whether to add moving vehicles and pedestrians.
-    """
-    from .agents import Agents
-    from .layout import lay_out_static
-
-    static = lay_out_static(entropy, grid, terrain, extent)
-    agents = Agents.random(np.random.default_rng([*entropy, 7]), grid, terrain, extent) if dynamic else None
-    return Scene(terrain, grid, extent, static, agents)
