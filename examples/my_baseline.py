@@ -8,8 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from regbench.core import Estimate
-from regbench.methods import Method
+from regbench.plugin import Estimate, Method
 
 
 @dataclass(frozen=True)

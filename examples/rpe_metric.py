@@ -8,7 +8,7 @@ in the report, with no change to the harness:
 
 import numpy as np
 
-from regbench.metrics.contract import Column, Metric, TableSpec
+from regbench.plugin import Column, Metric, TableSpec
 
 
 class RelativeTranslationError(Metric):

@@ -32,26 +32,43 @@ def group_entry_points(group: str):
     return _entry_points_on(tuple(sys.path)).select(group=group)
 
 
+#: Every registry made, in order (the four below, then any a higher layer makes: the sweep engines'); a plugin file
+#: is searched for the plugins of each.
+_REGISTRIES: list[Registry] = []
+
+
 class Registry:
     """A name -> class table of one kind of plugin."""
 
-    def __init__(self, kind: str, group: str, builtins: dict[str, str], base_path: str):
+    def __init__(self, kind: str, group: str, builtins_path: str, base_path: str):
+        _REGISTRIES.append(self)
         self.kind = kind
         self.group = group
-        self._builtins = dict(builtins)
+        self._builtins_path = builtins_path
         self._base_path = base_path
         self._classes: dict[str, type] = {}
         self._entry_points_loaded = False
+        self._builtins: dict[str, str] = {}
+
+    @staticmethod
+    def _attribute(path: str):
+        module, attr = path.split(":")
+        return getattr(importlib.import_module(module), attr)
 
     @property
     def base(self) -> type:
-        module, attr = self._base_path.split(":")
-        return getattr(importlib.import_module(module), attr)
+        return self._attribute(self._base_path)
+
+    def accepts(self, obj: type) -> bool:
+        """Whether a class found in a plugin file is one of this kind's plugins (a subclass of the base)."""
+        base = self.base
+        return issubclass(obj, base) and obj is not base
 
     def _load_entry_points(self) -> None:
         if self._entry_points_loaded:
             return
         self._entry_points_loaded = True
+        self._builtins = dict(self._attribute(self._builtins_path))  # the built-ins first: their order is kept
         for ep in group_entry_points(self.group):
             if ep.name not in self._builtins and ep.name not in self._classes:
                 self._builtins[ep.name] = ep.value
@@ -95,86 +112,14 @@ class Registry:
         return cls
 
 
-methods = Registry(
-    "method",
-    "regbench.methods",
-    {
-        "identity": "regbench.methods.base:Identity",
-        "icp": "regbench.methods.open3d_icp:PointToPointICP",
-        "icp-p2l": "regbench.methods.open3d_icp:PointToPlaneICP",
-        "gicp": "regbench.methods.open3d_icp:GeneralizedICP",
-        "small-gicp": "regbench.methods.small_gicp:SmallGICP",
-        "vgicp": "regbench.methods.small_gicp:SmallVGICP",
-        "kiss-icp": "regbench.methods.kiss_icp:KissICP",
-        "fpfh-ransac": "regbench.methods.fpfh:FpfhRansac",
-        "fpfh-sc2pcr": "regbench.methods.sc2pcr:FpfhSC2PCR",
-        "fpfh-mac": "regbench.methods.mac:FpfhMAC",
-        "genz-icp": "regbench.methods.genz_icp:GenZICP",
-        "kiss-matcher": "regbench.methods.kiss_matcher:KissMatcher",
-        "posdiffnet": "regbench.methods.posdiffnet.method:PosDiffNet",
-        "posdiffnet-nodiff": "regbench.methods.posdiffnet.method:PosDiffNetNoDiff",
-        "posdiffnet-gat": "regbench.methods.posdiffnet.method:PosDiffNetGAT",
-        "posdiffnet-attnknn": "regbench.methods.posdiffnet.method:PosDiffNetAttnKNN",
-        "posdiffnet-pointpn": "regbench.methods.posdiffnet.method:PosDiffNetPointPN",
-        "posdiffnet-featrewire": "regbench.methods.posdiffnet.method:PosDiffNetFeatRewire",
-        "posdiffnet-nowindow": "regbench.methods.posdiffnet.method:PosDiffNetNoWindow",
-        "posdiffnet-nobeltrami": "regbench.methods.posdiffnet.method:PosDiffNetNoBeltrami",
-        "posdiffnet-notransformer": "regbench.methods.posdiffnet.method:PosDiffNetNoTransformer",
-        "posdiffnet-geotransformer": "regbench.methods.posdiffnet.method:PosDiffNetGeoTransformer",
-        "posdiffnet-nobeltramiemb": "regbench.methods.posdiffnet.method:PosDiffNetNoBeltramiEmb",
-        "posdiffnet-noode": "regbench.methods.posdiffnet.method:PosDiffNetNoODE",
-        "posdiffnet-geoemb": "regbench.methods.posdiffnet.method:PosDiffNetGeoEmb",
-        "geotransformer": "regbench.methods.geotransformer.method:GeoTransformer",
-        "dcp": "regbench.methods.dcp.method:DCP",
-    },
-    "regbench.methods.base:Method",
-)
+# Each kind's built-ins are declared beside its code (``BUILTINS`` in the package), as a plugin package declares
+# its own in an entry point; the table is imported when a name of that kind is first asked for.
+methods = Registry("method", "regbench.methods", "regbench.methods:BUILTINS", "regbench.methods.base:Method")
+perturbations = Registry("perturbation", "regbench.perturbations", "regbench.perturbations:BUILTINS",
+                         "regbench.perturbations.base:Perturbation")
+datasets = Registry("dataset", "regbench.datasets", "regbench.datasets:BUILTINS", "regbench.datasets.base:Dataset")
+metrics = Registry("metric", "regbench.metrics", "regbench.metrics:BUILTINS", "regbench.metrics.contract:Metric")
 
-perturbations = Registry(
-    "perturbation",
-    "regbench.perturbations",
-    {
-        "gaussian": "regbench.perturbations.noise:Gaussian",
-        "se3": "regbench.perturbations.synthetic_se3:SyntheticSE3",
-        "rain": "regbench.perturbations.weather:Rain",
-        "snow": "regbench.perturbations.weather:Snow",
-        "fog": "regbench.perturbations.weather:Fog",
-        "outliers": "regbench.perturbations.clutter:Outliers",
-        "dropout": "regbench.perturbations.sampling:Dropout",
-        "subsample": "regbench.perturbations.sampling:Subsample",
-        "crop": "regbench.perturbations.sampling:Crop",
-    },
-    "regbench.perturbations.base:Perturbation",
-)
-
-datasets = Registry(
-    "dataset",
-    "regbench.datasets",
-    {
-        "sim": "regbench.datasets.sim:SimDataset",
-        "kitti": "regbench.datasets.kitti:KittiDataset",
-        "boreas": "regbench.datasets.boreas:BoreasDataset",
-        "3dmatch": "regbench.datasets.threedmatch:ThreeDMatchDataset",
-        "generic": "regbench.datasets.generic:GenericDataset",
-    },
-    "regbench.datasets.base:Dataset",
-)
-
-# The order is the order of summary.json's sections and of the report's tables.
-metrics = Registry(
-    "metric",
-    "regbench.metrics",
-    {
-        "paper": "regbench.metrics.contract:Paper",
-        "isotropic": "regbench.metrics.contract:Isotropic",
-        "recall": "regbench.metrics.contract:Recall",
-        "compute": "regbench.metrics.contract:Compute",
-        "indoor": "regbench.metrics.indoor:IndoorRecall",
-    },
-    "regbench.metrics.contract:Metric",
-)
-
-_REGISTRIES = (methods, perturbations, datasets, metrics)
 
 
 def load_plugin_file(path: str | Path) -> list[str]:
@@ -193,14 +138,13 @@ def load_plugin_file(path: str | Path) -> list[str]:
     except Exception as exc:  # a plugin's own bug: report it in one line, with where it happened
         raise RegbenchError(f"plugin {path.name} failed to import: {type(exc).__name__}: {exc}") from None
     added = []
-    for registry in _REGISTRIES:
-        base = registry.base
+    for registry in list(_REGISTRIES):
         for obj in vars(module).values():
-            if isinstance(obj, type) and issubclass(obj, base) and obj is not base and obj.__module__ == module_name:
+            if isinstance(obj, type) and obj.__module__ == module_name and registry.accepts(obj):
                 if getattr(obj, "name", ""):
                     registry.add(obj)
                     added.append(obj.name)
     if not added:
-        raise RegbenchError(f"plugin {path.name} defines no Method (or Perturbation, Dataset, Metric) subclass with "
-                            f"a `name`")
+        raise RegbenchError(f"plugin {path.name} defines no Method (or Perturbation, Dataset, Metric, sweep engine) "
+                            f"class with a `name`")
     return added

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import pytest
 
 from regbench.errors import RegbenchError, UnknownNameError
+from regbench import registry as registry_module
 from regbench.registry import Registry, load_plugin_file, methods
 
 
@@ -21,10 +23,24 @@ def test_entry_points_register_third_party_methods(tmp_path, monkeypatch):
     (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: thirdparty-reg\nVersion: 1.0\n")
     (dist / "entry_points.txt").write_text("[regbench.methods]\nshift = thirdparty_reg:Shift\n")
     monkeypatch.syspath_prepend(str(tmp_path))
-    registry = Registry("method", "regbench.methods", {"identity": "regbench.methods.base:Identity"},
-                        "regbench.methods.base:Method")
+    registry = Registry("method", "regbench.methods", "regbench.methods:BUILTINS", "regbench.methods.base:Method")
     assert "shift" in registry.names()
+    assert registry.ordered_names()[-1] == "shift"  # after every built-in, which keep their declared order
     assert registry.get("shift").description == "third party"
+
+
+def test_the_core_registry_names_no_plugin():
+    """The built-ins are declared beside their packages' code, as plugin packages declare theirs."""
+    source = (Path(registry_module.__file__)).read_text()
+    assert "regbench.methods.open3d_icp" not in source and "PosDiffNet" not in source and "weather" not in source
+    assert methods.ordered_names()[:3] == ["identity", "icp", "icp-p2l"]
+    from regbench.methods.posdiffnet.config import VARIANTS
+
+    ablations = [n for n in methods.ordered_names() if n.startswith("posdiffnet")]
+    assert len(ablations) == len(VARIANTS) and ablations[0] == "posdiffnet"
+    for name in ablations:  # every row of the one table is a method whose class says what it changes
+        key = "full" if name == "posdiffnet" else name.removeprefix("posdiffnet-")
+        assert methods.get(name).description == (VARIANTS[key].description or methods.get("posdiffnet").description)
 
 
 def test_builtins_are_not_imported_until_used():

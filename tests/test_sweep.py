@@ -157,6 +157,27 @@ def test_finished_cells_are_reused_by_either_command(tiny_kitti, tmp_path, monke
     assert [o.state for o in run_sweep(read_sweep(path), LocalEngine(1))] == ["reused", "reused"]
 
 
+def test_a_third_engine_is_one_file(tiny_kitti, tmp_path):
+    """An engine from a --plugin file runs a 2-cell sweep, and its cells hold what the local engine's hold."""
+    root, split, _ = tiny_kitti
+    path = write_sweep(tmp_path / "two.toml", root, split, TWO, head='out = "serial"')
+    result = CliRunner().invoke(main, ["sweep", str(path), "--engine", "serial", "--plugin",
+                                       str(PLUGINS / "serial_engine.py")])
+    assert result.exit_code == 0, result.output
+    local = run_sweep(read_sweep(write_sweep(tmp_path / "local.toml", root, split, TWO, head='out = "local"')),
+                      LocalEngine(1))
+    serial = sorted((tmp_path / "serial").glob("identity_*"))
+    assert len(serial) == 2 == len(local)
+    for folder, outcome in zip(serial, sorted(local, key=lambda o: o.run_dir.name)):
+        assert folder.name == outcome.run_dir.name
+        ours, theirs = read_run(folder)[1], read_run(outcome.run_dir)[1]
+        assert len(ours) == 3 and ours["pair_id"].tolist() == theirs["pair_id"].tolist()
+        for column in ("rte_m", "rre_deg", "est_3", "gt_3", "status"):
+            assert ours[column].tolist() == theirs[column].tolist()
+    unknown = CliRunner().invoke(main, ["sweep", str(path), "--engine", "serail"])
+    assert unknown.exit_code == 2 and "unknown engine 'serail'. Did you mean 'serial'" in unknown.stderr
+
+
 def test_a_failing_cell_fails_alone_and_is_listed(tiny_kitti, tmp_path):
     root, split, _ = tiny_kitti
     write_kitti(root, seq="01")

@@ -8,14 +8,14 @@ from pathlib import Path
 
 import click
 
-from ..errors import RegbenchError
 from .options import at_least, data_root_option
 
 
 @click.command()
 @click.argument("sweep_file", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True,
-              help="local: a process pool, as `regbench run`; ray: a local Ray instance, or a cluster with --address.")
+@click.option("--engine", default="local", show_default=True, metavar="NAME",
+              help="local: a process pool, as `regbench run`; ray: a local Ray instance, or a cluster with --address; "
+                   "or the name of an engine that a --plugin file or an installed package defines.")
 @click.option("--address", default=None, metavar="ADDR",
               help="A running Ray cluster (`auto`: $RAY_ADDRESS or the one started here by `ray start --head`).")
 @click.option("--workers", type=int, default=None,
@@ -29,15 +29,18 @@ from .options import at_least, data_root_option
 @click.option("--dry-run", is_flag=True, help="List the cells, their run folders and what is already done.")
 @click.option("--ship-data", is_flag=True,
               help="Ray: the driver reads each pair's scans and ships them to the workers (no shared data disk).")
-def sweep(sweep_file, engine, address, workers, limit, out, data_root, resume, dry_run, ship_data) -> None:
+@click.option("--plugin", "plugins", multiple=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="A Python file defining a sweep engine (repeatable); the sweep file's own `plugins` hold methods.")
+def sweep(sweep_file, engine, address, workers, limit, out, data_root, resume, dry_run, ship_data, plugins) -> None:
     """Run the grid of SWEEP_FILE (methods x splits x perturbation axes x seeds); finished cells are reused."""
+    from ..engine.base import EngineOptions, engines
+    from ..registry import load_plugin_file
     from ..sweep.spec import read_sweep
     from .sweep_ui import SweepDisplay, print_dry_run, print_sweep_summary
 
-    if address and engine != "ray":
-        raise RegbenchError("--address needs --engine ray")
-    if ship_data and engine != "ray":
-        raise RegbenchError("--ship-data needs --engine ray (the local engine reads the scans in its workers)")
+    for plugin in plugins:
+        load_plugin_file(plugin)
+    engine_class = engines.get(engine)  # an unknown name is refused with the close ones, before any work
     at_least("--workers", workers, 1)
     spec = read_sweep(sweep_file, limit=limit, out=out, data_root_arg=data_root)
     if dry_run:
@@ -47,17 +50,7 @@ def sweep(sweep_file, engine, address, workers, limit, out, data_root, resume, d
         return
     from ..sweep.driver import run_sweep
 
-    if engine == "ray":
-        from ..engine.ray_engine import RayEngine
-
-        runner = RayEngine(address=address, num_cpus=None if address else workers, threads=spec.threads,
-                           ship_data=ship_data)
-    else:
-        from ..engine import prefork
-        from ..engine.local import LocalEngine
-
-        prefork.start(spec.threads)  # the workers' libraries load in the fork server while the cells are prepared
-        runner = LocalEngine(workers or spec.workers)
+    runner = engine_class.from_options(EngineOptions(workers, spec.threads, address, ship_data), spec.workers)
     command = ("regbench", *sys.argv[1:])
     spec.cells = [replace(cell, opts=replace(cell.opts, command=command)) for cell in spec.cells]
     with SweepDisplay(spec) as display:

@@ -22,6 +22,17 @@ class LocalEngine:
         self.workers = workers
         self.pools: list[LocalPool] = []
 
+    @classmethod
+    def from_options(cls, options, sweep_workers: int) -> LocalEngine:
+        if options.address:
+            raise RegbenchError("--address needs --engine ray")
+        if options.ship_data:
+            raise RegbenchError("--ship-data needs --engine ray (the local engine reads the scans in its workers)")
+        from . import prefork
+
+        prefork.start(options.threads)  # the workers' libraries load in the fork server while the cells are prepared
+        return cls(options.workers or sweep_workers)
+
     def start(self) -> None: ...
 
     def close(self) -> None:

@@ -143,6 +143,11 @@ class RayEngine:
         self.ray = None
         self.actor_class = None
 
+    @classmethod
+    def from_options(cls, options, sweep_workers: int) -> RayEngine:
+        return cls(address=options.address, num_cpus=None if options.address else options.workers,
+                   threads=options.threads, ship_data=options.ship_data)
+
     def start(self) -> None:
         if not self.address and "ray" not in sys.modules:
             # A private instance listens on the loopback only: Ray's own switch for machines that are no cluster

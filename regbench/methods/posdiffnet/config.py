@@ -19,32 +19,55 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, NamedTuple
 
 from ...errors import ConfigError
 from .._common import check_fraction, check_non_negative, check_positive
 
 Preset = Literal["paper", "reference", "mini"]
 
-# The variants of the paper's ablation tables: registry name "posdiffnet-KEY" (the full model: "posdiffnet"), the
-# defaults it changes (on top of the preset, for fields the user does not set), and the paper's row. The registry's
-# classes are generated from this table (method.py).
-VARIANTS: dict[str, tuple[dict[str, Any], str]] = {
-    "full": ({}, "full model (with all modules)"),
-    "nodiff": ({"beltrami": False, "transformer_ode": False}, "w/o neural ODE & Beltrami"),
-    "gat": ({"graph_learner": "gat"}, "GAT + Beltrami diffusion"),
-    "attnknn": ({"graph_learner": "attnknn"}, "Self Attention & KNN + Beltrami diffusion"),
-    "pointpn": ({"graph_learner": "pointpn"}, "Point-PN + Beltrami diffusion"),
-    "featrewire": ({"rewiring": "feature"}, "original Beltrami rewiring"),
-    "nowindow": ({"use_windows": False}, "w/o window"),
-    "nobeltrami": ({"beltrami": False}, "w/o Beltrami diffusion"),
-    "notransformer": ({"transformer_kind": "none"}, "w/o diffusion-based Transformer"),
-    "geotransformer": ({"transformer_kind": "geometric"}, "w/ Geometric Transformer"),
-    "nobeltramiemb": ({"position_embedding": "coordinates"}, "w/o Beltrami embedding"),
-    "noode": ({"transformer_ode": False}, "w/o neural ODE"),
-    "geoemb": ({"position_embedding": "geometric"}, "w/ Geometric (positional) embedding"),
+# The variants of the paper's ablation tables, the one table every list of them is read from: registry name
+# "posdiffnet-KEY" (the full model: "posdiffnet"), the defaults it changes (on top of the preset, for fields the user
+# does not set), the paper's row, and the name stem and description of its method class (method.py generates the
+# classes; regbench.methods' table of built-ins names them).
+class Variant(NamedTuple):
+    changes: dict[str, Any]
+    paper_row: str
+    stem: str
+    description: str
+
+
+VARIANTS: dict[str, Variant] = {
+    "full": Variant({}, "full model (with all modules)", "", ""),
+    "nodiff": Variant({"beltrami": False, "transformer_ode": False}, "w/o neural ODE & Beltrami", "NoDiff",
+                      "PosDiffNet without Beltrami diffusion or ODE transformer (discrete feature-position layers; "
+                      "no geometric structure embedding)."),
+    "gat": Variant({"graph_learner": "gat"}, "GAT + Beltrami diffusion", "GAT",
+                   "PosDiffNet with GAT layers as the Beltrami diffusion's graph learner."),
+    "attnknn": Variant({"graph_learner": "attnknn"}, "Self Attention & KNN + Beltrami diffusion", "AttnKNN",
+                       "PosDiffNet with kNN self-attention as the Beltrami diffusion's graph learner."),
+    "pointpn": Variant({"graph_learner": "pointpn"}, "Point-PN + Beltrami diffusion", "PointPN",
+                       "PosDiffNet with Point-PN as the Beltrami diffusion's graph learner."),
+    "featrewire": Variant({"rewiring": "feature"}, "original Beltrami rewiring", "FeatRewire",
+                          "PosDiffNet with the original Beltrami rewiring (positions learnt from features)."),
+    "nowindow": Variant({"use_windows": False}, "w/o window", "NoWindow",
+                        "PosDiffNet without the window module (patch matching over all patches)."),
+    "nobeltrami": Variant({"beltrami": False}, "w/o Beltrami diffusion", "NoBeltrami",
+                          "PosDiffNet without Beltrami diffusion (the ODE transformer kept)."),
+    "notransformer": Variant({"transformer_kind": "none"}, "w/o diffusion-based Transformer", "NoTransformer",
+                             "PosDiffNet without the feature-position transformer."),
+    "geotransformer": Variant({"transformer_kind": "geometric"}, "w/ Geometric Transformer", "GeoTransformer",
+                              "PosDiffNet with GeoTransformer's geometric transformer in place of the "
+                              "feature-position transformer."),
+    "nobeltramiemb": Variant({"position_embedding": "coordinates"}, "w/o Beltrami embedding", "NoBeltramiEmb",
+                             "PosDiffNet whose transformer sees the undiffused coordinate embedding."),
+    "noode": Variant({"transformer_ode": False}, "w/o neural ODE", "NoODE",
+                     "PosDiffNet with discrete transformer layers instead of the ODE (Beltrami diffusion kept)."),
+    "geoemb": Variant({"position_embedding": "geometric"}, "w/ Geometric (positional) embedding", "GeoEmb",
+                      "PosDiffNet with GeoTransformer's geometric structure embedding as the transformer's "
+                      "position term."),
 }
-ABLATIONS: dict[str, dict[str, Any]] = {key: changes for key, (changes, _) in VARIANTS.items()}
+ABLATIONS: dict[str, dict[str, Any]] = {key: variant.changes for key, variant in VARIANTS.items()}
 
 # The value each architecture field added after the first shipped weights had before it existed: a checkpoint
 # without the field was made with this value.
@@ -325,3 +348,8 @@ MINI = dataclasses.replace(
 )
 
 PRESETS: dict[str, PosDiffNetConfig] = {"paper": PAPER, "reference": REFERENCE, "mini": MINI}
+
+
+def variant_name(key: str) -> str:
+    """The registry name of a variant: ``posdiffnet`` for the full model, ``posdiffnet-KEY`` for an ablation."""
+    return "posdiffnet" if key == "full" else f"posdiffnet-{key}"

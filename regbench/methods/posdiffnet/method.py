@@ -27,7 +27,7 @@ from ...core import Estimate
 from ...errors import ConfigError
 from .._learned import UNTRAINED, LearnedMethod, check_shipped  # noqa: F401 - UNTRAINED: also this module's name
 from ..nn.pyramid import PyramidCache, PyramidParams, build_pyramid, frame_origin
-from .config import VARIANTS, PosDiffNetConfig
+from .config import VARIANTS, PosDiffNetConfig, Variant, variant_name
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 # The weights shipped in the package, per ablation; each is for the ``mini`` preset without overrides, trained on
@@ -174,33 +174,15 @@ class PosDiffNet(LearnedMethod):
 # The ablations, generated from config.VARIANTS: each only changes the defaults of its configuration. Module-level
 # names (PosDiffNetNoDiff, NoDiffConfig, ...) so that the registry can name them.
 
-VARIANT_CLASSES = {
-    "nodiff": ("NoDiff", "PosDiffNet without Beltrami diffusion or ODE transformer (discrete feature-position "
-                         "layers; no geometric structure embedding)."),
-    "gat": ("GAT", "PosDiffNet with GAT layers as the Beltrami diffusion's graph learner."),
-    "attnknn": ("AttnKNN", "PosDiffNet with kNN self-attention as the Beltrami diffusion's graph learner."),
-    "pointpn": ("PointPN", "PosDiffNet with Point-PN as the Beltrami diffusion's graph learner."),
-    "featrewire": ("FeatRewire", "PosDiffNet with the original Beltrami rewiring (positions learnt from features)."),
-    "nowindow": ("NoWindow", "PosDiffNet without the window module (patch matching over all patches)."),
-    "nobeltrami": ("NoBeltrami", "PosDiffNet without Beltrami diffusion (the ODE transformer kept)."),
-    "notransformer": ("NoTransformer", "PosDiffNet without the feature-position transformer."),
-    "geotransformer": ("GeoTransformer", "PosDiffNet with GeoTransformer's geometric transformer in place of the "
-                                         "feature-position transformer."),
-    "nobeltramiemb": ("NoBeltramiEmb", "PosDiffNet whose transformer sees the undiffused coordinate embedding."),
-    "noode": ("NoODE", "PosDiffNet with discrete transformer layers instead of the ODE (Beltrami diffusion kept)."),
-    "geoemb": ("GeoEmb", "PosDiffNet with GeoTransformer's geometric structure embedding as the transformer's "
-                         "position term."),
-}
-
-
-def _make_variant(ablation: str, stem: str, description: str) -> type[PosDiffNet]:
-    config = dataclass(frozen=True)(type(f"{stem}Config", (PosDiffNetConfig,), {
+def _make_variant(ablation: str, variant: Variant) -> type[PosDiffNet]:
+    config = dataclass(frozen=True)(type(f"{variant.stem}Config", (PosDiffNetConfig,), {
         "ablation": ablation, "__annotations__": {"ablation": ClassVar[str]}, "__module__": __name__,
-        "__doc__": f"PosDiffNetConfig of the {ablation!r} variant ({VARIANTS[ablation][1]})."}))
-    return type(f"PosDiffNet{stem}", (PosDiffNet,), {
-        "name": f"posdiffnet-{ablation}", "description": description, "Config": config, "__module__": __name__})
+        "__doc__": f"PosDiffNetConfig of the {ablation!r} variant ({variant.paper_row})."}))
+    return type(f"PosDiffNet{variant.stem}", (PosDiffNet,), {
+        "name": variant_name(ablation), "description": variant.description, "Config": config, "__module__": __name__})
 
 
-for _ablation, (_stem, _description) in VARIANT_CLASSES.items():
-    _cls = _make_variant(_ablation, _stem, _description)
-    globals()[_cls.__name__], globals()[_cls.Config.__name__] = _cls, _cls.Config
+for _ablation, _variant in VARIANTS.items():
+    if _ablation != "full":
+        _cls = _make_variant(_ablation, _variant)
+        globals()[_cls.__name__], globals()[_cls.Config.__name__] = _cls, _cls.Config
