@@ -2,7 +2,7 @@
 VENV ?= .venv
 RB := $(VENV)/bin/regbench
 
-.PHONY: setup demo test bench
+.PHONY: setup demo test lint bench
 
 setup:
 	@scripts/bootstrap.sh
@@ -15,6 +15,10 @@ demo: setup
 
 test: setup
 	$(VENV)/bin/python -m pytest -q
+
+# ruff, with the rules and line length of pyproject.toml ([tool.ruff]); CI runs it before the tests.
+lint: setup
+	$(VENV)/bin/ruff check regbench tests benchmarks scripts examples
 
 # Speed and scale measurements (minutes; not part of the test suite). Figures: benchmarks/README.md.
 bench: setup

@@ -44,7 +44,9 @@ def errors(T: np.ndarray, G: np.ndarray) -> tuple[float, float]:
 
 
 def kitti_pairs(root: Path):
-    scan = lambda k: np.fromfile(root / f"sequences/00/velodyne/{k:06d}.bin", np.float32).reshape(-1, 4)[:, :3]
+    def scan(k):
+        return np.fromfile(root / f"sequences/00/velodyne/{k:06d}.bin", np.float32).reshape(-1, 4)[:, :3]
+
     for line in (root / "reference/00_icp_refined_0-5.txt").read_text().splitlines():
         if line.startswith("#"):
             continue

@@ -135,7 +135,7 @@ def load_plugin_file(path: str | Path) -> list[str]:
     sys.modules[module_name] = module
     try:
         spec.loader.exec_module(module)
-    except Exception as exc:  # a plugin's own bug: report it in one line, with where it happened
+    except Exception as exc:  # noqa: BLE001 - a plugin's own bug: report it in one line, with where it happened
         raise RegbenchError(f"plugin {path.name} failed to import: {type(exc).__name__}: {exc}") from None
     added = []
     for registry in list(_REGISTRIES):

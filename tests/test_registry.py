@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from regbench.errors import RegbenchError, UnknownNameError
 from regbench import registry as registry_module
+from regbench.errors import RegbenchError, UnknownNameError
 from regbench.registry import Registry, load_plugin_file, methods
 
 

@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import sys
+from datetime import UTC
 from pathlib import Path
 
 import click
@@ -78,7 +79,7 @@ def pairs(split_name, split_opts, data_root, no_refine, poses_only, out) -> None
     """Write the pairs of a split (frames, ground truth, provenance) to a pair-list file. Works from poses
     alone; scans are read only where the split refines its ground truth by ICP (unless --no-refine)."""
     import json
-    from datetime import datetime, timezone
+    from datetime import datetime
     from importlib.metadata import version
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -107,7 +108,7 @@ def pairs(split_name, split_opts, data_root, no_refine, poses_only, out) -> None
     config = {k: v for k, v in split.resolved().items() if k in ("dataset", "protocol", "gt")}
     header = [f"split: {split.name} (version {split.version}){' poses only' if poses_only else ''}",
               f"config: {json.dumps(config, sort_keys=True)}",
-              f"written: {datetime.now(timezone.utc).isoformat(timespec='seconds')} by regbench {version('regbench')}"]
+              f"written: {datetime.now(UTC).isoformat(timespec='seconds')} by regbench {version('regbench')}"]
     try:
         n = pairlist.write(out, entries, header)
     except OSError as exc:

@@ -85,7 +85,7 @@ def print_dry_run(sweep: Sweep, cells: list[DryRunCell]) -> None:
     table, axes = _table(sweep, "run folder", "state", title=f"{sweep.path}: {len(cells)} cells "
                          f"({sweep.excluded} excluded), limit {cells[0].cell.opts.limit or 'none'}")
     states = {"new": 0, "done": 0, "partial": 0}
-    for k, item in enumerate(cells, start=1):
+    for item in cells:
         if not item.stored:
             state = "new"
         elif item.total is not None and item.stored >= item.total:

@@ -62,7 +62,8 @@ def robustness_series(runs: Iterable[Run]) -> list[Series]:
     out = []
     for prefix in prefixes:
         def rest(run: Run) -> tuple:
-            items = [(k, v) for k, v in flats[run.run_id].items() if k != prefix and not k.startswith(prefix + ".")]
+            items = [(k, v) for k, v in flats[run.run_id].items()
+                     if k != prefix and not k.startswith(prefix + ".")]  # noqa: B023 - used in this iteration
             return tuple(sorted(items, key=lambda kv: kv[0]))
 
         groups: dict[tuple, list[Run]] = {}

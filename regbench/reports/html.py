@@ -12,7 +12,7 @@ import html
 import json
 import re
 import shlex
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 import numpy as np
 
@@ -267,7 +267,7 @@ def build_html(runs: list[Run], thresholds: Thresholds, published: list | None =
              '<link rel="icon" href="data:,">', "<title>regbench report</title>", f"<style>{_CSS}</style></head><body>",
              "<header><h1>regbench report</h1>",
              f'<p class="muted">{len(runs)} runs on {len({r.split_group for r in runs})} splits, recall thresholds '
-             f'{_e(thresholds.label())}; written {datetime.now(timezone.utc).isoformat(timespec="seconds")}. '
+             f'{_e(thresholds.label())}; written {datetime.now(UTC).isoformat(timespec="seconds")}. '
              f'<span class="hint">Click a column header to sort.</span></p></header>',
              "<nav><ol>" + "".join(f'<li><a href="#{_e(a)}">{_e(t)}</a></li>' for a, t in toc) + "</ol></nav>"]
     parts += [f'<p class="footnote">{_e(note)}</p>' for note in notes]

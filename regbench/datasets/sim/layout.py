@@ -172,7 +172,7 @@ def _street_segment(rng: np.random.Generator, parts: Parts, terrain: Terrain, ax
     a, b = s0 + SIDEWALK_EDGE, s1 - SIDEWALK_EDGE
     for side in (-1.0, 1.0):
         def at(s: float, offset: float) -> tuple[float, float]:
-            x, y = street_point(axis, line, s, side * offset)
+            x, y = street_point(axis, line, s, side * offset)  # noqa: B023 - called in this iteration only
             return float(x), float(y)
 
         for s in np.arange(a, b, 5.0):  # curb stones in 5 m runs follow the relief
