@@ -71,7 +71,7 @@ def main() -> None:
     from regbench.methods.mac import MacConfig, mac
     from regbench.methods.sc2pcr import Sc2PcrConfig, sc2pcr
     from regbench.recipe import Recipe
-    from regbench.split import pair_seed
+    from regbench.split import pair_streams
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--kitti", type=Path, default=Path(__file__).resolve().parents[2] / "shared/data/kitti")
@@ -81,7 +81,7 @@ def main() -> None:
     front = FpfhFeaturesConfig()
 
     def load(split, spec):
-        return split.load_pair(spec, np.random.default_rng(pair_seed(0, spec.pair_id).spawn(2)[0]))
+        return split.load_pair(spec, np.random.default_rng(pair_streams(0, spec.pair_id)[0]))
 
     print("1. identity consensus / ground-truth consensus (FPFH matches within 0.6 m)")
     print(f"{'pair':24} {'dist m':>6} {'GT':>5} {'I':>5} {'I/GT':>5}   identity matches by source label")

@@ -240,4 +240,12 @@ def pair_seed(seed: int, pair_id: str) -> np.random.SeedSequence:
     return np.random.SeedSequence([check_seed(seed), zlib.crc32(pair_id.encode())])
 
 
-__all__ = ["Split", "PairSpec", "builtin_splits", "pair_seed"]
+def pair_streams(seed: int, pair_id: str) -> tuple[np.random.SeedSequence, np.random.SeedSequence]:
+    """The pair's two independent streams, (data, method): the data stream draws the perturbations and the input
+    sampling, the method stream seeds whatever randomness the method uses. Every caller that evaluates, trains on or
+    draws a pair takes them from here, so one pair id gets the same clouds in ``run``, ``train`` and ``show``."""
+    data, method = pair_seed(seed, pair_id).spawn(2)
+    return data, method
+
+
+__all__ = ["Split", "PairSpec", "builtin_splits", "pair_seed", "pair_streams"]

@@ -15,7 +15,7 @@ from regbench import se3
 from regbench.datasets import method_input, protocols, refine
 from regbench.metrics import indoor as metrics_indoor
 from regbench.metrics import pose_error as metrics
-from regbench.metrics.pose_error import THRESHOLD_PRESETS, Thresholds, pair_errors, summarize
+from regbench.metrics.pose_error import DEFAULT_THRESHOLDS, THRESHOLD_PRESETS, Thresholds, pair_errors, summarize
 from regbench.split import Split, read_split_file
 
 
@@ -38,7 +38,7 @@ def _recall(rre: float, rte: float, thresholds: Thresholds) -> float:
 def test_recall_thresholds():
     """GeoTransformer's KITTI RR (5 deg, 2 m; also the PosDiffNet script) and MAC's (5 deg, 0.6 m)."""
     assert (Thresholds().rot_deg, Thresholds().trans_m, Thresholds().name) == (5.0, 2.0, "geotransformer")
-    assert THRESHOLD_PRESETS["geotransformer"] == Thresholds(5.0, 2.0, "geotransformer")
+    assert DEFAULT_THRESHOLDS == Thresholds(5.0, 2.0, "geotransformer")
     assert THRESHOLD_PRESETS["mac"] == Thresholds(5.0, 0.6, "mac")
     assert set(THRESHOLD_PRESETS) == {"geotransformer", "mac"}
 
@@ -54,7 +54,7 @@ def test_recall_success_is_strictly_below_both_thresholds(preset):
 
 
 def test_default_summary_uses_geotransformer_thresholds():
-    assert _recall(4.9, 1.9, THRESHOLD_PRESETS["geotransformer"]) == 1.0
+    assert _recall(4.9, 1.9, DEFAULT_THRESHOLDS) == 1.0
     assert summarize(_errors(4.9, 1.9), np.array([True]))["recall"]["rr"] == 1.0
     assert summarize(_errors(4.9, 2.1), np.array([True]))["recall"]["rr"] == 0.0
 

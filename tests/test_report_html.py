@@ -11,7 +11,7 @@ import pytest
 from click.testing import CliRunner
 
 from regbench.cli import main
-from regbench.metrics.pose_error import THRESHOLD_PRESETS
+from regbench.metrics.pose_error import DEFAULT_THRESHOLDS
 from regbench.reports import build_report, load_runs
 from regbench.reports.html import show_command, worst_pairs
 from regbench.reports.tables import TABLES, summary_frame, unique_runs
@@ -49,7 +49,7 @@ def test_the_page_is_self_contained(report_runs):
     assert len(set(re.findall(r'\bid="([^"]+)"', page))) == len(re.findall(r'\bid="([^"]+)"', page))
     # the worst pairs of a run, with the command that draws one
     run = report_runs[2]
-    worst = worst_pairs(run, THRESHOLD_PRESETS["geotransformer"])
+    worst = worst_pairs(run, DEFAULT_THRESHOLDS)
     score = np.fmax(run.pairs["rte_m"] / 2.0, run.pairs["rre_deg"] / 5.0)
     assert list(worst["idx"]) == list(run.pairs.loc[score.sort_values(ascending=False).index[:10], "idx"])
     assert show_command(run, 3) == "regbench show --split kitti --pair 3 --seed 0 --out icp-kitti_pair3.png"

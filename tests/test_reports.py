@@ -12,7 +12,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from regbench.errors import RegbenchError
-from regbench.metrics.pose_error import THRESHOLD_PRESETS, pair_errors
+from regbench.metrics.pose_error import DEFAULT_THRESHOLDS, THRESHOLD_PRESETS, pair_errors
 from regbench.reports import Run, build_report, load_runs, write_plots
 from regbench.reports.plots import ecdf
 from regbench.reports.tables import TABLES, build_table, summary_frame
@@ -215,7 +215,7 @@ def test_header_names_convention_thresholds_provenance_and_runs(runs):
     for phrase in ("'zyx'", "(-180, 180]", "pairs x 3 axes", "initial guess", "GeoTransformer", thresholds.label(),
                    "`sim`: simulator", "`kitti`: official", "dcp-sim-0001", "gicp-kitti-0001"):
         assert phrase in report
-    assert THRESHOLD_PRESETS["geotransformer"].label() not in report
+    assert DEFAULT_THRESHOLDS.label() not in report
     latex = build_report(runs, "latex", thresholds)
     assert thresholds.label() in latex and "'zyx'" in latex
 

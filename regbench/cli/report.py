@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from ..errors import RegbenchError
+from ..metrics.pose_error import DEFAULT_PRESET, THRESHOLD_PRESETS
 from .options import plugin_option
 
 
@@ -16,7 +17,7 @@ from .options import plugin_option
               help="html: one self-contained page with every table, the figures inline and the run provenance.")
 @click.option("--out", type=click.Path(path_type=Path), default=None,
               help="Write the report here (plots go beside it) [default: print; plots into ./report-plots].")
-@click.option("--thresholds", type=click.Choice(["geotransformer", "mac"]), default="geotransformer",
+@click.option("--thresholds", type=click.Choice(list(THRESHOLD_PRESETS)), default=DEFAULT_PRESET,
               show_default=True, help="Registration-recall thresholds: 5 deg / 2 m, or MAC's 5 deg / 0.6 m.")
 @click.option("--published", multiple=True, metavar="NAME[:TABLE,...]",
               help="Add a paper's published rows beside the measured ones of the same split and convention "

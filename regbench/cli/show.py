@@ -70,7 +70,7 @@ def show(split, index, perturb, split_opts, seed, data_root, out, save_clouds, e
 
 def load_views(split: Any, index: int, seed: int) -> tuple[Pair, Pair]:
     """(clean, perturbed) pair ``index`` of ``split``, perturbed with the runner's stream for ``seed``."""
-    from ..split import pair_seed
+    from ..split import pair_streams
 
     if index < 0:
         raise RegbenchError(f"--pair is a 0-based pair index, got {index}")
@@ -82,7 +82,7 @@ def load_views(split: Any, index: int, seed: int) -> tuple[Pair, Pair]:
     bare = copy.copy(split)  # the same split without its chain: the scans as the dataset gives them
     bare.perturbations = []
     clean = bare.load_pair(spec, np.random.default_rng(0))
-    data_stream, _ = pair_seed(seed, spec.pair_id).spawn(2)
+    data_stream, _ = pair_streams(seed, spec.pair_id)
     return clean, split.load_pair(spec, np.random.default_rng(data_stream))
 
 

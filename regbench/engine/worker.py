@@ -165,9 +165,9 @@ class PairEvaluator:
     def score(self, spec, pair, result: PairResult, with_dataset: bool = True) -> PairResult:
         """Register a pair loaded by :func:`load_scored_pair` and complete its result (``with_dataset=False``:
         the metrics that read the dataset leave their columns NULL, for the caller to score)."""
-        from ..split import pair_seed
+        from ..split import pair_streams
 
-        method_seq = pair_seed(self.recipe.seed, spec.pair_id).spawn(2)[1]  # [0] is the data's stream
+        method_seq = pair_streams(self.recipe.seed, spec.pair_id)[1]
         # Methods that use global random state get a stream of their own per pair.
         method_seed = int(method_seq.generate_state(1)[0])
         random.seed(method_seed)
@@ -213,9 +213,9 @@ def load_scored_pair(split, seed: int, spec, clouds=None):
     """(the pair as the method will see it, its result so far): the scans read (or ``clouds``, the prepared
     source and target an engine shipped), perturbed with the pair's data stream; the result is what a lost pair
     is scored from (its initial guess as the estimate)."""
-    from ..split import pair_seed
+    from ..split import pair_streams
 
-    data_seq = pair_seed(seed, spec.pair_id).spawn(2)[0]
+    data_seq = pair_streams(seed, spec.pair_id)[0]
     pair = split.load_pair(spec, np.random.default_rng(data_seq), clouds)
     result = PairResult(spec.pair_id, spec.index, pair.T_gt, pair.T_init, pair.T_init, status="failed",
                         gt_provenance=pair.gt_provenance, meta=pair.meta)

@@ -18,7 +18,7 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from .pose_error import PAIR_COLUMNS, THRESHOLD_PRESETS, Thresholds, pair_errors, summarize
+from .pose_error import DEFAULT_THRESHOLDS, PAIR_COLUMNS, THRESHOLD_PRESETS, Thresholds, pair_errors, summarize
 
 
 @dataclass(frozen=True)
@@ -267,7 +267,7 @@ def summarize_run(run: RunColumns, metrics: list[Metric] | None = None) -> dict[
         out[preset] = part
     for metric in metrics:
         if not metric.per_preset:
-            value = metric.summarize(run, THRESHOLD_PRESETS["geotransformer"])
+            value = metric.summarize(run, DEFAULT_THRESHOLDS)
             if value is not None:
                 out[metric.name] = value
     return out

@@ -39,6 +39,10 @@ THRESHOLD_PRESETS = {
     "geotransformer": Thresholds(5.0, 2.0, "geotransformer"),
     "mac": Thresholds(5.0, 0.6, "mac"),
 }
+#: The preset a report and a run's summary use unless told otherwise (GeoTransformer's KITTI thresholds, the
+#: paper's); summary.json's metrics keep one section per preset, named by the preset.
+DEFAULT_PRESET = "geotransformer"
+DEFAULT_THRESHOLDS = THRESHOLD_PRESETS[DEFAULT_PRESET]
 
 
 def wrap_deg(angle: np.ndarray) -> np.ndarray:
@@ -103,7 +107,7 @@ def _mae_rmse(values: np.ndarray) -> tuple[float, float]:
 
 
 def summarize(errors: dict[str, np.ndarray], ok: np.ndarray, times_s: np.ndarray | None = None,
-              mem_mb: np.ndarray | None = None, thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"]) -> dict:
+              mem_mb: np.ndarray | None = None, thresholds: Thresholds = DEFAULT_THRESHOLDS) -> dict:
     """Aggregate per-pair errors (all pairs, failures included) into the numbers the reports print."""
     rre = np.asarray(errors["rre_deg"], dtype=np.float64)
     rte = np.asarray(errors["rte_m"], dtype=np.float64)

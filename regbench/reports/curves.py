@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from ..metrics.pose_error import THRESHOLD_PRESETS, Thresholds
+from ..metrics.pose_error import DEFAULT_THRESHOLDS, Thresholds
 from .tables import Run, run_summary, unique_runs
 from .variants import differing_keys, flat_split_parameters
 
@@ -92,7 +92,7 @@ def robustness_series(runs: Iterable[Run]) -> list[Series]:
     return out
 
 
-def robustness_frame(series: Series, thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"]) -> pd.DataFrame:
+def robustness_frame(series: Series, thresholds: Thresholds = DEFAULT_THRESHOLDS) -> pd.DataFrame:
     """One row per (row label, x): ``row, x, clean, run_id, split`` and the numbers of :data:`CURVE_NUMBERS`."""
     rows = []
     for x, run in series.points:
@@ -132,7 +132,7 @@ def distance_groups(runs: list[Run]) -> dict[str, list[Run]]:
     return out
 
 
-def distance_frame(runs: list[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+def distance_frame(runs: list[Run], thresholds: Thresholds = DEFAULT_THRESHOLDS,
                    bins: int = DISTANCE_BINS) -> pd.DataFrame:
     """Runs of one column group, binned by ground-truth distance with edges at the quantiles of all their pairs:
     ``row, lo_m, hi_m, pairs`` and :data:`CURVE_NUMBERS` per (row, bin)."""
@@ -162,7 +162,7 @@ def sequences(pairs: pd.DataFrame) -> np.ndarray:
     return np.where(ids.str.contains("/", regex=False), ids.str.rsplit("/", n=1).str[0], "")
 
 
-def sequence_frame(runs: list[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"]) -> pd.DataFrame:
+def sequence_frame(runs: list[Run], thresholds: Thresholds = DEFAULT_THRESHOLDS) -> pd.DataFrame:
     """Per (row, sequence) numbers of one column group; empty when its pairs come from a single sequence."""
     seqs = {run.run_id: sequences(run.pairs) for run in runs}
     names = list(dict.fromkeys(s for values in seqs.values() for s in values))
@@ -260,7 +260,7 @@ def _x_text(x: float) -> str:
     return f"{x:g}"
 
 
-def extra_sections(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+def extra_sections(runs: Iterable[Run], thresholds: Thresholds = DEFAULT_THRESHOLDS,
                    figures: bool = True) -> tuple[list[PlainTable], list[tuple[str, object]]]:
     """The robustness, distance and sequence tables of ``runs``, and (with ``figures``) their figures as
     (file stem, matplotlib Figure)."""

@@ -8,7 +8,7 @@ from collections.abc import Iterable
 from typing import Any
 
 from ..errors import RegbenchError, UnknownNameError
-from ..metrics.pose_error import PAIR_COLUMNS, THRESHOLD_PRESETS, Thresholds
+from ..metrics.pose_error import DEFAULT_THRESHOLDS, PAIR_COLUMNS, Thresholds
 from .tables import Run, Table, build_tables, provenance_by_split, summary_frame, unique_runs
 
 FORMATS = ("md", "csv", "latex", "html")
@@ -271,7 +271,7 @@ def _latex_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
 # --- the report -----------------------------------------------------------------------------------------------
 
 def build_text_report(runs: Iterable[Run], fmt: str = "md",
-                      thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+                      thresholds: Thresholds = DEFAULT_THRESHOLDS,
                       published: Iterable[str] = ()) -> str:
     """The report as Markdown, LaTeX or CSV (:func:`regbench.reports.render.build_report` documents the arguments;
     the HTML page is :mod:`regbench.reports.html`)."""

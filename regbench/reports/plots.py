@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import RegbenchError
-from ..metrics.pose_error import THRESHOLD_PRESETS, Thresholds
+from ..metrics.pose_error import DEFAULT_THRESHOLDS, Thresholds
 from .tables import Run, unique_runs
 
 # (file tag, pairs column, axis label, Thresholds attribute, unit)
@@ -42,7 +42,7 @@ def _writing(write, *args, **kwargs) -> None:
         raise RegbenchError(f"cannot write plots: {exc}") from None
 
 
-def ecdf_figures(runs: Iterable[Run], thresholds: Thresholds | None = THRESHOLD_PRESETS["geotransformer"],
+def ecdf_figures(runs: Iterable[Run], thresholds: Thresholds | None = DEFAULT_THRESHOLDS,
                  max_points: int | None = None) -> list[tuple[str, object]]:
     """The ECDF figures as (file stem, matplotlib Figure): per column group, one for RTE and one for RRE.
 
@@ -119,7 +119,7 @@ def svg_markup(fig) -> str:
 
 
 def write_plots(runs: Iterable[Run], out_dir: Path | str,
-                thresholds: Thresholds | None = THRESHOLD_PRESETS["geotransformer"]) -> list[Path]:
+                thresholds: Thresholds | None = DEFAULT_THRESHOLDS) -> list[Path]:
     """Write the report's figures under ``out_dir`` as PNG and SVG: ``ecdf_<split>_rte`` and ``ecdf_<split>_rre``
     per column group, and the robustness and distance curves where the runs make them
     (:func:`regbench.reports.curves.extra_sections`). Returns the paths written, PNG before SVG.
@@ -131,5 +131,5 @@ def write_plots(runs: Iterable[Run], out_dir: Path | str,
 
     runs = unique_runs(runs)
     figures = ecdf_figures(runs, thresholds)
-    figures += extra_sections(runs, thresholds or THRESHOLD_PRESETS["geotransformer"])[1]
+    figures += extra_sections(runs, thresholds or DEFAULT_THRESHOLDS)[1]
     return save_figures(figures, out_dir)

@@ -5,13 +5,13 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from ..metrics.pose_error import THRESHOLD_PRESETS, Thresholds
+from ..metrics.pose_error import DEFAULT_THRESHOLDS, Thresholds
 from .export import build_text_report, report_inputs
 from .tables import Run
 
 
 def build_report(runs: Iterable[Run], fmt: str = "md",
-                 thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+                 thresholds: Thresholds = DEFAULT_THRESHOLDS,
                  published: Iterable[str] = ()) -> str:
     """The whole report over ``runs`` as text: a header, then the accuracy (paper and isotropic), recall and
     compute tables, with one row per label (or method) and one column group per split, then the robustness,

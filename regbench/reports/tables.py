@@ -17,7 +17,7 @@ import pandas as pd
 
 from ..errors import RegbenchError
 from ..metrics.contract import Column, Metric, TableSpec, active_metrics
-from ..metrics.pose_error import THRESHOLD_PRESETS, Thresholds
+from ..metrics.pose_error import DEFAULT_THRESHOLDS, Thresholds
 from ..runs.labels import LABEL_KEY, expand_run_dirs, row_name
 from ..runs.store import frame_columns, pairs_provenance, read_run
 from .variants import method_difference, split_groups, variant_order
@@ -170,7 +170,7 @@ def unique_runs(runs: Iterable[Run]) -> list[Run]:
     return out
 
 
-def run_summary(run: Run, thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+def run_summary(run: Run, thresholds: Thresholds = DEFAULT_THRESHOLDS,
                 metrics: list[Metric] | None = None) -> dict[str, Any]:
     """One run's printed numbers, in report units, keyed by the metrics' table columns (plus its identity)."""
     columns = frame_columns(run.pairs)
@@ -182,7 +182,7 @@ def run_summary(run: Run, thresholds: Thresholds = THRESHOLD_PRESETS["geotransfo
     return out
 
 
-def summary_frame(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+def summary_frame(runs: Iterable[Run], thresholds: Thresholds = DEFAULT_THRESHOLDS,
                   metrics: list[Metric] | None = None) -> pd.DataFrame:
     """One row per (table row, split group): identity, ground-truth provenance and every printed number, in
     report units. ``row`` is the label, or the method where a run has none; ``split`` the column group."""
@@ -234,7 +234,7 @@ def build_table(summary: pd.DataFrame, spec: TableSpec) -> Table:
                  synthetic)
 
 
-def build_tables(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+def build_tables(runs: Iterable[Run], thresholds: Thresholds = DEFAULT_THRESHOLDS,
                  published: list | None = None) -> list[Table]:
     """The report tables of the given runs: every metric's (paper accuracy, isotropic accuracy, recall, compute,
     then the 3DMatch recall and plugin metrics' tables where some run has a number for them); ``published``

@@ -107,10 +107,10 @@ class PairSource:
 
     def validation_pair(self, index: int, seed: int) -> TrainPair:
         """Pair ``index`` exactly as ``regbench run --seed SEED`` benchmarks it."""
-        from ..split import pair_seed
+        from ..split import pair_streams
 
         spec = self.specs[index]
-        data_seq, _ = pair_seed(seed, spec.pair_id).spawn(2)
+        data_seq, _ = pair_streams(seed, spec.pair_id)
         return self._moved(self.split.load_pair(spec, np.random.default_rng(data_seq)))
 
     @staticmethod
