@@ -14,7 +14,7 @@ from regbench.cli import main
 from regbench.engine.runner import RunOptions, run
 from regbench.errors import RegbenchError
 from regbench.reports import build_report, load_runs
-from regbench.runs.labels import LABEL_KEY, check_label, expand_run_dirs, set_label, sweep_label
+from regbench.runs.labels import LABEL_KEY, check_label, expand_run_dirs, set_label
 from regbench.runs.store import read_run
 
 from .report_data import split_config, synthetic_pairs, synthetic_run, write_run
@@ -85,17 +85,10 @@ def test_label_after_the_fact_updates_the_summary_and_checks_the_name(tiny_kitti
     assert code == 2 and "must not be empty" in out and not (tmp_path / "bad").exists()
 
 
-def test_sweep_label_names_the_values_that_vary():
-    assert sweep_label("icp-p2l", {"voxel_size": 0.5}) == "icp-p2l voxel_size=0.5"
-    assert sweep_label("posdiffnet", {"use_windows": False, "gaussian.sigma": 0.25, "sequences": ["00", "01"]}) \
-        == "posdiffnet use_windows=false gaussian.sigma=0.25 sequences=00,01"
-    assert sweep_label("icp", {}) == "icp"
-
-
 def test_a_sweep_folder_is_a_folder_of_runs(tmp_path):
     sweep = tmp_path / "sweep"
     runs = [synthetic_run(f"icp-{v}", "icp", split_config("sim"), synthetic_pairs(10, i, 0.02 * (i + 1), 0.1),
-                          label=sweep_label("icp", {"voxel_size": v})) for i, v in enumerate((0.25, 0.5, 1.0))]
+                          label=f"icp voxel_size={v}") for i, v in enumerate((0.25, 0.5, 1.0))]
     for run_ in runs:
         write_run(sweep / run_.run_id, run_)
     (sweep / "notes.txt").write_text("not a run")

@@ -29,11 +29,6 @@ def pairwise_distances(points: np.ndarray, rows: slice) -> np.ndarray:
     return np.sqrt(np.maximum(d2, 0.0)).astype(np.float32)
 
 
-def length_inconsistency(source: np.ndarray, target: np.ndarray, rows: slice) -> np.ndarray:
-    """|d_src(i, j) - d_tgt(i, j)| (R, N) float32 for i in ``rows``: how far matches i and j are from rigid."""
-    return np.abs(pairwise_distances(source, rows) - pairwise_distances(target, rows))
-
-
 def weighted_rigid_fit(A: np.ndarray, B: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
     """Weighted least-squares rigid transforms B ~ R A + t (Kabsch with the reflection fix), batched.
 

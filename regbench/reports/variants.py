@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-from ..runs.labels import _value_text
+from ..runs.labels import value_text
 
 _NOT_PARAMETERS = ("name", "description")  # a split's name and wording change no number
 
@@ -84,7 +84,7 @@ def describe(params: Mapping[str, Any], keys: Iterable[str]) -> str:
         if key not in params:
             continue
         value = params[key]
-        parts.append(key if (value is True and "." not in key) else f"{key}={_value_text(value)}")
+        parts.append(key if (value is True and "." not in key) else f"{key}={value_text(value)}")
     return " ".join(parts)
 
 
@@ -135,4 +135,4 @@ def method_difference(a: Mapping[str, Any], b: Mapping[str, Any]) -> str:
     """The method-config values in which run metadata ``b`` differs from ``a`` (``use_windows=false``), or ""."""
     config_a, config_b = a.get("method_config") or {}, b.get("method_config") or {}
     keys = differing_keys([config_a, config_b])
-    return " ".join(f"{k}={_value_text(config_b.get(k))}" for k in keys)
+    return " ".join(f"{k}={value_text(config_b.get(k))}" for k in keys)

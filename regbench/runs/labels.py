@@ -7,7 +7,7 @@ with ``--label``, never changes its fingerprint or folder name.
     regbench run --method posdiffnet --split kitti -o use_windows=false --label "w/o window"
     regbench label runs/posdiffnet_kitti_seed0_ab12cd "w/o window"     # after the fact
 
-Sweeps label each cell from the grid values that vary (:func:`sweep_label`) under :data:`LABEL_KEY`.
+A label is stored under :data:`LABEL_KEY`.
 This module imports nothing heavy: the runner and the CLI use it.
 """
 
@@ -37,26 +37,14 @@ def check_label(label: str) -> str:
     return text
 
 
-def _value_text(value: Any) -> str:
+def value_text(value: Any) -> str:
     if isinstance(value, bool):
         return str(value).lower()
     if isinstance(value, float):
         return f"{value:g}"
     if isinstance(value, (list, tuple)):
-        return ",".join(_value_text(v) for v in value)
+        return ",".join(value_text(v) for v in value)
     return str(value)
-
-
-def sweep_label(method: str, varying: Mapping[str, Any]) -> str:
-    """The label of a sweep cell: the method, then ``key=value`` for each grid value that varies, in grid order.
-
-    >>> sweep_label("icp-p2l", {"voxel_size": 0.5})
-    'icp-p2l voxel_size=0.5'
-    >>> sweep_label("posdiffnet", {"use_windows": False, "gaussian.sigma": 0.25})
-    'posdiffnet use_windows=false gaussian.sigma=0.25'
-    """
-    parts = [method] + [f"{key}={_value_text(value)}" for key, value in varying.items()]
-    return check_label(" ".join(parts))
 
 
 def row_name(meta: Mapping[str, Any]) -> str:
