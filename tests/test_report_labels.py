@@ -88,7 +88,7 @@ def test_label_after_the_fact_updates_the_summary_and_checks_the_name(tiny_kitti
 def test_a_sweep_folder_is_a_folder_of_runs(tmp_path):
     sweep = tmp_path / "sweep"
     runs = [synthetic_run(f"icp-{v}", "icp", split_config("sim"), synthetic_pairs(10, i, 0.02 * (i + 1), 0.1),
-                          label=f"icp voxel_size={v}") for i, v in enumerate((0.25, 0.5, 1.0))]
+                          label=f"icp voxel_size={v:g}") for i, v in enumerate((0.25, 0.5, 1.0))]
     for run_ in runs:
         write_run(sweep / run_.run_id, run_)
     (sweep / "notes.txt").write_text("not a run")
