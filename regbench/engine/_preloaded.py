@@ -20,7 +20,7 @@ try:
 except ImportError:  # an install without it: methods that need it say so
     pass
 from .. import recipe, split  # noqa: F401, E402
-from ..metrics import contract, pose_error  # noqa: F401, E402 - what a worker runs
+from ..metrics import builtin, contract, pose_error  # noqa: F401, E402 - what a worker runs
 from . import pool  # noqa: F401, E402 - what a worker runs
 
 #: Threads this process runs after its imports; a worker forked from a server with more than one refuses to start.

@@ -7,9 +7,9 @@ report's tables.
 """
 
 BUILTINS = {
-    "paper": "regbench.metrics.contract:Paper",
-    "isotropic": "regbench.metrics.contract:Isotropic",
-    "recall": "regbench.metrics.contract:Recall",
-    "compute": "regbench.metrics.contract:Compute",
+    "paper": "regbench.metrics.builtin:Paper",
+    "isotropic": "regbench.metrics.builtin:Isotropic",
+    "recall": "regbench.metrics.builtin:Recall",
+    "compute": "regbench.metrics.builtin:Compute",
     "indoor": "regbench.metrics.indoor:IndoorRecall",
 }

@@ -26,13 +26,12 @@ import numpy as np
 
 from .. import se3
 from ..errors import RegbenchError
-from ..metrics.contract import PAIR_ERROR_COLUMNS
+from ..metrics.contract import BASE_COLUMNS, LEADING_COLUMNS
 
 DB_NAME = "results.sqlite"
 MATRIX_COLUMNS = tuple(f"est_{k}" for k in range(12)) + tuple(f"gt_{k}" for k in range(12))
-# The built-in metrics' columns, in the order every run folder has had them. indoor_err_m2: the 3DMatch
-# covariance error (metrics_indoor), NULL for pairs without a gt.info covariance.
-_REAL_COLUMNS = MATRIX_COLUMNS + PAIR_ERROR_COLUMNS + ("time_s", "mem_mb", "indoor_err_m2")
+# The built-in metrics' columns (the metrics' own list), after the transforms.
+_REAL_COLUMNS = MATRIX_COLUMNS + BASE_COLUMNS
 _KEY_COLUMNS = ("pair_id", "idx", "status", "error", "gt_provenance")
 _TAIL_COLUMNS = ("info", "meta", "finished_at")
 # failure: "method" or "machine" for a failed pair (failures.py); data_hash: what the pair was computed from
@@ -40,7 +39,7 @@ _TAIL_COLUMNS = ("info", "meta", "finished_at")
 _TEXT_COLUMNS = ("failure", "data_hash")
 COLUMNS = _KEY_COLUMNS + _REAL_COLUMNS + _TAIL_COLUMNS + _TEXT_COLUMNS
 # pairs.csv starts with these; the other columns follow in store order
-CSV_FIRST = ("pair_id",) + MATRIX_COLUMNS + ("rte_m", "rre_deg", "time_s", "status")
+CSV_FIRST = ("pair_id",) + MATRIX_COLUMNS + LEADING_COLUMNS + ("status",)
 
 
 @dataclass
