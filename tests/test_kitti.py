@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from regbench import se3
+from regbench import files, se3
 from regbench.core import Cloud
 from regbench.datasets import kitti, pairlist, refine, scan_cache
 from regbench.datasets.kitti import KittiDataset, KittiParams
@@ -294,7 +294,7 @@ def test_an_interrupted_cache_write_is_never_read(tiny_kitti, tmp_path, monkeypa
             raise KeyboardInterrupt
         return real_replace(src, dst)
 
-    monkeypatch.setattr(scan_cache.os, "replace", crash)
+    monkeypatch.setattr(files.os, "replace", crash)
     with pytest.raises(KeyboardInterrupt):
         load_prepared(ds, "00", 2, params, cache)
     monkeypatch.undo()

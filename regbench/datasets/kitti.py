@@ -12,7 +12,6 @@ velodyne convention), so that ``inv(W_i) @ W_j = inv(Tr) inv(P_i) P_j Tr`` as in
 
 from __future__ import annotations
 
-import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +21,7 @@ import numpy as np
 from .. import se3
 from ..core import Cloud
 from ..errors import DataError
+from ..files import atomic_write
 from .roots import CheckReport
 from .sequence import Sequence, SequenceDataset
 from .textfile import read_lines
@@ -50,9 +50,7 @@ def read_bin(path: Path, fields: int = 4) -> np.ndarray:
 def write_bin(path: Path, points: np.ndarray, intensity: np.ndarray) -> None:
     """Write an N x 4 float32 scan atomically (a reader never sees half a file)."""
     data = np.concatenate([points.astype(np.float32), intensity.astype(np.float32).reshape(-1, 1)], axis=1)
-    tmp = Path(f"{path}.tmp{os.getpid()}")
-    data.tofile(tmp)
-    os.replace(tmp, path)
+    atomic_write(path, data.tofile)
 
 
 def read_poses(path: Path) -> np.ndarray:

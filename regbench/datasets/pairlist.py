@@ -13,7 +13,6 @@ float64 values.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +21,7 @@ import numpy as np
 
 from .. import se3
 from ..errors import DataError
+from ..files import atomic_write_text
 
 MAGIC = "# regbench pair list v1"
 COLUMNS = "# columns: sequence target source T(12 numbers, 3x4 row-major, maps source into target) provenance"
@@ -54,9 +54,7 @@ def write(path: Path, entries: Iterable[PairEntry], header: Iterable[str] = ()) 
         lines.append(f"{e.seq} {int(e.target)} {int(e.source)} {numbers} {provenance}")
         n += 1
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, path)
+    atomic_write_text(path, "\n".join(lines) + "\n")
     return n
 
 

@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import uuid
 import zipfile
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -23,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import files
 from ..core import Cloud
 from ..errors import ConfigError, DataError
 from .roots import cache_root
@@ -147,17 +146,10 @@ class ScanCache:
 
 
 def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    """Write through ``write(tmp)`` to a private temporary, fsync it, and rename it onto ``path``."""
+    """Write through ``write(tmp)`` to a private temporary, fsync it, and rename it onto ``path`` (a cache entry
+    must survive a crash of the machine, not only of the process)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    try:
-        write(tmp)
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    files.atomic_write(path, write, fsync=True)
 
 
 def load_prepared(dataset, seq: str, frame: int, params: ScanParams, cache: ScanCache | None = None) -> Cloud:

@@ -26,10 +26,13 @@ from .environment import describe_environment
 from .failures import to_rerun
 from .labels import LABEL_KEY, check_label
 from .store import PairResult, Store, pairs_provenance
+from .summary import write_summary
 
 LOCK_NAME = ".lock"
 # what a writer of this folder leaves while it writes: removed by the next owner (the writer is dead by then)
-TEMPORARY_GLOBS = ("pairs.csv.tmp*", "summary.json.tmp*", "results.sqlite.tmp*")
+# (regbench.files names them ".NAME.tmpPID"; folders written before it may hold "NAME.tmpPID")
+TEMPORARY_GLOBS = tuple(f"{hidden}{name}.tmp*" for name in ("pairs.csv", "summary.json", "results.sqlite")
+                        for hidden in (".", ""))
 
 
 class OwnerLock:
@@ -326,7 +329,6 @@ def write_outputs(run_dir: Path) -> dict[str, Any]:
         with Store(run_dir) as store:
             store.write_meta({"gt_provenance": meta["gt_provenance"]})
     summary = {"meta": meta, "metrics": summarize_run(columns)}
-    tmp = Path(run_dir) / f"summary.json.tmp{os.getpid()}"
-    tmp.write_text(json.dumps(summary, indent=2, default=str, allow_nan=True))
-    os.replace(tmp, Path(run_dir) / "summary.json")
+    write_summary(run_dir, summary)
     return summary
+

@@ -14,12 +14,12 @@ This module imports nothing heavy: the runner and the CLI use it.
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 from ..errors import RegbenchError
+from .summary import write_summary
 
 LABEL_KEY = "label"  # the run-metadata key (results.sqlite table `run`, and summary.json's "meta")
 MAX_LABEL_CHARS = 80
@@ -80,9 +80,7 @@ def set_label(run_dir: Path | str, label: str | None) -> str | None:
                 meta.pop(LABEL_KEY, None)
             else:
                 meta[LABEL_KEY] = text
-            tmp = summary_path.with_name(f"summary.json.tmp{os.getpid()}")
-            tmp.write_text(json.dumps(summary, indent=2, default=str, allow_nan=True))
-            os.replace(tmp, summary_path)
+            write_summary(summary_path.parent, summary)
         except (OSError, ValueError) as exc:
             raise RegbenchError(f"labelled the store, but cannot update {summary_path}: {exc}") from None
     return text

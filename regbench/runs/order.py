@@ -10,12 +10,12 @@ sweep killed while writing it leaves the previous one. Imports nothing heavy: ``
 from __future__ import annotations
 
 import json
-import os
 import warnings
 from collections.abc import Iterable
 from pathlib import Path
 
 from ..errors import RegbenchError
+from ..files import atomic_write_text
 
 ORDER_FILE = "sweep.json"
 
@@ -26,11 +26,10 @@ def write_order(out: Path, run_dirs: Iterable[Path], sweep_file: Path | str) -> 
     names = [Path(d).name for d in run_dirs]
     mine = set(names)
     earlier = [n for n in read_order(out, warn=False) if n not in mine]
-    tmp = out / f".{ORDER_FILE}.{os.getpid()}.tmp"
     try:
         out.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(json.dumps({"sweep": str(sweep_file), "runs": names + earlier}, indent=1) + "\n")
-        os.replace(tmp, out / ORDER_FILE)
+        atomic_write_text(out / ORDER_FILE, json.dumps({"sweep": str(sweep_file), "runs": names + earlier}, indent=1)
+                          + "\n")
     except OSError as exc:
         raise RegbenchError(f"cannot write the sweep's cells into {out}: {exc.strerror or exc}") from None
 

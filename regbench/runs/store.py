@@ -16,7 +16,6 @@ from __future__ import annotations
 import contextlib
 import csv
 import json
-import os
 import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +25,7 @@ import numpy as np
 
 from .. import se3
 from ..errors import RegbenchError
+from ..files import atomic_path
 from ..metrics.contract import BASE_COLUMNS, LEADING_COLUMNS
 
 DB_NAME = "results.sqlite"
@@ -149,15 +149,13 @@ class Store:
 
     def _create(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(f"{DB_NAME}.tmp{os.getpid()}")
-        tmp.unlink(missing_ok=True)
-        db = sqlite3.connect(tmp)
-        try:
-            db.execute("PRAGMA journal_mode=WAL")
-            db.executescript(_SCHEMA)
-        finally:
-            db.close()
-        os.replace(tmp, self.path)
+        with atomic_path(self.path) as tmp:
+            db = sqlite3.connect(tmp)
+            try:
+                db.execute("PRAGMA journal_mode=WAL")
+                db.executescript(_SCHEMA)
+            finally:
+                db.close()
 
     def _check_tables(self) -> None:
         tables = {row[0] for row in self.db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
@@ -276,12 +274,10 @@ class Store:
         rows = self.rows()
         order = list(CSV_FIRST) + [c for c in self.columns if c not in CSV_FIRST]
         position = [self.columns.index(c) for c in order]
-        tmp = Path(path).with_name(f"{Path(path).name}.tmp{os.getpid()}")
-        with open(tmp, "w", newline="") as f:
+        with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
             writer = csv.writer(f)
             writer.writerow(order)
             writer.writerows([row[k] for k in position] for row in rows)
-        os.replace(tmp, path)
         return rows
 
     def run_columns(self, rows: list[tuple] | None = None):

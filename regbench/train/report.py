@@ -11,16 +11,15 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import sys
 from pathlib import Path
 from typing import Any
 
+from ..files import atomic_path, atomic_write_text
+
 
 def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic_write_text(path, text)
 
 
 def _clean(value: Any) -> Any:
@@ -39,12 +38,10 @@ def write(out: Path, history: list[dict], sessions: list[dict], facts: dict, bes
     _write_text(out / "history.json", json.dumps(_clean(history), indent=1))
     rows = [{k: v for k, v in r.items() if k != "step_losses"} for r in history]
     columns = list(dict.fromkeys(k for r in rows for k in r))
-    tmp = out / f".metrics.csv.{os.getpid()}.tmp"
-    with tmp.open("w", newline="") as fh:
+    with atomic_path(out / "metrics.csv") as tmp, tmp.open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=columns)
         writer.writeheader()
         writer.writerows(rows)
-    os.replace(tmp, out / "metrics.csv")
     options = facts.get("options", {})
     machine = describe_environment(options.get("threads", 1), facts.get("device", "cpu"))
     run = {
@@ -97,7 +94,8 @@ def plot(path: Path, history: list[dict]) -> None:
     bx.set_xlabel("epoch")
     bx.grid(alpha=0.3)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110, format="png")
+    finally:
+        plt.close(fig)

@@ -14,7 +14,6 @@ that of an uninterrupted run.
 from __future__ import annotations
 
 import math
-import os
 import re
 import time
 from dataclasses import dataclass, field
@@ -25,6 +24,7 @@ import numpy as np
 
 from .. import config as cfg
 from ..errors import ConfigError, RegbenchError
+from ..files import atomic_path
 from ..recipe import Recipe
 from .data import PairSource
 from .protocol import require_trainable
@@ -143,13 +143,8 @@ def atomic_save(obj: Any, path: Path) -> None:
     """torch.save into a temporary file beside ``path``, then rename: a reader never sees half a checkpoint."""
     import torch
 
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
+    with atomic_path(path) as tmp:
         torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def _better(record: dict[str, Any], best: dict[str, Any] | None) -> bool:
