@@ -12,6 +12,7 @@ a perturbation's (``-s gaussian.sigma=0.5``), or the protocol itself (``-s proto
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import tomllib
 import zlib
@@ -159,6 +160,14 @@ class Split:
             # only when set: a full-scan split keeps the identity (and the stored runs) it had before [input]
             **({"input": cfg.as_dict(self.input)} if self.input.active else {}),
         }
+
+    def clean(self) -> Split:
+        """This split without its perturbation chain: the scans as the dataset gives them, in the split's input
+        setting (what every method of the split is given), for views that show a pair before and after."""
+        bare = copy.copy(self)
+        bare.perturbations = []
+        bare._input_at = method_input.position(bare.perturbations)
+        return bare
 
     def entries(self, progress=None, limit: int | None = None) -> list[PairEntry]:
         """The split's pairs (the first ``limit``) with their ground truth and its provenance, excluded pairs

@@ -79,6 +79,17 @@ def test_show_draws_exactly_the_pair_the_runner_benchmarks(tiny_kitti, tmp_path)
     assert shown == stored["perturbations"]
 
 
+def test_show_draws_both_views_in_the_splits_input_setting(tmp_path):
+    """A *-synthetic-paper split gives every method 1024 points of each cloud: the clean view too (the clean
+    split used to keep the input step's place in a chain it no longer had, and drew the full scans)."""
+    code, text = _show("--split", "sim-synthetic-paper", "-s", "frames=3", "--pair", "0", "--out",
+                       str(tmp_path / "p.png"), "--save-clouds", str(tmp_path / "c"))
+    assert code == 0, text
+    for side in ("source", "target"):
+        for state in ("clean", "perturbed"):
+            assert len(_read_ply(tmp_path / "c" / f"{side}_{state}.ply")[0]) == 1024, (side, state)
+
+
 @pytest.mark.parametrize("args, needle", [
     (["--split", "tiny-splt", "--pair", "0"], "unknown split 'tiny-splt'"),
     (["--pair", "7"], "--pair 7 is out of range: split 'tiny' has 5 pairs (0..4)"),

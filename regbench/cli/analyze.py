@@ -7,7 +7,6 @@ The computation is :mod:`regbench.methods.posdiffnet.analysis`; this module read
 
 from __future__ import annotations
 
-import copy
 import csv
 from pathlib import Path
 
@@ -67,8 +66,7 @@ def features(method, split, noise, pairs, method_opts, split_opts, data_root, se
     specs = resolved.pairs(limit=pairs)
     if not specs:
         raise RegbenchError(f"split {resolved.name!r} has no pairs")
-    bare = copy.copy(resolved)  # the split without its perturbations: the scans as the dataset gives them
-    bare.perturbations = []
+    bare = resolved.clean()
     scans = [bare.load_pair(spec, np.random.default_rng(0)).source.points.astype(np.float64) for spec in specs]
     click.echo(f"{len(scans)} scans of {resolved.name}, noise sigma {', '.join(map(str, sigmas))} m", err=True)
     results = feature_distances(built, scans, sigmas, seed)

@@ -7,7 +7,6 @@ child feeds the perturbations in the worker as here (regbench.engine.worker.Pair
 
 from __future__ import annotations
 
-import copy
 import json
 from pathlib import Path
 from typing import Any
@@ -79,9 +78,7 @@ def load_views(split: Any, index: int, seed: int) -> tuple[Pair, Pair]:
         raise RegbenchError(f"--pair {index} is out of range: split {split.name!r} has {len(specs)} pairs"
                             + (f" (0..{len(specs) - 1})" if specs else ""))
     spec = specs[index]
-    bare = copy.copy(split)  # the same split without its chain: the scans as the dataset gives them
-    bare.perturbations = []
-    clean = bare.load_pair(spec, np.random.default_rng(0))
+    clean = split.clean().load_pair(spec, np.random.default_rng(0))
     data_stream, _ = pair_streams(seed, spec.pair_id)
     return clean, split.load_pair(spec, np.random.default_rng(data_stream))
 
