@@ -50,6 +50,16 @@ class Recipe:
         object.__setattr__(self, "plugins", tuple(str(Path(p).expanduser().resolve()) for p in self.plugins))
         object.__setattr__(self, "data_root", str(self.data_root) if self.data_root else None)
 
+    def to_argv(self, command: str = "run") -> list[str]:
+        """``regbench COMMAND ...``'s words for this recipe (join them with :func:`regbench.commandline.shell_line`);
+        the label, which is no part of the recipe's identity, is left out."""
+        from .commandline import recipe_words
+
+        return ["regbench", command, *recipe_words(
+            method=self.method if command == "run" else None, split=self.split,
+            method_overrides=self.method_overrides if command == "run" else (), split_overrides=self.split_overrides,
+            perturb=self.perturb, seed=self.seed, data_root=self.data_root, plugins=self.plugins)]
+
     def with_(self, **changes: Any) -> Recipe:
         """A copy with some fields changed (a sweep's cells)."""
         return replace(self, **changes)

@@ -52,9 +52,20 @@ def test_the_page_is_self_contained(report_runs):
     worst = worst_pairs(run, DEFAULT_THRESHOLDS)
     score = np.fmax(run.pairs["rte_m"] / 2.0, run.pairs["rre_deg"] / 5.0)
     assert list(worst["idx"]) == list(run.pairs.loc[score.sort_values(ascending=False).index[:10], "idx"])
-    assert show_command(run, 3) == "regbench show --split kitti --pair 3 --seed 0 --out icp-kitti_pair3.png"
-    assert ("regbench show --split kitti --pair 0 --seed 0 --perturb gaussian:sigma=0.25,on=both --out "
+    assert show_command(run, 3) == "regbench show --split kitti --seed 0 --pair 3 --out icp-kitti_pair3.png"
+    assert ("regbench show --split kitti --perturb gaussian:sigma=0.25,on=both --seed 0 --pair 0 --out "
             "icp-kitti-0.25_pair0.png") == show_command(report_runs[3], 0)
+    # what a shell reads back is the recorded run's words, a data root with a space included
+    import shlex
+
+    import dataclasses
+
+    recorded = ["regbench", "run", "-m", "icp", "--split", "my kitti.toml", "-s", "frames=4", "--data-root",
+                "/data/KITTI odometry", "--gt-refine", "icp"]
+    run = dataclasses.replace(run, meta={**run.meta, "command": recorded})
+    assert shlex.split(show_command(run, 1)) == [
+        "regbench", "show", "--split", "my kitti.toml", "-s", "frames=4", "-s", "gt.refine=icp", "--seed", "0",
+        "--data-root", "/data/KITTI odometry", "--pair", "1", "--out", "icp-kitti_pair1.png"]
 
 
 def test_the_report_reads_right_in_chromium(report_runs, tmp_path):

@@ -302,3 +302,19 @@ def test_the_shipped_sweeps_plan_their_cells(name, cells, shared_kitti):
     sweep = read_sweep(SWEEPS / name, data_root_arg=str(shared_kitti) if "kitti" in name else None)
     planned = plan_cells(sweep)  # every method option, split and perturbation value is valid
     assert len(planned) == cells and sweep.out == SWEEPS / name.replace(".toml", "-out")
+
+
+def test_a_cells_command_is_the_recipe_shell_quoted(tiny_kitti, tmp_path):
+    """What the dry run prints for a cell is a command a shell reads back as the cell's recipe."""
+    import shlex
+
+    root, split, _ = tiny_kitti
+    sweep = read_sweep(write_sweep(tmp_path / "grid.toml", root, split, GRID))
+    cell = next(c for c in sweep.cells if c.method == "p2l-fine" and dict(c.axes).get("gaussian.sigma") == 0.05)
+    words = shlex.split(cell.command())
+    r = cell.opts.recipe
+    assert words[:6] == ["regbench", "run", "--method", "icp-p2l", "--split", str(split)]
+    assert words[words.index("-o") + 1] == "voxel_size=0.2"
+    assert words[words.index("--perturb") + 1] == r.perturb[0] and words[words.index("--seed") + 1] == str(r.seed)
+    assert words[words.index("--data-root") + 1] == str(root)
+    assert r.to_argv("run") == words[:len(r.to_argv("run"))]

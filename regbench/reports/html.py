@@ -16,6 +16,7 @@ from datetime import UTC, datetime
 
 import numpy as np
 
+from ..commandline import recipe_words, shell_line
 from ..metrics.pose_error import Thresholds
 from .curves import PlainTable, extra_sections
 from .export import conventions, input_by_split, published_notes
@@ -193,13 +194,13 @@ def show_command(run: Run, idx: int) -> str:
     overrides, perturbations, seed and data root)."""
     command = [str(w) for w in run.meta.get("command") or []]
     split = next((v for _, v in _option_values(command, "--split")), run.split)
-    words = ["regbench", "show", "--split", split, "--pair", str(idx), "--seed", str(run.meta.get("seed", 0))]
-    for option, value in _option_values(command, "-s", "--perturb", "--data-root"):
-        words += [option, value]
-    for _, value in _option_values(command, "--gt-refine"):
-        words += ["-s", f"gt.refine={value}"]
-    words += ["--out", f"{run.run_id}_pair{idx}.png"]
-    return shlex.join(words)
+    overrides = [tuple(v.split("=", 1)) for _, v in _option_values(command, "-s") if "=" in v]
+    overrides += [("gt.refine", v) for _, v in _option_values(command, "--gt-refine")]
+    data_root = next((v for _, v in _option_values(command, "--data-root")), None)
+    words = recipe_words(split=split, split_overrides=overrides,
+                         perturb=[v for _, v in _option_values(command, "--perturb")],
+                         seed=run.meta.get("seed", 0), data_root=data_root)
+    return shell_line(["regbench", "show", *words, "--pair", str(idx), "--out", f"{run.run_id}_pair{idx}.png"])
 
 
 def worst_pairs(run: Run, thresholds: Thresholds, n: int = WORST_PAIRS):

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..commandline import shell_line
 from ..engine.runner import RunOptions
 from ..errors import ConfigError, UnknownNameError
 from ..recipe import Recipe
@@ -67,15 +68,9 @@ class Cell:
 
     def command(self) -> str:
         """The ``regbench run`` command line that computes this cell."""
-        o, r = self.opts, self.opts.recipe
-        parts = ["regbench", "run", "--method", r.method, "--split", r.split]
-        parts += [f"-o {k}={v}" for k, v in r.method_overrides]
-        parts += [f"-s {k}={v}" for k, v in r.split_overrides]
-        parts += [f"--perturb {p}" for p in r.perturb]
-        parts += ["--seed", str(r.seed)] + (["--limit", str(o.limit)] if o.limit else [])
-        parts += ["--threads", str(o.threads)] + (["--data-root", r.data_root] if r.data_root else [])
-        parts += [f"--plugin {p}" for p in r.plugins]
-        return " ".join(str(p) for p in parts)
+        o = self.opts
+        words = o.recipe.to_argv("run") + (["--limit", str(o.limit)] if o.limit else []) + ["--threads", str(o.threads)]
+        return shell_line(words)
 
 
 @dataclass
