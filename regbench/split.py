@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import tomllib
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,17 +53,10 @@ def split_path(name: str) -> Path:
 
 def read_split_file(name: str) -> tuple[str, dict[str, Any]]:
     """(split name, parsed TOML) for a built-in name or a path to a .toml file."""
-    from .split_schema import validate
+    from .toml_files import read_toml, validate_split
 
     path = split_path(name)
-    try:
-        return path.stem, validate(tomllib.loads(path.read_text(encoding="utf-8")), path)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"split file {path} is not valid TOML: {exc}") from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"split file {path} is not UTF-8 text (byte {exc.start}): TOML files are UTF-8") from None
-    except OSError as exc:
-        raise ConfigError(f"cannot read split file {path}: {exc.strerror or exc}") from None
+    return path.stem, validate_split(read_toml(path, "split file"), path)
 
 
 @dataclass(frozen=True)

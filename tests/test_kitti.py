@@ -18,7 +18,7 @@ from regbench.datasets.kitti import KittiDataset, KittiParams
 from regbench.datasets.pairlist import PairEntry
 from regbench.datasets.refine import GtParams, RefineCache
 from regbench.datasets.scan_cache import ScanCache, ScanParams, load_prepared
-from regbench.errors import DataError, DataWarning
+from regbench.errors import ConfigError, DataError, DataWarning
 from regbench.split import Split
 
 from .conftest import structured_scene, write_kitti
@@ -356,6 +356,22 @@ def test_data_root_precedence(tiny_kitti, tmp_path, monkeypatch):
     message = str(info.value)
     assert "--data-root" in message and "REGBENCH_KITTI_ROOT" in message and "[data_roots] kitti" in message
     assert "sequences/XX/velodyne/NNNNNN.bin" in message
+
+
+@pytest.mark.parametrize("text, needle", [
+    ('[data_root]\nkitti = "/x"\n', "unknown key 'data_root'. Did you mean 'data_roots'"),
+    ('[data_roots\nkitti = "/x"\n', "is not valid TOML"),
+    (b'[data_roots]\nkitti = "\xff"\n', "is not UTF-8 text"),
+])
+def test_a_bad_user_config_is_one_line_naming_it(tmp_path, monkeypatch, text, needle):
+    """The user config is read and checked as split and sweep files are (toml_files)."""
+    config = tmp_path / "config.toml"
+    config.write_bytes(text if isinstance(text, bytes) else text.encode())
+    monkeypatch.setenv("REGBENCH_CONFIG", str(config))
+    monkeypatch.delenv("REGBENCH_KITTI_ROOT", raising=False)
+    with pytest.raises(ConfigError) as info:
+        KittiDataset(KittiParams())
+    assert needle in str(info.value) and str(config) in str(info.value) and "\n" not in str(info.value)
 
 
 @pytest.mark.parametrize("damage, needle", [

@@ -56,9 +56,8 @@ def test_the_page_is_self_contained(report_runs):
     assert ("regbench show --split kitti --perturb gaussian:sigma=0.25,on=both --seed 0 --pair 0 --out "
             "icp-kitti-0.25_pair0.png") == show_command(report_runs[3], 0)
     # what a shell reads back is the recorded run's words, a data root with a space included
-    import shlex
-
     import dataclasses
+    import shlex
 
     recorded = ["regbench", "run", "-m", "icp", "--split", "my kitti.toml", "-s", "frames=4", "--data-root",
                 "/data/KITTI odometry", "--gt-refine", "icp"]

@@ -12,11 +12,14 @@ A dataset's root comes from, in this order:
 from __future__ import annotations
 
 import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import ConfigError, DataError
+from ..toml_files import check_keys, read_toml
+
+#: The tables of the user config file.
+CONFIG_KEYS = ("data_roots",)
 
 
 def env_var(name: str) -> str:
@@ -36,10 +39,8 @@ def _config_roots() -> tuple[Path, dict]:
     path = config_path()
     if not path.is_file():
         return path, {}
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
+    raw = read_toml(path, "config file")
+    check_keys(raw, CONFIG_KEYS, f"config file {path}")
     roots = raw.get("data_roots", {})
     if not isinstance(roots, dict):
         raise ConfigError(f"config file {path}: [data_roots] must be a table of name = \"folder\"")

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,6 +42,7 @@ from ..commandline import shell_line
 from ..engine.runner import RunOptions
 from ..errors import ConfigError, UnknownNameError
 from ..recipe import Recipe
+from ..toml_files import check_keys, read_toml
 
 TOP_KEYS = {"description", "out", "seeds", "limit", "workers", "threads", "timeout", "data_root", "plugins",
             "methods", "splits", "perturb", "exclude"}
@@ -90,16 +90,9 @@ def read_sweep(path: Path | str, limit: int | None = None, out: Path | None = No
     """Parse and validate a sweep file; ``limit`` caps every cell's pairs, ``out`` and ``data_root_arg`` (the
     command line's) replace the file's. Every mistake is one ConfigError line that names the file and the key."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"no sweep file {path}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"cannot read sweep file {path}: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"sweep file {path} is not valid TOML: {exc}") from None
+    raw = read_toml(path, "sweep file")
     where = str(path)
-    _check_keys(raw, TOP_KEYS, where, "key")
+    check_keys(raw, TOP_KEYS, where, "key")
     for key in ("methods", "splits"):
         if key not in raw:
             raise ConfigError(f"{where}: no {key} (a sweep needs at least one method and one split)")
@@ -169,7 +162,7 @@ def _methods(raw: Any, where: str) -> list[tuple[str, str, dict[str, str]]]:
             entry = {"name": entry}
         if not isinstance(entry, dict):
             raise ConfigError(f"{at} must be a table with a name, got {entry!r}")
-        _check_keys(entry, METHOD_KEYS, at, "key")
+        check_keys(entry, METHOD_KEYS, at, "key")
         name = _name(entry, at)
         base = _table(entry.get("config", {}), f"{at}.config")
         variants = entry.get("variants")
@@ -208,7 +201,7 @@ def _splits(raw: Any, path: Path) -> list[tuple[str, str, dict[str, str]]]:
         entry = {"name": entry} if isinstance(entry, str) else entry
         if not isinstance(entry, dict):
             raise ConfigError(f"{at} must be a split name or a table, got {entry!r}")
-        _check_keys(entry, SPLIT_KEYS, at, "key")
+        check_keys(entry, SPLIT_KEYS, at, "key")
         name = _name(entry, at)
         if name.endswith(".toml"):  # a split file of one's own is found beside the sweep file
             name = str(_beside(path, name))
@@ -271,7 +264,7 @@ def _rules(raw: Any, where: str, axis_names: set[str]) -> list[dict[str, list]]:
         rule = _table(rule, at)
         if not rule:
             raise ConfigError(f"{at} is empty: it would exclude every cell")
-        _check_keys(rule, known, at, "exclude key (method, split, seed or an axis)")
+        check_keys(rule, known, at, "exclude key (method, split, seed or an axis)")
         rules.append({key: value if isinstance(value, list) else [value] for key, value in rule.items()})
     return rules
 
@@ -295,12 +288,6 @@ def _matches(rule: dict[str, list], mname: str, mlabel: str, sname: str, slabel:
 
 def _rule_text(rule: dict[str, list]) -> str:
     return ", ".join(f"{k} = {v if len(v) > 1 else v[0]!r}" for k, v in rule.items())
-
-
-def _check_keys(table: dict, known: set[str], where: str, what: str) -> None:
-    for key in table:
-        if key not in known:
-            raise ConfigError(f"{where}: {UnknownNameError(what, key, known)}")
 
 
 def _name(entry: dict, where: str) -> str:
