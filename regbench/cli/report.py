@@ -8,12 +8,13 @@ import click
 
 from ..errors import RegbenchError
 from ..metrics.pose_error import DEFAULT_PRESET, THRESHOLD_PRESETS
+from ..reports import FORMATS
 from .options import plugin_option
 
 
 @click.command()
 @click.argument("run_dirs", nargs=-1, required=True, type=click.Path(path_type=Path))
-@click.option("--format", "fmt", type=click.Choice(["md", "csv", "latex", "html"]), default="md", show_default=True,
+@click.option("--format", "fmt", type=click.Choice(FORMATS), default="md", show_default=True,
               help="html: one self-contained page with every table, the figures inline and the run provenance.")
 @click.option("--out", type=click.Path(path_type=Path), default=None,
               help="Write the report here (plots go beside it) [default: print; plots into ./report-plots].")

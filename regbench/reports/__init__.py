@@ -13,7 +13,10 @@ from __future__ import annotations
 from importlib import import_module
 from typing import Any
 
-__all__ = ["Run", "load_runs", "build_report", "write_plots"]
+__all__ = ["FORMATS", "Run", "load_runs", "build_report", "write_plots"]
+
+#: The report formats (``regbench report --format``).
+FORMATS = ("md", "csv", "latex", "html")
 
 _HOMES = {"Run": "tables", "load_runs": "tables", "build_report": "render", "write_plots": "plots"}
 

@@ -9,9 +9,8 @@ from typing import Any
 
 from ..errors import RegbenchError, UnknownNameError
 from ..metrics.pose_error import DEFAULT_THRESHOLDS, PAIR_COLUMNS, Thresholds
+from . import FORMATS
 from .tables import Run, Table, build_tables, provenance_by_split, summary_frame, unique_runs
-
-FORMATS = ("md", "csv", "latex", "html")
 
 MARKUP = {
     "md": {"best": "**{}**", "second": "<u>{}</u>", "": "{}"},
