@@ -190,133 +190,11 @@ class RayEngine:
         return max(1, int(self.ray.cluster_resources().get("CPU", 1) // self.threads))
 
     def run(self, folders: list[RunFolder]) -> Iterator[tuple[str, RunFolder, object]]:
-        ray = self.ray
-        queue = deque((folder, spec) for folder in folders for spec in folder.todo)  # in cell order
-        keys = {id(f): hashlib.sha256(repr((f.plan.opts.recipe, f.plan.opts.threads)).encode()).hexdigest()[:16]
-                for f in folders}
-        started: set[int] = set()
-        failed: set[int] = set()
-        build_misses: dict[int, int] = {}  # cell -> actors on which building its method ran out of time
-        build_deaths: dict[int, int] = {}  # cell -> times its build's retries were spent (maybe beside a killer)
-        alone: set[tuple[int, str]] = set()  # (cell, pair) to run alone: its retries were spent beside another
-        actors: list[_Actor] = []
-        owner: dict[Any, _Actor] = {}  # in-flight ref -> the actor it runs on
-        resized_at = -RESIZE_EVERY_S
-
-        def push(actor: _Actor, call: _Call) -> None:
-            if not actor.calls:
-                actor.head_since = time.monotonic()
-            actor.calls.append(call)
-            owner[call.ref] = actor
-
-        def submit(actor: _Actor, folder: RunFolder, spec, solo: bool = False) -> None:
-            opts = folder.plan.opts
-            key = keys[id(folder)]
-            if key not in actor.built:  # a call of its own, under the startup limit (the first also starts the actor)
-                actor.built.add(key)
-                push(actor, _Call(actor.handle.prepare.remote(key, opts.recipe, opts.threads), folder,
-                                  limit_s=STARTUP_TIMEOUT_S))
-            clouds = folder.plan.split.load_clouds(spec) if self.ship_data else None
-            push(actor, _Call(actor.handle.evaluate.remote(key, opts.recipe, opts.threads, spec, clouds), folder,
-                              spec, opts.timeout_s, solo))
-
-        def retire(actor: _Actor) -> list[_Call]:
-            """Kill an actor (its process too) and hand back the calls it had not answered."""
-            actors.remove(actor)
-            for call in actor.calls:
-                owner.pop(call.ref, None)
-            try:
-                ray.kill(actor.handle, no_restart=True)
-            except Exception:  # noqa: BLE001 - Ray is already gone (an interrupted sweep): nothing left to kill
-                pass
-            return actor.calls
-
-        def requeue(calls: list[_Call]) -> None:
-            queue.extendleft((c.folder, c.spec) for c in reversed(calls)
-                             if not c.builds and id(c.folder) not in failed)
-
-        def fail(folder: RunFolder, message: str):
-            """Fail a cell; the actors with its calls queued are replaced (nothing waits on a failed cell)."""
-            nonlocal resized_at
-            if id(folder) in failed:
-                return
-            failed.add(id(folder))
-            yield "failed", folder, message
-            for actor in [a for a in actors if any(c.folder is folder for c in a.calls)]:
-                requeue(retire(actor))
-                resized_at = -RESIZE_EVERY_S
-
+        scheduler = _Scheduler(self, folders)
         try:
-            while queue or owner:
-                now = time.monotonic()
-                if now - resized_at > RESIZE_EVERY_S:  # follow the cluster as it grows (or shrinks: see below)
-                    resized_at = now
-                    for _ in range(self._share() - len(actors)):
-                        actors.append(_Actor(self.actor_class.remote(self.threads)))
-                for actor in sorted(actors, key=_Actor.pairs):  # the least busy first
-                    while queue and actor.room() > 0:
-                        folder, spec = queue[0]
-                        solo = (id(folder), spec.pair_id) in alone
-                        if solo and actor.calls:  # it waits for an idle actor, and what is behind it too
-                            break
-                        queue.popleft()
-                        if id(folder) in failed:
-                            continue
-                        if id(folder) not in started:
-                            started.add(id(folder))
-                            yield "start", folder, None
-                        submit(actor, folder, spec, solo)
-                if not owner:
-                    continue
-                timeout = max(0.0, min(a.deadline() for a in actors if a.calls) - time.monotonic())
-                ready, _ = self._wait(list(owner), min(timeout, RESIZE_EVERY_S))
-                for ref in ready:
-                    actor = owner.pop(ref, None)
-                    if actor is None:
-                        continue
-                    at = next(i for i, c in enumerate(actor.calls) if c.ref == ref)
-                    call = actor.calls.pop(at)
-                    if at == 0:  # the actor takes up its next call now
-                        actor.head_since = time.monotonic()
-                    if id(call.folder) in failed:
-                        continue
-                    kind, payload = self._result(call)
-                    if kind == "died" and call.builds:  # its pairs were spent beside it: they are run again
-                        build_deaths[id(call.folder)] = times = build_deaths.get(id(call.folder), 0) + 1
-                        actor.built.discard(keys[id(call.folder)])
-                        if times >= 2:
-                            yield from fail(call.folder, f"a Ray worker process died while building the method "
-                                                         f"({payload}), also in {MAX_RETRIES} retries, twice")
-                    elif kind == "died" and not call.alone:  # once more, alone
-                        alone.add((id(call.folder), call.spec.pair_id))
-                        queue.appendleft((call.folder, call.spec))
-                    elif kind == "died":
-                        yield "row", call.folder, self._lost(
-                            call, f"worker process died ({payload}), also in {MAX_RETRIES} retries")
-                    elif kind == "fatal":
-                        yield from fail(call.folder, payload)
-                    elif not call.builds:
-                        yield "row", call.folder, payload
-                now = time.monotonic()
-                for actor in [a for a in actors if a.calls and now > a.deadline()]:
-                    if actor not in actors:  # retired meanwhile, with a cell that failed
-                        continue
-                    head, *rest = retire(actor)
-                    resized_at = -RESIZE_EVERY_S  # a replacement, where the cluster has room
-                    requeue(rest)
-                    if id(head.folder) in failed:
-                        continue
-                    if head.builds:  # no room for the actor on the cluster, or a method too slow to build
-                        build_misses[id(head.folder)] = misses = build_misses.get(id(head.folder), 0) + 1
-                        if misses >= 2:
-                            yield from fail(head.folder, f"no Ray worker started and built the method within "
-                                                         f"{STARTUP_TIMEOUT_S:g} s (tried on {misses})")
-                        continue
-                    timeout_s = head.folder.plan.opts.timeout_s
-                    yield "row", head.folder, self._lost(head, f"timeout: no result after {timeout_s:g} s")
+            yield from scheduler.events()
         finally:
-            for actor in list(actors):
-                retire(actor)
+            scheduler.close()
 
     def _wait(self, refs: list, timeout: float) -> tuple[list, list]:
         """Every result that is in once the first is (or the timeout passes)."""
@@ -355,3 +233,155 @@ def _rescored(folder: RunFolder, spec, result) -> dict[str, Any]:
                                  s.get("time_s", float("nan")), s.get("mem_mb", float("nan")), spec,
                                  folder.plan.split.dataset))
     return {**here, **{k: v for k, v in s.items() if v is not None}}
+
+
+class _Scheduler:
+    """One :meth:`RayEngine.run`: the cells' pairs queued in cell order, handed to the least busy actors (at most
+    ``CALLS_PER_ACTOR`` each), their results collected as they come, and the actors past a deadline replaced.
+
+    A cell's method is built once per actor (a call of its own, under the startup limit). A pair whose retries
+    were spent on an actor that died runs once more alone; one that dies alone too is a failed pair. A cell whose
+    build fails twice, or cannot start anywhere twice, fails whole (its finished rows are kept)."""
+
+    def __init__(self, engine: RayEngine, folders: list[RunFolder]):
+        self.engine, self.ray = engine, engine.ray
+        self.queue = deque((folder, spec) for folder in folders for spec in folder.todo)  # in cell order
+        self.keys = {id(f): hashlib.sha256(repr((f.plan.opts.recipe, f.plan.opts.threads)).encode()).hexdigest()[:16]
+                     for f in folders}
+        self.started: set[int] = set()
+        self.failed: set[int] = set()
+        self.build_misses: dict[int, int] = {}  # cell -> actors on which building its method ran out of time
+        self.build_deaths: dict[int, int] = {}  # cell -> times its build's retries were spent (maybe beside a killer)
+        self.alone: set[tuple[int, str]] = set()  # (cell, pair) to run alone: its retries were spent beside another
+        self.actors: list[_Actor] = []
+        self.owner: dict[Any, _Actor] = {}  # in-flight ref -> the actor it runs on
+        self.resized_at = -RESIZE_EVERY_S
+
+    def events(self) -> Iterator[tuple[str, RunFolder, object]]:
+        while self.queue or self.owner:
+            self._resize()
+            yield from self._hand_out()
+            if not self.owner:
+                continue
+            yield from self._collect()
+            yield from self._expire()
+
+    def close(self) -> None:
+        for actor in list(self.actors):
+            self._retire(actor)
+
+    def _resize(self) -> None:
+        """Follow the cluster as it grows (or shrinks: an actor that cannot start is replaced, see _expire)."""
+        now = time.monotonic()
+        if now - self.resized_at > RESIZE_EVERY_S:
+            self.resized_at = now
+            for _ in range(self.engine._share() - len(self.actors)):
+                self.actors.append(_Actor(self.engine.actor_class.remote(self.engine.threads)))
+
+    def _hand_out(self) -> Iterator[tuple[str, RunFolder, object]]:
+        for actor in sorted(self.actors, key=_Actor.pairs):  # the least busy first
+            while self.queue and actor.room() > 0:
+                folder, spec = self.queue[0]
+                solo = (id(folder), spec.pair_id) in self.alone
+                if solo and actor.calls:  # it waits for an idle actor, and what is behind it too
+                    break
+                self.queue.popleft()
+                if id(folder) in self.failed:
+                    continue
+                if id(folder) not in self.started:
+                    self.started.add(id(folder))
+                    yield "start", folder, None
+                self._submit(actor, folder, spec, solo)
+
+    def _collect(self) -> Iterator[tuple[str, RunFolder, object]]:
+        timeout = max(0.0, min(a.deadline() for a in self.actors if a.calls) - time.monotonic())
+        ready, _ = self.engine._wait(list(self.owner), min(timeout, RESIZE_EVERY_S))
+        for ref in ready:
+            actor = self.owner.pop(ref, None)
+            if actor is None:
+                continue
+            at = next(i for i, c in enumerate(actor.calls) if c.ref == ref)
+            call = actor.calls.pop(at)
+            if at == 0:  # the actor takes up its next call now
+                actor.head_since = time.monotonic()
+            if id(call.folder) in self.failed:
+                continue
+            kind, payload = self.engine._result(call)
+            if kind == "died" and call.builds:  # its pairs were spent beside it: they are run again
+                self.build_deaths[id(call.folder)] = times = self.build_deaths.get(id(call.folder), 0) + 1
+                actor.built.discard(self.keys[id(call.folder)])
+                if times >= 2:
+                    yield from self._fail(call.folder, f"a Ray worker process died while building the method "
+                                                       f"({payload}), also in {MAX_RETRIES} retries, twice")
+            elif kind == "died" and not call.alone:  # once more, alone
+                self.alone.add((id(call.folder), call.spec.pair_id))
+                self.queue.appendleft((call.folder, call.spec))
+            elif kind == "died":
+                yield "row", call.folder, self.engine._lost(
+                    call, f"worker process died ({payload}), also in {MAX_RETRIES} retries")
+            elif kind == "fatal":
+                yield from self._fail(call.folder, payload)
+            elif not call.builds:
+                yield "row", call.folder, payload
+
+    def _expire(self) -> Iterator[tuple[str, RunFolder, object]]:
+        """Replace every actor whose first call is past its deadline; that call is lost, the rest queued again."""
+        now = time.monotonic()
+        for actor in [a for a in self.actors if a.calls and now > a.deadline()]:
+            if actor not in self.actors:  # retired meanwhile, with a cell that failed
+                continue
+            head, *rest = self._retire(actor)
+            self.resized_at = -RESIZE_EVERY_S  # a replacement, where the cluster has room
+            self._requeue(rest)
+            if id(head.folder) in self.failed:
+                continue
+            if head.builds:  # no room for the actor on the cluster, or a method too slow to build
+                self.build_misses[id(head.folder)] = misses = self.build_misses.get(id(head.folder), 0) + 1
+                if misses >= 2:
+                    yield from self._fail(head.folder, f"no Ray worker started and built the method within "
+                                                       f"{STARTUP_TIMEOUT_S:g} s (tried on {misses})")
+                continue
+            timeout_s = head.folder.plan.opts.timeout_s
+            yield "row", head.folder, self.engine._lost(head, f"timeout: no result after {timeout_s:g} s")
+
+    def _push(self, actor: _Actor, call: _Call) -> None:
+        if not actor.calls:
+            actor.head_since = time.monotonic()
+        actor.calls.append(call)
+        self.owner[call.ref] = actor
+
+    def _submit(self, actor: _Actor, folder: RunFolder, spec, solo: bool = False) -> None:
+        opts = folder.plan.opts
+        key = self.keys[id(folder)]
+        if key not in actor.built:  # a call of its own, under the startup limit (the first also starts the actor)
+            actor.built.add(key)
+            self._push(actor, _Call(actor.handle.prepare.remote(key, opts.recipe, opts.threads), folder,
+                                    limit_s=STARTUP_TIMEOUT_S))
+        clouds = folder.plan.split.load_clouds(spec) if self.engine.ship_data else None
+        self._push(actor, _Call(actor.handle.evaluate.remote(key, opts.recipe, opts.threads, spec, clouds), folder,
+                                spec, opts.timeout_s, solo))
+
+    def _retire(self, actor: _Actor) -> list[_Call]:
+        """Kill an actor (its process too) and hand back the calls it had not answered."""
+        self.actors.remove(actor)
+        for call in actor.calls:
+            self.owner.pop(call.ref, None)
+        try:
+            self.ray.kill(actor.handle, no_restart=True)
+        except Exception:  # noqa: BLE001 - Ray is already gone (an interrupted sweep): nothing left to kill
+            pass
+        return actor.calls
+
+    def _requeue(self, calls: list[_Call]) -> None:
+        self.queue.extendleft((c.folder, c.spec) for c in reversed(calls)
+                              if not c.builds and id(c.folder) not in self.failed)
+
+    def _fail(self, folder: RunFolder, message: str) -> Iterator[tuple[str, RunFolder, object]]:
+        """Fail a cell; the actors with its calls queued are replaced (nothing waits on a failed cell)."""
+        if id(folder) in self.failed:
+            return
+        self.failed.add(id(folder))
+        yield "failed", folder, message
+        for actor in [a for a in self.actors if any(c.folder is folder for c in a.calls)]:
+            self._requeue(self._retire(actor))
+            self.resized_at = -RESIZE_EVERY_S
