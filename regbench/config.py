@@ -7,9 +7,15 @@ import json
 import types
 import typing
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 from .errors import ConfigError, UnknownNameError
+
+
+@dataclass(frozen=True)
+class NoOptions:
+    """The options of a plugin that takes none (a method's ``Config``, a dataset's or perturbation's ``Params``)."""
 
 _TRUE = {"1", "true", "yes", "on"}
 _FALSE = {"0", "false", "no", "off"}

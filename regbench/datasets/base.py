@@ -8,12 +8,12 @@ dataset's author sees the whole contract here: four required methods (``sequence
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from ..config import NoOptions
 from ..core import Cloud
 from ..errors import ConfigError, DataError
 from .roots import CheckReport, resolve_root
@@ -23,9 +23,7 @@ if TYPE_CHECKING:
     from .protocols import Track
 
 
-@dataclass(frozen=True)
-class NoParams:
-    pass
+NoParams = NoOptions  # the name a dataset's plugin knows it by
 
 
 class Dataset:

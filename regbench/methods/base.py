@@ -2,17 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 
+from ..config import NoOptions
 from ..core import Estimate
 
-
-@dataclass(frozen=True)
-class NoConfig:
-    """For methods without options."""
+NoConfig = NoOptions  # the name a method's plugin knows it by
 
 
 class Method:

@@ -2,21 +2,20 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any, ClassVar
 
 import numpy as np
 
 from .. import config as cfg
+from ..config import NoOptions
 from ..core import Cloud, Pair
 from ..errors import ConfigError, RegbenchError
 
 SIDES = ("source", "target", "both")
 
 
-@dataclass(frozen=True)
-class NoParams:
-    pass
+NoParams = NoOptions  # the name a perturbation's plugin knows it by
 
 
 class Perturbation:
