@@ -15,7 +15,22 @@ from .errors import ConfigError, UnknownNameError
 
 @dataclass(frozen=True)
 class NoOptions:
-    """The options of a plugin that takes none (a method's ``Config``, a dataset's or perturbation's ``Params``)."""
+    """The options of a plugin that takes none."""
+
+
+class ConfiguredPlugin:
+    """A plugin whose options are the dataclass ``Config`` (every kind: a method's ``-o``, a dataset's and a
+    perturbation's ``-s`` / ``--perturb`` parameters). Datasets and perturbations once called it ``Params``; a
+    plugin that still does is read the same way, and ``Params`` names the same class."""
+
+    Config: typing.ClassVar[type] = NoOptions
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        own = vars(cls)
+        if "Params" in own and "Config" not in own:
+            cls.Config = own["Params"]
+        cls.Params = cls.Config
 
 _TRUE = {"1", "true", "yes", "on"}
 _FALSE = {"0", "false", "no", "off"}

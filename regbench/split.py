@@ -118,14 +118,14 @@ class Split:
         if protocol_name not in PROTOCOLS:
             raise UnknownNameError("protocol", protocol_name, PROTOCOLS)
         self._protocol = PROTOCOLS[protocol_name]
-        protocol_cls = self._protocol.Params
+        protocol_cls = self._protocol.Config
 
         perturb_names = [p.get("name", "") for p in perturb_raw]
-        sections = {"dataset": (dataset_raw, dataset_cls.Params), "protocol": (protocol_raw, protocol_cls),
+        sections = {"dataset": (dataset_raw, dataset_cls.Config), "protocol": (protocol_raw, protocol_cls),
                     "gt": (gt_raw, GtParams), "scans": (scans_raw, ScanParams), "input": (input_raw, InputParams)}
         _apply_overrides(overrides, sections, perturb_raw, perturb_names)
 
-        self.dataset = dataset_cls(cfg.build(dataset_cls.Params, dataset_raw, what=f"{dataset_cls.name} parameter"),
+        self.dataset = dataset_cls(cfg.build(dataset_cls.Config, dataset_raw, what=f"{dataset_cls.name} parameter"),
                                    data_root=data_root)
         self.protocol_name = protocol_name
         self.protocol = cfg.build(protocol_cls, protocol_raw, what=f"{protocol_name} protocol parameter")

@@ -85,3 +85,25 @@ def test_every_registry_reads_the_installed_entry_points_once(monkeypatch):
         registry.names()
     assert len(registry_module._REGISTRIES) > 1 and calls == [1]
     registry_module._entry_points_on.cache_clear()
+
+
+def test_every_kind_names_its_options_config_and_a_params_plugin_still_reads(tmp_path):
+    """Methods, datasets and perturbations all declare their options as ``Config``; a perturbation plugin written
+    with the earlier name ``Params`` is read the same way."""
+    from regbench.registry import datasets, perturbations
+
+    for registry in (methods, datasets, perturbations):
+        for name in registry.names():
+            cls = registry.get(name)
+            assert "Config" in {k for c in cls.__mro__ for k in vars(c)}, name
+    plugin = tmp_path / "older.py"
+    plugin.write_text(
+        "from dataclasses import dataclass\nfrom regbench.plugin import Perturbation\n"
+        "@dataclass(frozen=True)\nclass ShiftParams:\n    dx: float = 1.0\n"
+        "class Shift(Perturbation):\n    name = 'shift-x'\n    Params = ShiftParams\n"
+        "    def apply(self, pair, rng):\n        return pair\n")
+    load_plugin_file(plugin)
+    from regbench.perturbations.base import build
+
+    shift = perturbations.get("shift-x")
+    assert shift.Config is shift.Params and build("shift-x", {"dx": "2.5"}).params.dx == 2.5

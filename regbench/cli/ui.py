@@ -132,14 +132,13 @@ def print_listing(what: str) -> None:
         out.print(table)
         return
     registry = methods if what == "methods" else perturbations
-    attr = "Config" if what == "methods" else "Params"
     how = "-o key=value" if what == "methods" else "NAME:key=value"
     table = Table(what[:-1], "description", f"defaults (override with {how})")
     table.columns[0].no_wrap = True
     for name in registry.names():
         try:
             cls = registry.get(name)
-            defaults = ", ".join(f"{k}={v}" for k, v in cfg.describe(getattr(cls, attr)).items()) or "-"
+            defaults = ", ".join(f"{k}={v}" for k, v in cfg.describe(cls.Config).items()) or "-"
             table.add_row(name, cls.description, defaults)
         except Exception as exc:  # noqa: BLE001 - a broken plugin must not hide the others
             table.add_row(name, f"[red]cannot load: {exc}[/red]", "")

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from ..config import NoOptions
+from ..config import ConfiguredPlugin, NoOptions
 from ..core import Cloud
 from ..errors import ConfigError, DataError
 from .roots import CheckReport, resolve_root
@@ -26,22 +26,22 @@ if TYPE_CHECKING:
 NoParams = NoOptions  # the name a dataset's plugin knows it by
 
 
-class Dataset:
+class Dataset(ConfiguredPlugin):
     """Frames grouped in sequences, each with a LiDAR pose in a common world frame.
 
     ``poses(seq)`` returns an (F, 4, 4) float64 array of world <- LiDAR transforms for ``frame_ids(seq)``;
     the relative ground truth of a pair (i, j) is ``inv(W_i) @ W_j`` (maps scan j into scan i).
-    ``gt_provenance`` names where those poses come from. ``Params`` is a dataclass of the dataset's split
+    ``gt_provenance`` names where those poses come from. ``Config`` is a dataclass of the dataset's split
     parameters (overridable with ``-s key=value``).
     """
 
     name: ClassVar[str] = ""
     description: ClassVar[str] = ""
-    Params: ClassVar[type] = NoParams
+    Config: ClassVar[type] = NoParams
     gt_provenance: ClassVar[str] = "official"
 
     def __init__(self, params=None, data_root: Path | None = None):
-        self.params = params if params is not None else self.Params()
+        self.params = params if params is not None else self.Config()
         self.data_root = data_root
 
     def prepare(self, progress=None) -> None:

@@ -143,7 +143,7 @@ class BoreasDataset(SequenceDataset[BoreasSequence]):
 
     name = "boreas"
     description = "Boreas in the pyboreas layout (lidar/*.bin, applanix/lidar_poses.csv, calib/)"
-    Params = BoreasParams
+    Config = BoreasParams
     gt_provenance = "official"
     scan_reader = "boreas-bin6"
     layout = LAYOUT

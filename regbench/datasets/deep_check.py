@@ -19,7 +19,7 @@ MAX_LISTED = 5
 def read_every_scan(cls: type, report: CheckReport, progress: Callable[[int, int], None] | None = None) -> int:
     """Add a problem to ``report`` for each sequence with unreadable scans; returns how many scans were read."""
     seqs = [row["sequence"] for row in report.rows]
-    params = cls.Params()
+    params = cls.Config()
     if seqs and "sequences" in {f.name for f in dataclasses.fields(params)}:
         params = dataclasses.replace(params, sequences=tuple(seqs))
     try:

@@ -208,7 +208,7 @@ class GenericDataset(SequenceDataset[GenericSequence]):
 
     name = "generic"
     description = "A folder of .bin / .ply / .pcd scans with KITTI or TUM poses, or a pair list (pairs.txt)"
-    Params = GenericParams
+    Config = GenericParams
     gt_provenance = "official"
     layout = LAYOUT
     label = "generic"

@@ -152,7 +152,7 @@ class KittiDataset(SequenceDataset[KittiSequence]):
 
     name = "kitti"
     description = "KITTI odometry in its own layout (sequences/XX/velodyne, calib.txt, poses/XX.txt)"
-    Params = KittiParams
+    Config = KittiParams
     gt_provenance = "official"
     scan_reader = "kitti-bin4"
     layout = LAYOUT

@@ -172,7 +172,7 @@ class PoseProtocol(Protocol):
     both scans unless ``poses_only`` (freezing a protocol from poses alone)."""
 
     def __init__(self, name: str, params: type, pairs, description: str):
-        self.name, self.Params, self.pairs, self.description = name, params, pairs, description
+        self.name, self.Config, self.pairs, self.description = name, params, pairs, description
 
     def select(self, dataset, params, poses_only: bool = False) -> list[PairEntry]:
         out = []
@@ -186,7 +186,7 @@ class PoseProtocol(Protocol):
 
 
 class Listed(Protocol):
-    name, Params = "listed", ListedParams
+    name, Config = "listed", ListedParams
     description = "the pairs the dataset lists (3DMatch gt.log, a generic pairs.txt)"
 
     def select(self, dataset, params, poses_only: bool = False) -> list[PairEntry]:
@@ -194,7 +194,7 @@ class Listed(Protocol):
 
 
 class PairList(Protocol):
-    name, Params = "pair-list", PairListParams
+    name, Config = "pair-list", PairListParams
     description = "pairs frozen in a pair-list file"
 
     def select(self, dataset, params, poses_only: bool = False) -> list[PairEntry]:

@@ -107,7 +107,7 @@ class ThreeDMatchDataset(DiskDataset):
 
     name = "3dmatch"
     description = "3DMatch / 3DLoMatch fragments (cloud_bin_K.ply) with gt.log / gt.info"
-    Params = ThreeDMatchParams
+    Config = ThreeDMatchParams
     gt_provenance = "official (gt.log)"
     scan_reader = "open3d"
     layout = LAYOUT

@@ -8,7 +8,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from .. import config as cfg
-from ..config import NoOptions
+from ..config import ConfiguredPlugin, NoOptions
 from ..core import Cloud, Pair
 from ..errors import ConfigError, RegbenchError
 
@@ -18,8 +18,8 @@ SIDES = ("source", "target", "both")
 NoParams = NoOptions  # the name a perturbation's plugin knows it by
 
 
-class Perturbation:
-    """A seeded change to a pair. Subclasses set ``name``, ``description`` and ``Params`` (a frozen dataclass;
+class Perturbation(ConfiguredPlugin):
+    """A seeded change to a pair. Subclasses set ``name``, ``description`` and ``Config`` (a frozen dataclass;
     units belong in the field names or docstring) and implement :meth:`apply`.
 
     ``apply`` must take every random draw from ``rng`` (a generator seeded by (run seed, pair id)), leave the
@@ -28,10 +28,10 @@ class Perturbation:
 
     name: ClassVar[str] = ""
     description: ClassVar[str] = ""
-    Params: ClassVar[type] = NoParams
+    Config: ClassVar[type] = NoParams
 
     def __init__(self, params: Any | None = None):
-        self.params = params if params is not None else self.Params()
+        self.params = params if params is not None else self.Config()
 
     def apply(self, pair: Pair, rng: np.random.Generator) -> Pair:
         raise NotImplementedError
@@ -83,7 +83,7 @@ def build(name: str, params: dict[str, Any] | None = None) -> Perturbation:
     from ..registry import perturbations
 
     cls = perturbations.get(name)
-    built = cfg.build(cls.Params, params or {}, what=f"{name} parameter")
+    built = cfg.build(cls.Config, params or {}, what=f"{name} parameter")
     try:
         return cls(built)
     except RegbenchError:

@@ -42,7 +42,7 @@ class Outliers(PointwisePerturbation):
 
     name = "outliers"
     description = "Uniform outliers in the scene's bounding box (fraction of the points, or count; margin in m)"
-    Params = OutliersParams
+    Config = OutliersParams
 
     def perturb_cloud(self, cloud: Cloud, rng: np.random.Generator) -> tuple[Cloud, dict[str, Any]]:
         n = len(cloud)

@@ -34,7 +34,7 @@ class Gaussian(PointwisePerturbation):
 
     name = "gaussian"
     description = "Additive white Gaussian noise on point coordinates (sigma in m; the paper uses 0.25 and 1.5)"
-    Params = GaussianParams
+    Config = GaussianParams
 
     def perturb_cloud(self, cloud: Cloud, rng: np.random.Generator) -> tuple[Cloud, dict[str, Any]]:
         noise = rng.normal(0.0, self.params.sigma, size=cloud.points.shape)

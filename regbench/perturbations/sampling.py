@@ -50,7 +50,7 @@ class Dropout(PointwisePerturbation):
 
     name = "dropout"
     description = "Drop a fraction of the points, of the beams (ring or elevation) or of the azimuth (sectors)"
-    Params = DropoutParams
+    Config = DropoutParams
 
     def perturb_cloud(self, cloud: Cloud, rng: np.random.Generator) -> tuple[Cloud, dict[str, Any]]:
         p = self.params
@@ -98,7 +98,7 @@ class Subsample(PointwisePerturbation):
 
     name = "subsample"
     description = "Subsample to N points (1024 = released PosDiffNet setting) and/or one point per voxel (m)"
-    Params = SubsampleParams
+    Config = SubsampleParams
 
     def perturb_cloud(self, cloud: Cloud, rng: np.random.Generator) -> tuple[Cloud, dict[str, Any]]:
         index = np.arange(len(cloud))
@@ -154,7 +154,7 @@ class Crop(PointwisePerturbation):
 
     name = "crop"
     description = "Keep a horizontal field of view (fov_deg around heading_deg) and/or a range band (m)"
-    Params = CropParams
+    Config = CropParams
 
     def perturb_cloud(self, cloud: Cloud, rng: np.random.Generator) -> tuple[Cloud, dict[str, Any]]:
         p = self.params

@@ -50,7 +50,7 @@ class SyntheticSE3(Perturbation):
 
     name = "se3"
     description = "Synthetic SE(3) ground truth (paper ranges: x+-1, y+-2, z+-0.5 m; roll/pitch 0-2, yaw 0-15 deg)"
-    Params = SE3Params
+    Config = SE3Params
 
     def draw(self, rng: np.random.Generator) -> np.ndarray:
         p = self.params

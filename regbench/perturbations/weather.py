@@ -182,7 +182,7 @@ class Rain(_Particles):
 
     name = "rain"
     description = "Rain at rate mm/h (LISA, Marshall-Palmer drops): extinction, lost returns, drop echoes"
-    Params = RainParams
+    Config = RainParams
 
     def sizes(self) -> _lidar.ExponentialSizes:
         return _lidar.ExponentialSizes(8000.0, 4.1 * self.params.rate**-0.21)
@@ -195,7 +195,7 @@ class Snow(_Particles):
 
     name = "snow"
     description = "Snowfall at rate mm/h water equivalent (Gunn-Marshall flakes): extinction, lost returns, echoes"
-    Params = SnowParams
+    Config = SnowParams
 
     def sizes(self) -> _lidar.ExponentialSizes:
         rate = self.params.rate
@@ -208,7 +208,7 @@ class Fog(_Weather):
 
     name = "fog"
     description = "Fog at visibility m (Koschmieder extinction, Hahner et al. soft-target echo): lost returns, echoes"
-    Params = FogParams
+    Config = FogParams
 
     def extinction_per_m(self) -> float:
         return -math.log(self.params.contrast) / self.params.visibility

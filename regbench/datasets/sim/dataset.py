@@ -26,7 +26,7 @@ class SimDataset(Dataset):
 
     name = "sim"
     description = "Built-in LiDAR simulator: seeded urban drives, 64-beam HDL-64E-like scans, exact poses"
-    Params = SimParams
+    Config = SimParams
     gt_provenance = "simulator"
 
     def __init__(self, params: SimParams | None = None, data_root: Path | None = None):
