@@ -1,11 +1,14 @@
-"""Creating the harness's own files without following links: a symlink (or a second hard link) planted where a run
-folder's lock, temporary or output goes must never make the harness truncate or overwrite what it points to.
+"""Files the harness writes whole or not at all, and never through a link.
 
-- :func:`open_lock`: a lock file opened with ``O_NOFOLLOW``, refused unless it is a regular file with one link.
-- :func:`atomic_open` / :func:`write_atomically`: a temporary created with ``O_CREAT | O_EXCL | O_NOFOLLOW`` beside
-  the target, renamed onto it (the rename replaces a link at the target's name, never its target); the temporary
-  is removed when writing fails (a full disk leaves the old file as it was).
+- Whole or not at all: a reader (a report, a resumed run, another worker) sees the old file or the new one, never
+  half of one; a process killed while writing leaves only a hidden temporary ``.NAME.tmpPID`` beside the file,
+  which the next owner of the folder removes (its PID names the writer). The temporary is created anew with
+  ``O_CREAT | O_EXCL | O_NOFOLLOW``, and the rename replaces a link at the target's name, never its target.
+- Never through a link: a symlink (or a second hard link) planted where a run folder's lock, temporary or output
+  goes must never make the harness truncate or overwrite what it points to (:func:`open_lock`).
+- A checkpoint's content (:func:`file_digest`) is part of a run's identity.
 """
+
 
 from __future__ import annotations
 
@@ -14,13 +17,50 @@ import errno
 import hashlib
 import os
 import stat
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO
 
 from .errors import RegbenchError
 
 _CREATE_NEW = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC
+
+
+def temporary_name(path: Path) -> Path:
+    """Where ``path`` is written before it is renamed into place."""
+    return path.with_name(f".{path.name}.tmp{os.getpid()}")
+
+
+@contextlib.contextmanager
+def atomic_path(path: Path | str, *, fsync: bool = False) -> Iterator[Path]:
+    """A temporary path beside ``path`` for the block to write (by name: sqlite, torch.save, savefig...); when the
+    block ends without an error, the temporary replaces ``path`` (``fsync``: its bytes reach the disk first).
+    Otherwise it is removed and ``path`` is left as it was. The temporary is created anew (never through a
+    symbolic link an earlier owner left there)."""
+    path = Path(path)
+    tmp = temporary_name(path)
+    _refuse_folder(path)
+    os.close(_create_new(tmp))
+    try:
+        yield tmp
+        if fsync:
+            with open(tmp, "rb+") as f:
+                os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.lexists(tmp):
+            tmp.unlink()
+
+
+def atomic_write(path: Path | str, write: Callable[[Path], object], *, fsync: bool = False) -> None:
+    """``write(tmp)`` into a temporary beside ``path``, then rename it into place (see :func:`atomic_path`)."""
+    with atomic_path(path, fsync=fsync) as tmp:
+        write(tmp)
+
+
+def atomic_write_text(path: Path | str, text: str) -> None:
+    """``path``'s whole new text, written atomically."""
+    atomic_write(path, lambda tmp: tmp.write_text(text))
 
 
 def open_lock(path: Path) -> int:
@@ -41,6 +81,11 @@ def open_lock(path: Path) -> int:
     return fd
 
 
+def _refuse_folder(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        raise RegbenchError(f"{path} is a folder where regbench writes a file: move it away, and run again")
+
+
 def _create_new(tmp: Path) -> int:
     """A new file at ``tmp``; a leftover at that name (a dead writer's, or a planted link) is unlinked first."""
     try:
@@ -54,11 +99,10 @@ def _create_new(tmp: Path) -> int:
 def atomic_open(path: Path | str, mode: str = "w", *, tmp: Path | None = None,
                 newline: str | None = None) -> Iterator[IO]:
     """A file object to write ``path``'s new content into; on success it replaces ``path`` in one rename.
-    ``tmp``: the temporary's name (default ``.NAME.PID.tmp`` beside ``path``)."""
+    ``tmp``: the temporary's name (default :func:`temporary_name`)."""
     path = Path(path)
-    tmp = Path(tmp) if tmp is not None else path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    if path.is_dir() and not path.is_symlink():
-        raise RegbenchError(f"{path} is a folder where regbench writes a file: move it away, and run again")
+    tmp = Path(tmp) if tmp is not None else temporary_name(path)
+    _refuse_folder(path)
     fd = _create_new(tmp)
     try:
         kwargs = {} if "b" in mode else {"encoding": "utf-8", "newline": newline}

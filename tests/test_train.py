@@ -275,7 +275,7 @@ def test_resume_falls_back_to_the_last_good_epoch(full_run, tmp_path) -> None:
     last = out / "epoch-002.pt"
     last.write_bytes(last.read_bytes()[:1000])
     notes = Notes()
-    with pytest.warns(DataWarning, match="epoch-002.pt cannot be resumed from"):
+    with pytest.warns(DataWarning, match="epoch-002.pt cannot be resumed from .*passed over"):
         resumed = train(options(out, resume=True), notes)
     assert any("resuming from epoch 1" in n for n in notes.notes), notes.notes
     assert [r["train_loss"] for r in resumed.history] == [r["train_loss"] for r in full_run.history]

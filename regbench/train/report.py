@@ -15,11 +15,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ..files import atomic_open, write_atomically
+from ..files import atomic_path, atomic_write_text
 
 
 def _write_text(path: Path, text: str) -> None:
-    write_atomically(path, text)
+    atomic_write_text(path, text)
 
 
 def _clean(value: Any) -> Any:
@@ -38,7 +38,7 @@ def write(out: Path, history: list[dict], sessions: list[dict], facts: dict, bes
     _write_text(out / "history.json", json.dumps(_clean(history), indent=1))
     rows = [{k: v for k, v in r.items() if k != "step_losses"} for r in history]
     columns = list(dict.fromkeys(k for r in rows for k in r))
-    with atomic_open(out / "metrics.csv", "w", newline="") as fh:
+    with atomic_path(out / "metrics.csv") as tmp, tmp.open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=columns)
         writer.writeheader()
         writer.writerows(rows)
@@ -94,6 +94,8 @@ def plot(path: Path, history: list[dict]) -> None:
     bx.set_xlabel("epoch")
     bx.grid(alpha=0.3)
     fig.tight_layout()
-    with atomic_open(path, "wb") as f:
-        fig.savefig(f, dpi=110, format="png")
-    plt.close(fig)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110, format="png")
+    finally:
+        plt.close(fig)

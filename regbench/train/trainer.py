@@ -26,7 +26,7 @@ import numpy as np
 
 from .. import config as cfg
 from ..errors import ConfigError, DataWarning, RegbenchError
-from ..files import atomic_open
+from ..files import atomic_path
 from ..limits import LEARNING_RATE, LR_GAMMA, WEIGHT_DECAY, check_seed
 from ..recipe import Recipe
 from ..runs.folder import LOCK_NAME, OwnerLock
@@ -145,8 +145,8 @@ def atomic_save(obj: Any, path: Path) -> None:
     """torch.save into a temporary file beside ``path``, then rename: a reader never sees half a checkpoint."""
     import torch
 
-    with atomic_open(path, "wb") as f:
-        torch.save(obj, f)
+    with atomic_path(path) as tmp:
+        torch.save(obj, tmp)
 
 
 def _better(record: dict[str, Any], best: dict[str, Any] | None) -> bool:
@@ -327,7 +327,7 @@ def _resume(opts: TrainOptions, out: Path, existing: dict[int, Path], identity: 
         return _State()
     if not existing:
         raise RegbenchError(f"nothing to resume: {out} holds no epoch-NNN.pt checkpoint")
-    refusal = None
+    refusal, passed = None, []
     for epoch in sorted(existing, reverse=True):  # the last good epoch: a truncated or foreign file is passed over
         path = existing[epoch]
         try:
@@ -346,9 +346,10 @@ def _resume(opts: TrainOptions, out: Path, existing: dict[int, Path], identity: 
             resumed = _State(list(trainer["history"]), trainer.get("best"), list(trainer.get("sessions", [])),
                              epoch + 1)
         except Exception as exc:  # noqa: BLE001 - any unreadable checkpoint: the one before it is tried
-            warnings.warn(f"{path} cannot be resumed from ({type(exc).__name__}: {str(exc)[:200]}); trying the "
-                          f"epoch before it", DataWarning, stacklevel=2)
+            passed.append(f"{path} cannot be resumed from ({type(exc).__name__}: {str(exc)[:200]})")
             continue
+        for why in passed:  # said only where an earlier epoch is resumed (a run of other options is refused)
+            warnings.warn(f"{why}; passed over", DataWarning, stacklevel=2)
         if epoch != max(existing):
             progress.note(f"resuming from epoch {epoch}, the last good checkpoint in {out}; the later epochs are "
                           f"trained again")
