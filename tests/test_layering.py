@@ -19,7 +19,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "regbench"
 #: The rooms: each top-level module or subpackage of regbench belongs to one.
 ROOMS = {
     "errors": "core", "core": "core", "se3": "core", "config": "core", "limits": "core", "registry": "core",
-    "toml_files": "core", "files": "core", "commandline": "core", "metrics": "metrics", "perturbations": "perturbations", "methods": "methods",
+    "toml_files": "core", "files": "core", "commandline": "core", "resources": "core", "metrics": "metrics", "perturbations": "perturbations", "methods": "methods",
     "datasets": "datasets", "recipe": "recipe", "split": "recipe", "runs": "runs", "reports": "reports",
     "engine": "engine", "train": "train", "sweep": "sweep", "cli": "cli", "plugin": "plugin",
 }
