@@ -409,25 +409,32 @@ SMALL = {"fpfh-mac": {"max_keypoints": "600", "max_correspondences": "400"},
 
 
 def test_every_classical_method_repeats_its_results_bit_for_bit_at_one_thread(tiny_kitti):
-    """Two workers of --threads 1 (pinned to one CPU, as the pool's are) give the same transforms, whatever the
-    worker computed before (here: the other evaluator's pairs)."""
-    from regbench.engine.worker import PairEvaluator
-    from regbench.recipe import Recipe
+    """Two workers of --threads 1 give the same transforms, whatever the worker computed before (here: the other
+    evaluator's pairs). In a fresh process pinned to one CPU before any library starts its thread pool, as the
+    pool's workers are (a pool sized earlier, in this test process, would not be one thread)."""
     from regbench.registry import methods
 
     root, split, _ = tiny_kitti
     assert set(DIFFER_WITH_THREADS) <= set(CLASSICAL) and set(CLASSICAL + HISTORY_DEPENDENT) <= set(methods.names())
-    saved = os.sched_getaffinity(0)
-    os.sched_setaffinity(0, {min(saved)})
-    try:
-        for name in CLASSICAL:
-            runs = []
-            for _ in range(2):
-                recipe = Recipe(name, SMALL.get(name, {}), str(split), {}, 0, (), (), str(root))
-                evaluator = PairEvaluator(recipe, threads=1)
-                runs.append([evaluator.evaluate(spec) for spec in evaluator.split.pairs(limit=2)])
-            for a, b in zip(*runs):
-                assert a.status == b.status == "ok", (name, a.error, b.error)
-                assert np.array_equal(a.T_est, b.T_est), name
-    finally:
-        os.sched_setaffinity(0, saved)
+    code = f"""
+import os, sys
+os.sched_setaffinity(0, {{min(os.sched_getaffinity(0))}})
+import numpy as np
+from regbench.engine.worker import PairEvaluator, limit_threads
+from regbench.recipe import Recipe
+limit_threads(1)
+differ = []
+for name in {CLASSICAL!r}:
+    runs = []
+    for _ in range(2):
+        evaluator = PairEvaluator(Recipe(name, {SMALL!r}.get(name, {{}}), {str(split)!r}, {{}}, 0, (), (),
+                                         {str(root)!r}), threads=1)
+        runs.append([evaluator.evaluate(spec) for spec in evaluator.split.pairs(limit=2)])
+    for a, b in zip(*runs):
+        if not (a.status == b.status == "ok" and np.array_equal(a.T_est, b.T_est)):
+            differ.append((name, a.status, b.status, a.error))
+print("DIFFER", differ)
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert "DIFFER []" in done.stdout, done.stdout + done.stderr[-3000:]
