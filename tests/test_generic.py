@@ -147,3 +147,29 @@ def test_read_point_file_empty_ply_is_an_empty_cloud(tmp_path):
     assert len(read_point_file(path)) == 0
     assert GenericParams().bin_fields == 4
     assert GenericDataset.check(tmp_path).problems  # no scans/ anywhere
+
+
+def test_timestamp_names_are_the_files_in_order(tmp_path):
+    """Scans named by nanosecond timestamps, as recorders write them: the frames are the files present, in
+    numeric order (not a frame table as long as the largest timestamp), with KITTI poses and with a pair list."""
+    from click.testing import CliRunner
+
+    from regbench.cli import main
+
+    root = tmp_path / "data"
+    stamps = [1616323565123456789, 1616323565223456789, 1616323565323456789]
+    W = write_generic(root / "rec", [f"{t}.pcd" for t in stamps])  # file k seen from W[k]
+    split = Split(_split(tmp_path), data_root=root)
+    seq = split.dataset._seq("rec")
+    assert seq.frames == [0, 1, 2] and len(seq.has_scan) == 3
+    assert split.dataset.scan_path("rec", 2).name == f"{stamps[2]}.pcd"
+    specs = split.pairs()
+    assert [(s.target_frame, s.source_frame) for s in specs] == [(0, 1), (1, 2)]
+    np.testing.assert_allclose(specs[1].T_gt, se3.inv(W[1]) @ W[2], atol=1e-9)
+    _check_alignment(split)
+    (root / "rec" / "poses.txt").unlink()
+    pairlist.write(root / "rec" / "pairs.txt", [PairEntry("x", 0, 2, se3.inv(W[0]) @ W[2], "hand")])
+    _check_alignment(Split(_split(tmp_path, "listed"), data_root=root))
+    result = CliRunner().invoke(main, ["data", "check", "generic", "--data-root", str(root)])
+    assert result.exit_code == 0, result.output
+    assert "rec" in result.output and "pairs.txt: 1 pairs" in result.output

@@ -8,9 +8,10 @@
                                               its frame numbers are this folder's, its sequence column is ignored
 
 Sequences are the sub-folders that hold a ``scans/`` folder, or ROOT itself (sequence ".") when it holds one.
-Frame numbers: without poses or with KITTI poses (line k is frame k), a scan named by an integer is that frame
-(``000012.ply`` is frame 12; with other names the k-th scan in sorted order is frame k), so a pairs.txt names
-the same scans with or without poses.txt. With TUM poses, row k is frame k and a scan belongs to it when its
+Frame numbers: without poses or with KITTI poses (line k is frame k), a scan named by an integer below one million
+is that frame (``000012.ply`` is frame 12), so a pairs.txt names the same scans with or without poses.txt; with
+any other names (timestamps such as ``251370668.pcd`` or nanoseconds, as recorders write them; words) the frames
+are the files present, in numeric (else text) order: the k-th scan is frame k. With TUM poses, row k is frame k and a scan belongs to it when its
 name, read as seconds, is within ``tum_max_dt_s`` of the row's timestamp. The poses are sensor poses: no
 calibration is applied.
 """
@@ -137,7 +138,7 @@ class GenericSequence(Sequence):
         if self.pose_file is None or self.pose_file.name == "poses.txt":
             # the same numbering with or without poses.txt, so a pairs.txt means the same scans either way
             self.lidar_poses = read_poses(self.pose_file) if self.pose_file is not None else None
-            if stems and all(s.isdigit() for s in stems):
+            if _frame_numbers(stems):
                 self.frame_file = {int(s): f for s, f in self.files.items()}
             else:
                 self.frame_file = dict(enumerate(self.files[s] for s in _natural(stems)))
@@ -145,7 +146,8 @@ class GenericSequence(Sequence):
             stamps, self.lidar_poses = read_tum(self.pose_file)
             self.frame_file = self._match_tum(stamps)
         n = len(self.lidar_poses) if self.lidar_poses is not None else max(self.frame_file, default=-1) + 1
-        self.has_scan = np.array([k in self.frame_file for k in range(n)], dtype=bool)
+        self.has_scan = np.zeros(n, dtype=bool)
+        self.has_scan[[k for k in self.frame_file if k < n]] = True
         self.frames = [int(k) for k in np.flatnonzero(self.has_scan)]
 
     def _pose_file(self) -> Path | None:
@@ -272,6 +274,17 @@ class GenericDataset(SequenceDataset[GenericSequence]):
             if bad:
                 report.problems.append(f"{seq}: {len(bad)} corrupt .bin scan(s) (size not a multiple of 16 bytes, "
                                        f"or empty): {', '.join(bad[:5])}")
+
+
+#: Integer names below this are frame numbers (KITTI's six digits, ``000012.ply``); larger ones are timestamps.
+MAX_FRAME_NUMBER = 10**6
+
+
+def _frame_numbers(stems: list[str]) -> bool:
+    """Whether scan names are frame numbers (``000012``) rather than timestamps (``251370668``,
+    ``1616323565123456789``): a recorder's timestamps number the scans, they are not frame indices, and
+    treating them as such would make a frame table as long as the largest timestamp."""
+    return bool(stems) and all(s.isdigit() and int(s) < MAX_FRAME_NUMBER for s in stems)
 
 
 def _natural(stems: list[str]) -> list[str]:
