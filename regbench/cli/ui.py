@@ -96,6 +96,9 @@ def print_summary(result: RunResult) -> None:
     Console().print(table)
     console.print("RTE / RRE MAE, RMSE: paper convention (per-axis Euler 'zyx', wrapped); RR: "
                   f"RRE < {recall['thresholds']['rot_deg']:g} deg and RTE < {recall['thresholds']['trans_m']:g} m")
+    if meta.get("untrained_pairs"):
+        console.print(f"[bold yellow]warning:[/] {meta['untrained_pairs']} of {metrics['pairs']} pairs ran with random "
+                      f"(untrained) weights; the report marks this run's row \"(untrained)\"")
     console.print(f"{result.new_pairs} pairs evaluated, {result.skipped_pairs} already done")
     console.print(f"run folder: [bold]{result.run_dir}[/bold]")
 

@@ -7,11 +7,12 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..errors import RegbenchError
+from ..errors import DataWarning, RegbenchError
 from ..limits import check_seed
 from ..recipe import Recipe
 from ..runs.folder import OwnerLock, Progress, RunFolder, RunResult, stored_ids
@@ -73,6 +74,7 @@ def plan_run(opts: RunOptions, runs_dir: Path = DEFAULT_RUNS_DIR) -> RunPlan:
     if recipe.label is not None:
         check_label(recipe.label)  # a table row: one printable line
     method = recipe.build_method(opts.threads)  # loads the plugins; validates -o before any work
+    _warn_untrained(method)
     split = recipe.build_split()
     fingerprint, identity = recipe.fingerprint(method, split)
     run_dir = Path(opts.out) if opts.out else \
@@ -102,6 +104,16 @@ def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
         raise
     pool.close()
     return folder.finish()
+
+
+def _warn_untrained(method) -> None:
+    """A learned method that will run at its random initialisation says so before the first pair (its rows are
+    marked "(untrained)" in every report)."""
+    reason = getattr(method, "untrained_reason", lambda: None)()
+    if reason:
+        warnings.warn(f"{method.name} runs with random (untrained) weights: {reason}; its errors measure an "
+                      f"untrained network. Give trained weights with -o checkpoint=PATH (regbench train), or "
+                      f"-o checkpoint=random to say that is intended", DataWarning, stacklevel=2)
 
 
 def _check_counts(opts: RunOptions) -> None:

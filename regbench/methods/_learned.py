@@ -169,6 +169,16 @@ class LearnedMethod(Method):
                              lambda path: arch_differences(read_checkpoint(path, self.FORMAT, self.name), self.config),
                              self.config.INFERENCE_FIELDS)
 
+    def untrained_reason(self) -> str | None:
+        """Why this configuration will run at the random initialisation without having asked for it (no
+        ``-o checkpoint``, and no shipped weights fit), or None (a checkpoint, fitting shipped weights, or
+        ``checkpoint=random``). Checked before a run so that the console says so before the first pair."""
+        checkpoint = self.config.checkpoint
+        if checkpoint:
+            return None
+        path, why = self.shipped_weights()
+        return None if path is not None else why
+
     def _load_weights(self, model, source: str | Path) -> None:
         """Load the checkpoint file ``source`` into ``model``, refusing one made for another configuration."""
         self.load_state(model, read_checkpoint(source, self.FORMAT, self.name), str(source))

@@ -24,7 +24,7 @@ from typing import Any
 from ..errors import DataWarning, RegbenchError
 from .environment import describe_environment
 from .failures import to_rerun
-from .labels import LABEL_KEY, check_label
+from .labels import LABEL_KEY, UNTRAINED_KEY, check_label
 from .store import PairResult, Store, pairs_provenance
 
 LOCK_NAME = ".lock"
@@ -325,8 +325,22 @@ def write_outputs(run_dir: Path) -> dict[str, Any]:
         meta["gt_provenance"] = provenance
         with Store(run_dir) as store:
             store.write_meta({"gt_provenance": meta["gt_provenance"]})
+    untrained = untrained_pairs(column["info"])
+    if untrained != meta.get(UNTRAINED_KEY, 0):
+        meta[UNTRAINED_KEY] = untrained
+        with Store(run_dir) as store:
+            store.write_meta({UNTRAINED_KEY: untrained})
     summary = {"meta": meta, "metrics": summarize_run(columns)}
     tmp = Path(run_dir) / f"summary.json.tmp{os.getpid()}"
     tmp.write_text(json.dumps(summary, indent=2, default=str, allow_nan=True))
     os.replace(tmp, Path(run_dir) / "summary.json")
     return summary
+
+
+def untrained_pairs(infos: list[Any]) -> int:
+    """How many pairs a learned method estimated at its random initialisation (``info["weights"]``)."""
+    from ..methods._learned import UNTRAINED
+
+    needle = json.dumps(UNTRAINED)
+    return sum(1 for info in infos if isinstance(info, str) and needle in info
+               and json.loads(info).get("weights") == UNTRAINED)

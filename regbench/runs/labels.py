@@ -59,10 +59,16 @@ def sweep_label(method: str, varying: Mapping[str, Any]) -> str:
     return check_label(" ".join(parts))
 
 
+#: Run metadata: how many of its pairs a learned method estimated with random (untrained) weights.
+UNTRAINED_KEY = "untrained_pairs"
+
+
 def row_name(meta: Mapping[str, Any]) -> str:
-    """A run's row in the tables: its label, or its method when it has none."""
+    """A run's row in the tables: its label, or its method when it has none; "(untrained)" follows the name of a
+    run whose learned method ran (on some pairs) at its random initialisation."""
     label = meta.get(LABEL_KEY)
-    return str(label) if label else str(meta["method"])
+    name = str(label) if label else str(meta["method"])
+    return f"{name} (untrained)" if meta.get(UNTRAINED_KEY) else name
 
 
 def set_label(run_dir: Path | str, label: str | None) -> str | None:
