@@ -62,6 +62,7 @@ def _exit_now(code) -> None:
 _LAZY_COMMANDS = {
     "analyze": "regbench.cli.analyze:analyze",
     "data": "regbench.cli.data:data",
+    "export": "regbench.cli.export:export",
     "label": "regbench.cli.label:label",
     "list": "regbench.cli.listing:list_",
     "report": "regbench.cli.report:report",
