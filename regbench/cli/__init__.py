@@ -66,6 +66,7 @@ _LAZY_COMMANDS = {
     "label": "regbench.cli.label:label",
     "list": "regbench.cli.listing:list_",
     "report": "regbench.cli.report:report",
+    "rescore": "regbench.cli.rescore:rescore",
     "run": "regbench.cli.run:run",
     "show": "regbench.cli.show:show",
     "sweep": "regbench.cli.sweep:sweep",

@@ -111,6 +111,9 @@ class Metric:
     tables: ClassVar[tuple[TableSpec, ...]] = ()
     per_preset: ClassVar[bool] = False
     always_reported: ClassVar[bool] = False
+    #: It needs what only a run has: the pair's scans or split entry (``ScoredPair.spec`` / ``dataset``), or the
+    #: method's own measurements; ``regbench rescore``, which scores the stored transforms, refuses it.
+    needs_data: ClassVar[bool] = False
 
     def score(self, pair: ScoredPair) -> dict[str, float | None]:
         """Values of :attr:`columns` for one pair (None is stored as NULL)."""
@@ -198,6 +201,7 @@ class Compute(Metric):
                    "learned method's size, over the successful pairs")
     columns = ("time_s", "mem_mb", "prep_s", "parameters", "checkpoint_mb")
     per_preset = always_reported = True
+    needs_data = True  # measured while the method ran
     tables = (TableSpec("compute", "Compute",
                         "Per pair over the successful pairs, as the runner recorded them (see the device of each run "
                         "above): the forward pass in seconds (the paper's figure: synchronised on GPU, data loading "

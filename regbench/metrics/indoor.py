@@ -70,6 +70,7 @@ class IndoorRecall(Metric):
     name = "indoor"
     description = "3DMatch / 3DLoMatch registration recall from the gt.info covariances (0.2 m), mean over scenes"
     columns = ("indoor_err_m2",)
+    needs_data = True  # the pair's gt.info covariance, from the dataset
     tables = (TableSpec("indoor", "Registration recall, 3DMatch convention",
                         "A pair is registered when xi^T Sigma xi / Sigma[0,0] < 0.2^2 (Sigma from gt.info, xi = (t, "
                         "q_xyz) of inv(T_gt) T_est); pairs with j - i <= 1 are not counted; RR is averaged over "

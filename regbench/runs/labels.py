@@ -115,6 +115,8 @@ def expand_run_dirs(paths: Iterable[Path | str]) -> list[Path]:
 
     out: list[Path] = []
     for path in map(Path, paths):
+        if not path.exists():
+            raise RegbenchError(f"{path} does not exist (a run folder, or a sweep's folder of run folders)")
         if (path / DB_NAME).is_file():
             out.append(path)
             continue

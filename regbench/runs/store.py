@@ -261,6 +261,16 @@ class Store:
         if changed != 1:
             raise RegbenchError(f"pair {result.pair_id} is already stored in {self.path} as finished")
 
+    def set_scores(self, pair_id: str, scores: dict[str, float | None]) -> None:
+        """Set metric columns of one stored pair (a rescore; the columns exist: ``metric_columns``)."""
+        for column in scores:
+            if column not in self.real_columns:
+                raise RegbenchError(f"{self.path} has no metric column {column!r}")
+        assignments = ", ".join(f'"{c}" = ?' for c in scores)
+        values = [None if v is None else float(v) for v in scores.values()]
+        with self.db:
+            self.db.execute(f"UPDATE pairs SET {assignments} WHERE pair_id = ?", [*values, pair_id])
+
     def rows(self) -> list[tuple]:
         """All pairs as tuples in ``self.columns`` order, in pair order (no pandas: the run path stays light)."""
         with self._reading():
