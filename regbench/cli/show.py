@@ -1,4 +1,5 @@
-"""``regbench show``: one pair of a split before and after its perturbations, as a bird's-eye view and PLY files.
+"""``regbench show``: one pair of a split before and after its perturbations, as a bird's-eye view and PLY files;
+with a run folder, what its method did on stored pairs (:mod:`.show_run`).
 
 The perturbed pair is exactly the one ``regbench run`` benchmarks with the same split, ``-s``, ``--perturb`` and
 ``--seed``: the perturbations draw from the pair's own stream, ``pair_seed(seed, pair_id)``, whose first spawned
@@ -19,26 +20,57 @@ from .. import config as cfg
 from .. import se3
 from ..core import Cloud, Pair
 from ..errors import RegbenchError
-from .options import data_root_option, perturb_option, plugin_option, split_option, split_overrides_option
+from .options import data_root_option, perturb_option, plugin_option, split_overrides_option
 
 SOURCE_COLOUR, TARGET_COLOUR = "#e4572e", "#2e86ab"
 
 
 @click.command()
-@split_option()
-@click.option("--pair", "index", type=int, required=True, help="Pair index K (0-based, the `idx` of a run's rows).")
+@click.argument("targets", nargs=-1, metavar="[RUN_DIR [PAIR_ID|IDX ...]]")
+@click.option("--split", "split", default=None, help="Split name or path to a split .toml (without RUN_DIR).")
+@click.option("--pair", "index", type=int, default=None, help="Pair index K (0-based, the `idx` of a run's rows).")
 @perturb_option
 @split_overrides_option()
 @click.option("--seed", type=int, default=0, show_default=True, help="The run seed whose pair to show.")
 @data_root_option()
-@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Image file (.png).")
+@click.option("--out", type=click.Path(path_type=Path), default=None,
+              help="Image file (.png); with RUN_DIR, the folder of the images [default: RUN_DIR/show].")
 @click.option("--save-clouds", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Also write the clean and perturbed source and target as PLY files (and meta.json) here.")
 @click.option("--extent", "extent_m", type=float, default=None,
               help="Half-width of the view in metres, around the target sensor [default: fit the clean pair].")
+@click.option("--worst", type=int, default=None, metavar="N",
+              help="With RUN_DIR: draw its N worst pairs (as the HTML report ranks them).")
+@click.option("--clouds", type=click.Choice(["ply", "pcd"]), default=None,
+              help="With RUN_DIR: also write target, source x estimate and source x ground truth (target frame).")
+@click.option("--view", "open_view", is_flag=True,
+              help="With RUN_DIR: also open an interactive Open3D window per pair (needs a display).")
 @plugin_option("A Python file defining extra perturbations; repeatable.")
-def show(split, index, perturb, split_opts, seed, data_root, out, save_clouds, extent_m, plugins) -> None:
-    """Render pair K of SPLIT before and after its perturbations (bird's-eye view, ground truth applied)."""
+def show(targets, split, index, perturb, split_opts, seed, data_root, out, save_clouds, extent_m, worst, clouds,
+         open_view, plugins) -> None:
+    """Draw what a method did on pairs of a run (RUN_DIR PAIR_ID..., or RUN_DIR --worst N): the source moved by the
+    estimate and by the ground truth over the target, with the pair's errors. Or, with --split and --pair, pair K
+    of a split before and after its perturbations (bird's-eye view, ground truth applied).
+
+    \b
+    regbench show runs/icp-sim 00/000012-000013 --clouds ply
+    regbench show runs/icp-sim --worst 5
+    regbench show --split sim-noise --pair 12 --out pair12.png
+    """
+    if extent_m is not None and not extent_m > 0:
+        raise RegbenchError(f"--extent is a half-width in metres and must be > 0, got {extent_m}")
+    if targets:
+        from .show_run import show_run
+
+        if split or index is not None or perturb or split_opts or save_clouds:
+            raise RegbenchError("with RUN_DIR the pair is the run's own: --split, --pair, --perturb, -s and "
+                                "--save-clouds draw a split's pair instead (without RUN_DIR)")
+        show_run(Path(targets[0]), tuple(targets[1:]), worst, out, clouds, extent_m, open_view)
+        return
+    if worst is not None or clouds or open_view:
+        raise RegbenchError("--worst, --clouds and --view draw a run's pairs: give its folder (regbench show RUN_DIR)")
+    if split is None or index is None or out is None:
+        raise RegbenchError("give RUN_DIR (and pair ids), or --split, --pair and --out")
     from ..limits import check_seed
     from ..recipe import Recipe
 
@@ -46,8 +78,6 @@ def show(split, index, perturb, split_opts, seed, data_root, out, save_clouds, e
     recipe = Recipe(split=split, split_overrides=cfg.parse_assignments(split_opts, "-s"), seed=seed,
                     perturb=tuple(perturb), plugins=tuple(plugins), data_root=data_root)
     recipe.load_plugins()
-    if extent_m is not None and not extent_m > 0:
-        raise RegbenchError(f"--extent is a half-width in metres and must be > 0, got {extent_m}")
     resolved = recipe.build_split()
     clean, perturbed = load_views(resolved, index, seed)
     chain = " -> ".join(_spec(p) for p in resolved.perturbations) or "no perturbations"

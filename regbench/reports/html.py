@@ -189,8 +189,12 @@ def _option_values(command: list[str], *names: str) -> list[tuple[str, str]]:
 
 
 def show_command(run: Run, idx: int) -> str:
-    """The ``regbench show`` command that draws pair ``idx`` of ``run`` as it was evaluated (same split,
-    overrides, perturbations, seed and data root)."""
+    """The ``regbench show`` command that draws pair ``idx`` of ``run``: with the run's folder, what the method did
+    (``regbench show RUN_DIR PAIR_ID``); else the pair as it was evaluated (same split, overrides, perturbations,
+    seed and data root)."""
+    if run.path is not None:
+        pair_id = run.pairs.loc[run.pairs["idx"] == idx, "pair_id"]
+        return shlex.join(["regbench", "show", str(run.path), str(pair_id.iloc[0]) if len(pair_id) else str(idx)])
     command = [str(w) for w in run.meta.get("command") or []]
     split = next((v for _, v in _option_values(command, "--split")), run.split)
     words = ["regbench", "show", "--split", split, "--pair", str(idx), "--seed", str(run.meta.get("seed", 0))]
@@ -246,7 +250,7 @@ def _run_section(run: Run, thresholds: Thresholds) -> str:
              f'<th class="text">status</th><th>RTE (cm)</th><th>RRE (deg)</th><th class="text">error</th>'
              f'<th class="text">draw it</th></tr></thead><tbody>{"".join(rows)}</tbody></table>')
     return (f'<div class="run" id="run-{_e(run.run_id)}"><h3>{_e(run.row)} on {_e(run.split_group)}</h3>'
-            f'<dl class="prov">{dl}</dl><h4>{WORST_PAIRS} worst pairs</h4>'
+            f'<dl class="prov">{dl}</dl><h4>{min(WORST_PAIRS, len(run.pairs))} worst pairs of {len(run.pairs)}</h4>'
             f'<p class="note">Ranked by how far past the recall thresholds they are: max(RTE / '
             f'{thresholds.trans_m:g} m, RRE / {thresholds.rot_deg:g} deg).</p>'
             f'<div class="scroll">{worst}</div></div>')

@@ -37,6 +37,7 @@ class Run:
     meta: dict[str, Any]
     pairs: pd.DataFrame
     group: str | None = None
+    path: Path | None = None  # the run folder, where the run was read from one
 
     @property
     def run_id(self) -> str:
@@ -80,7 +81,7 @@ def load_runs(run_dirs: Iterable[Path | str]) -> list[Run]:
     once. A run's id is its folder's name, or, where two folders share a name (``runs/sim/dcp`` and
     ``runs/sim-noise/dcp``), as many of its last path parts as tell them apart (``sim/dcp``, ``sim-noise/dcp``)."""
     dirs = list(dict.fromkeys(Path(d).resolve() for d in expand_run_dirs(run_dirs)))
-    runs = [Run(*read_run(run_dir)) for run_dir in dirs]
+    runs = [Run(*read_run(run_dir), path=run_dir) for run_dir in dirs]
     return [run if name == run.run_id else replace(run, meta={**run.meta, "run_id": name})
             for run, name in zip(runs, _distinct_names(dirs))]
 

@@ -272,8 +272,18 @@ def _meta(store: Store, plan, retried: int = 0) -> dict:
     label = {LABEL_KEY: check_label(opts.recipe.label)} if opts.recipe.label else {}
     return {"run_id": plan.run_dir.name, "fingerprint": plan.fingerprint, **plan.identity, "split": split.name,
             **label, "split_config": split.resolved(), "split_description": split.description,
+            "recipe": recipe_record(opts.recipe),
             "gt_provenance": split.gt_provenance, "method_description": type(plan.method).description,
             **session, "sessions": sessions}
+
+
+def recipe_record(recipe) -> dict[str, Any]:
+    """The recipe as JSON (what ``regbench show RUN_DIR PAIR`` rebuilds the run's split and pairs from)."""
+    split = str(Path(recipe.split).resolve()) if recipe.split.endswith(".toml") else recipe.split
+    return {"method": recipe.method, "method_overrides": [list(kv) for kv in recipe.method_overrides],
+            "split": split, "split_overrides": [list(kv) for kv in recipe.split_overrides],
+            "seed": recipe.seed, "perturb": list(recipe.perturb), "plugins": list(recipe.plugins),
+            "data_root": str(Path(recipe.data_root).resolve()) if recipe.data_root else None}
 
 
 def _has_pairs(run_dir: Path) -> bool:
