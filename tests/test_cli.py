@@ -163,7 +163,9 @@ def test_nan_points_and_empty_clouds_are_clear_errors(tiny_kitti, tmp_path, cont
 def test_example_plugin_runs_through_the_cli(tiny_kitti, tmp_path):
     root, split, poses = tiny_kitti
     code, out = _run("list", "methods", "--plugin", EXAMPLE)
-    assert code == 0 and "centroid" in out and "max_range_m=60.0" in out
+    assert code == 0 and "centroid" in out
+    code, out = _run("list", "methods", "centroid", "--plugin", EXAMPLE)
+    assert code == 0 and "max_range_m" in out and "60.0" in out
     out_dir = tmp_path / "run"
     code, out = _run("run", "--plugin", EXAMPLE, "--method", "centroid", "--split", str(split), "--data-root",
                      str(root), "--out", str(out_dir), "-o", "max_range_m=100")
@@ -185,7 +187,9 @@ def test_listings_name_the_builtins():
     code, out = _run("list", "splits")
     assert code == 0 and all(s in out for s in ("sim", "sim-noise", "sim-synthetic", "sim-10m"))
     code, out = _run("list", "perturbations")
-    assert code == 0 and "gaussian" in out and "sigma=0.25" in out and "se3" in out
+    assert code == 0 and "gaussian" in out and "se3" in out
+    code, out = _run("list", "perturbations", "gaussian")
+    assert code == 0 and "sigma" in out and "0.25" in out
 
 
 def test_report_on_a_folder_that_is_not_a_run(tmp_path):
@@ -331,4 +335,6 @@ def test_example_metric_plugin_reaches_pairs_csv_summary_and_report(tiny_kitti, 
     section = report.split("## Relative translation error")[1].split("##")[0]
     assert f"{expected.mean():.2f}" in section
     code, listed = _run("list", "metrics", "--plugin", METRIC_EXAMPLE)
-    assert code == 0 and "rpe" in listed and "rpe_pct" in listed
+    assert code == 0 and "rpe" in listed
+    code, listed = _run("list", "metrics", "rpe", "--plugin", METRIC_EXAMPLE)
+    assert code == 0 and "rpe_pct" in listed

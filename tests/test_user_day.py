@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 from click.testing import CliRunner
 
@@ -34,3 +32,33 @@ def test_an_untrained_learned_method_says_so_on_the_console_and_in_the_report(ti
     code, text = _run("run", "-m", "dcp", *DCP_TINY, "-o", "checkpoint=random", "--split", split, "--data-root",
                       root, "--limit", "1", "--out", tmp_path / "asked")
     assert code == 0 and "warning: dcp runs with" not in text and "1 of 1 pairs ran with random" in text
+
+
+def test_list_prints_one_line_per_name_and_a_names_options():
+    import dataclasses
+
+    from regbench.methods.open3d_icp import SurfaceIcpConfig
+    from regbench.registry import methods
+
+    code, out = _run("list", "methods")
+    assert code == 0, out
+    lines = out.strip().splitlines()
+    names = methods.names()
+    assert len(lines) == len(names) + 1  # one line each, and the hint
+    assert [line.split()[0] for line in lines[:-1]] == names
+    code, out = _run("list", "methods", "icp-p2l")
+    assert code == 0, out
+    for f in dataclasses.fields(SurfaceIcpConfig):
+        row = next(line for line in out.splitlines() if f" {f.name} " in line)
+        assert str(f.default) in row, row
+    assert "neighbourhood radius (m) for normal estimation" in out
+    code, info = _run("info", "icp-p2l")
+    assert code == 0 and info == out
+    code, out = _run("info", "gaussian")
+    assert code == 0 and "(perturbation)" in out and "standard deviation per coordinate" in out
+    code, out = _run("info", "sim-noise")
+    assert code == 0 and "(split)" in out and "gaussian" in out
+    code, out = _run("list", "metrics", "indoor")
+    assert code == 0 and "indoor_err_m2" in out and "not by `regbench rescore`" in out
+    code, out = _run("info", "icp-p2ll")
+    assert code == 2 and "Traceback" not in out and "Did you mean 'icp-p2l'" in out

@@ -63,6 +63,7 @@ _LAZY_COMMANDS = {
     "analyze": "regbench.cli.analyze:analyze",
     "data": "regbench.cli.data:data",
     "export": "regbench.cli.export:export",
+    "info": "regbench.cli.listing:info",
     "label": "regbench.cli.label:label",
     "list": "regbench.cli.listing:list_",
     "report": "regbench.cli.report:report",
