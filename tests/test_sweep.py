@@ -281,3 +281,29 @@ def test_the_shipped_sweeps_plan_their_cells(name, cells, shared_kitti):
     sweep = read_sweep(SWEEPS / name, data_root_arg=str(shared_kitti) if "kitti" in name else None)
     planned = plan_cells(sweep)  # every method option, split and perturbation value is valid
     assert len(planned) == cells and sweep.out == SWEEPS / name.replace(".toml", "-out")
+
+
+def test_only_subsets_the_grid_from_the_command_line(tiny_kitti, tmp_path):
+    from regbench.sweep.only import parse_only, select
+
+    root, split, _ = tiny_kitti
+    path = write_sweep(tmp_path / "grid.toml", root, split, GRID)
+    sweep = read_sweep(path)
+    chosen = select(sweep, parse_only(["method=identity,p2l-coarse", "gaussian.sigma=0,0.1"]))
+    want = {(c.method, dict(c.axes)["gaussian.sigma"], c.seed) for c in sweep.cells
+            if c.method in ("identity", "p2l-coarse") and dict(c.axes)["gaussian.sigma"] in (0, 0.1)}
+    assert {(c.method, dict(c.axes)["gaussian.sigma"], c.seed) for c in chosen.cells} == want and len(want) == 4
+    by_name = select(sweep, parse_only(["method=icp-p2l", "seed=1"]))  # a method's name keeps all its variants
+    assert {c.method for c in by_name.cells} == {"p2l-fine"} and len(by_name.cells) == 3
+    # on the command line: the dry run lists only those cells, and the run makes only their folders
+    result = CliRunner().invoke(main, ["sweep", str(path), "--dry-run", "--only", "method=identity",
+                                       "--only", "seed=0"])
+    assert result.exit_code == 0 and "1 cells" in result.output, result.output
+    result = CliRunner().invoke(main, ["sweep", str(path), "--only", "method=identity", "--only", "seed=1",
+                                       "--limit", "1", "--out", str(tmp_path / "cells")])
+    assert result.exit_code == 0, result.output
+    assert len(list((tmp_path / "cells").glob("*/results.sqlite"))) == 1
+    for only, needle in [("gaussian.sigma=0.3", "no cell of"), ("colour=red", "has no 'colour'"),
+                         ("method", "expects key=value")]:
+        result = CliRunner().invoke(main, ["sweep", str(path), "--dry-run", "--only", only])
+        assert result.exit_code == 2 and "Traceback" not in result.output and needle in result.output, result.output

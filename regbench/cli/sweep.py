@@ -27,10 +27,14 @@ from .options import at_least, data_root_option
 @data_root_option("Root folder of a real dataset [default: the file's data_root, $REGBENCH_*_ROOT, the config].")
 @click.option("--resume", is_flag=True, help="Continue the cells a killed sweep left half done.")
 @click.option("--dry-run", is_flag=True, help="List the cells, their run folders and what is already done.")
+@click.option("--only", multiple=True, metavar="KEY=V1,V2",
+              help="Run a subset of the grid: KEY is method, split, seed or an axis (gaussian.sigma); repeatable, "
+                   "a cell is kept when it has one of the values of every KEY.")
 @click.option("--ship-data", is_flag=True,
               help="Ray: the driver reads each pair's scans and ships them to the workers (no shared data disk).")
-def sweep(sweep_file, engine, address, workers, limit, out, data_root, resume, dry_run, ship_data) -> None:
+def sweep(sweep_file, engine, address, workers, limit, out, data_root, resume, dry_run, only, ship_data) -> None:
     """Run the grid of SWEEP_FILE (methods x splits x perturbation axes x seeds); finished cells are reused."""
+    from ..sweep.only import parse_only, select
     from ..sweep.spec import read_sweep
     from .sweep_ui import SweepDisplay, print_dry_run, print_sweep_summary
 
@@ -39,7 +43,8 @@ def sweep(sweep_file, engine, address, workers, limit, out, data_root, resume, d
     if ship_data and engine != "ray":
         raise RegbenchError("--ship-data needs --engine ray (the local engine reads the scans in its workers)")
     at_least("--workers", workers, 1)
-    spec = read_sweep(sweep_file, limit=limit, out=out, data_root_arg=data_root)
+    only = parse_only(only)  # a malformed --only is reported before the file is read
+    spec = select(read_sweep(sweep_file, limit=limit, out=out, data_root_arg=data_root), only)
     if dry_run:
         from ..sweep.driver import dry_run as list_cells
 
