@@ -62,3 +62,34 @@ def test_list_prints_one_line_per_name_and_a_names_options():
     assert code == 0 and "indoor_err_m2" in out and "not by `regbench rescore`" in out
     code, out = _run("info", "icp-p2ll")
     assert code == 2 and "Traceback" not in out and "Did you mean 'icp-p2l'" in out
+
+
+def test_a_partial_kitti_download_is_told_from_a_broken_one(tiny_kitti, tmp_path):
+    import shutil
+
+    from .conftest import write_split
+
+    root, split, _ = tiny_kitti
+    shutil.copy(root / "poses" / "00.txt", root / "poses" / "10.txt")  # sequence 10: its poses only
+    code, out = _run("data", "check", "kitti", "--data-root", root)
+    assert code == 0, out
+    assert "only poses (normal for a partial download)" in out and "no problems found" in out
+    needs_10 = write_split(tmp_path / "ten.toml", dataset='name = "kitti"\nsequences = ["10"]')
+    code, out = _run("data", "check", "kitti", "--data-root", root, "--split", needs_10)
+    assert code == 1 and "split ten needs sequences 10; 10 has no scans here" in out
+    assert "-s sequences=00" in out
+    code, out = _run("data", "check", "kitti", "--data-root", root, "--split", split)
+    assert code == 0 and "split tiny: its sequences 00 are complete here" in out, out
+    # the run's error names the split's sequences, the ones found and the -s that runs them
+    code, out = _run("run", "-m", "identity", "--split", needs_10, "--data-root", root, "--out", tmp_path / "r")
+    assert code == 2 and "Traceback" not in out
+    assert "the split needs KITTI sequence 10" in out and "Found complete: 00 (6 scans)" in out
+    assert "Run what is there with -s sequences=00" in out
+    code, out = _run("run", "-m", "identity", "--split", needs_10, "-s", "sequences=00", "--data-root", root,
+                     "--limit", "1", "--out", tmp_path / "r")
+    assert code == 0, out
+    # a sequence with scans but no calibration is broken, not partial
+    (root / "sequences" / "10" / "velodyne").mkdir(parents=True)
+    shutil.copy(root / "sequences" / "00" / "velodyne" / "000000.bin", root / "sequences" / "10" / "velodyne")
+    code, out = _run("data", "check", "kitti", "--data-root", root)
+    assert code == 1 and "10: calibration file not found" in out

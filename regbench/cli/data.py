@@ -25,9 +25,13 @@ def data() -> None:
 @data_root_option("The dataset's root [default: $REGBENCH_<NAME>_ROOT, then the user config].")
 @click.option("--deep", is_flag=True,
               help="Also read every scan as a run would (NaN points, empty or unreadable files): slower.")
-def check(name, data_root, deep) -> None:
+@click.option("--split", "split_name", default=None,
+              help="Also check that the sequences this split needs are complete (exit code 1 when not).")
+@split_overrides_option("Override a parameter of --split (e.g. -s sequences=00).")
+def check(name, data_root, deep, split_name, split_opts) -> None:
     """Count the scans and poses of dataset NAME (kitti, boreas, 3dmatch, generic), report mismatches and
-    corrupt files, and say what is missing against the expected layout. Exit code 1 when something is wrong.
+    corrupt files, and say what is missing against the expected layout. Exit code 1 when something is wrong;
+    sequences with only poses (a partial download) are fine unless --split needs them.
     Without --deep, scans are judged by name and size only."""
     from rich.console import Console
     from rich.table import Table
@@ -42,12 +46,15 @@ def check(name, data_root, deep) -> None:
     report = cls.check(root, source)
     if report is None:
         raise RegbenchError(f"dataset {name!r} is not read from a folder; there is nothing to check")
+    needed = _split_needs(name, split_name, split_opts, report) if split_name else None
     read = None
     if deep:
         from ..datasets.deep_check import read_every_scan
 
         read = read_every_scan(cls, report)
     out = Console()
+    if not out.is_terminal:  # a pipe or a log: do not squeeze the notes into 80 columns
+        out = Console(width=140)
     out.print(f"{name} at {report.root} (from {report.root_source})")
     if report.rows:
         table = Table("sequence", "scans", "poses", "scans with a pose", "notes")
@@ -56,6 +63,8 @@ def check(name, data_root, deep) -> None:
             table.add_row(row["sequence"], str(row["scans"]), str(row["poses"]), str(row["paired"]),
                           "; ".join(row["notes"]))
         out.print(table)
+    if needed:
+        out.print(needed)
     if report.ok:
         out.print("no problems found" + (f" (every scan read: {read})" if read is not None else
                                          " (scans judged by name and size; --deep reads them)"))
@@ -64,6 +73,29 @@ def check(name, data_root, deep) -> None:
         click.echo(f"problem: {problem}", err=True)
     click.echo(report.layout, err=True)
     sys.exit(1)
+
+
+def _split_needs(name: str, split_name: str, split_opts: tuple[str, ...], report) -> str:
+    """Whether the sequences ``split_name`` needs are complete in ``report`` (a problem is added when not); the
+    line that says so."""
+    from ..config import parse_assignments
+    from ..errors import RegbenchError
+    from ..recipe import Recipe
+
+    split = Recipe(split=split_name, split_overrides=parse_assignments(split_opts, "-s"),
+                   data_root=str(report.root)).build_split(poses_only=True)
+    if split.dataset.name != name:
+        raise RegbenchError(f"split {split.name!r} reads dataset {split.dataset.name!r}, not {name!r}")
+    needs = list(split.dataset.sequences())
+    broken = {p.split(":", 1)[0] for p in report.problems}
+    complete = [r["sequence"] for r in report.rows if r.get("paired") and r["sequence"] not in broken]
+    lacking = [seq for seq in needs if seq not in complete]
+    if not lacking:
+        return f"split {split.name}: its sequences {', '.join(needs)} are complete here"
+    hint = f"; run what is there with -s sequences={','.join(complete)}" if complete else ""
+    report.problems.append(f"split {split.name} needs sequences {', '.join(needs)}; {', '.join(lacking)} "
+                           f"{'has' if len(lacking) == 1 else 'have'} no scans here{hint}")
+    return ""
 
 
 @data.command()

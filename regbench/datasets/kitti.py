@@ -173,6 +173,16 @@ class KittiDataset(SequenceDataset[KittiSequence]):
         # scans are checked by the accessors that need them, so a poses-only sequence still gives a track
         return KittiSequence(self.root, seq, require_scans=False)
 
+    def _seq(self, seq: str, require_scans: bool = True) -> KittiSequence:
+        try:
+            return super()._seq(seq, require_scans)
+        except DataError as exc:
+            present = complete_sequences(self.root)
+            if seq in present:  # the sequence is there and broken: its own error says how
+                raise
+            raise DataError(partial_download(self.label, self.sequences(), present, str(exc).splitlines()[0])
+                            + f"\n{LAYOUT}") from None
+
     @classmethod
     def check_folder(cls, report: CheckReport) -> None:
         """Counts scans and poses per sequence; reports calibration, mismatches and truncated scans (by size)."""
@@ -190,10 +200,40 @@ class KittiDataset(SequenceDataset[KittiSequence]):
 
 
 
+def complete_sequences(root: Path) -> dict[str, int]:
+    """The sequences at ``root`` with scans, a calibration and poses: name -> number of scans."""
+    out = {}
+    for seq_dir in sorted(p for p in (Path(root) / "sequences").glob("*") if p.is_dir()):
+        scans = sum(1 for _ in (seq_dir / "velodyne").glob("*.bin")) if (seq_dir / "velodyne").is_dir() else 0
+        if scans and (seq_dir / "calib.txt").is_file() and (Path(root) / "poses" / f"{seq_dir.name}.txt").is_file():
+            out[seq_dir.name] = scans
+    return out
+
+
+def partial_download(label: str, wanted: list[str], present: dict[str, int], why: str) -> str:
+    """The error of a split whose sequences are not all downloaded: which it needs, which are here, and the
+    ``-s sequences=`` that runs what is."""
+    missing = [s for s in wanted if s not in present]
+    text = (f"the split needs {label} sequence{'s' if len(wanted) > 1 else ''} {', '.join(wanted)}; "
+            f"{', '.join(missing)} {'is' if len(missing) == 1 else 'are'} not here with scans, calibration and "
+            f"poses ({why})")
+    if not present:
+        return text + "; no sequence here has them (a poses-only download?)"
+    found = ", ".join(f"{s} ({n} scans)" for s, n in present.items())
+    return text + f". Found complete: {found}. Run what is there with -s sequences={','.join(present)}"
+
+
 def _check_sequence(root: Path, seq: str, problems: list[str]) -> dict:
     scan_dir = root / "sequences" / seq / "velodyne"
     scans = sorted(scan_dir.glob("*.bin")) if scan_dir.is_dir() else []
     row = {"sequence": seq, "scans": len(scans), "poses": 0, "paired": 0, "notes": []}
+    if not (root / "sequences" / seq).is_dir():  # nothing but poses/XX.txt: normal for a partial download
+        try:
+            row["poses"] = len(read_poses(root / "poses" / f"{seq}.txt"))
+            row["notes"].append("only poses (normal for a partial download)")
+        except DataError as exc:
+            problems.append(f"{seq}: {str(exc).splitlines()[0]}")
+        return row
     try:
         n_poses = len(read_poses(root / "poses" / f"{seq}.txt"))
         row["poses"] = n_poses
