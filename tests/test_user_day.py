@@ -93,3 +93,32 @@ def test_a_partial_kitti_download_is_told_from_a_broken_one(tiny_kitti, tmp_path
     shutil.copy(root / "sequences" / "00" / "velodyne" / "000000.bin", root / "sequences" / "10" / "velodyne")
     code, out = _run("data", "check", "kitti", "--data-root", root)
     assert code == 1 and "10: calibration file not found" in out
+
+
+def test_rerunning_a_complete_run_says_so_and_prints_its_report_command(tiny_kitti, tmp_path):
+    root, split, _ = tiny_kitti
+    out = tmp_path / "run"
+    args = ["run", "-m", "identity", "--split", split, "--data-root", root, "--limit", "3", "--out", out]
+    code, text = _run(*args)
+    assert code == 0 and "3 pairs evaluated" in text and f"report: regbench report {out}" in text, text
+    for again in (args, [*args, "--resume"]):
+        code, text = _run(*again)
+        assert code == 0, text
+        assert "the run is complete: all 3 pairs were stored already; nothing was run" in text
+        assert f"report: regbench report {out}" in text
+    code, text = _run(*args[:-4], "--limit", "4", "--out", out)  # more pairs asked for: not complete
+    assert code == 2 and "already holds 3 of its 4 pairs: add --resume" in text
+    code, text = _run("report", tmp_path / "nope")
+    assert code == 2 and f"{tmp_path / 'nope'} does not exist" in text
+
+
+def test_no_preparation_bar_when_the_scans_come_from_the_cache():
+    from regbench.cli.ui import RichProgress
+
+    progress = RichProgress("x")
+    progress.preparing(100, 100)  # every scan cached: nothing to show
+    progress.refining(5, 5)
+    assert progress.prep_task is None and progress.refine_task is None and not progress.bar.tasks
+    progress.preparing(40, 100)  # some to simulate: a bar, which then completes
+    progress.preparing(100, 100)
+    assert progress.bar.tasks[progress.prep_task].completed == 100

@@ -71,7 +71,10 @@ def features(method, split, noise, pairs, method_opts, split_opts, data_root, se
     bare.perturbations = []
     scans = [bare.load_pair(spec, np.random.default_rng(0)).source.points.astype(np.float64) for spec in specs]
     click.echo(f"{len(scans)} scans of {resolved.name}, noise sigma {', '.join(map(str, sigmas))} m", err=True)
-    results = feature_distances(built, scans, sigmas, seed)
+    from .ui import side_bar
+
+    with side_bar("feature distances (forward passes)") as step:
+        results = feature_distances(built, scans, sigmas, seed, step)
     out.mkdir(parents=True, exist_ok=True)
     written = [*_write_csv(results, out), *_plot(results, sigmas, out)]
     weights = {name: m.model and m._weights for name, m in built.items()}

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import shlex
+from contextlib import contextmanager
+
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
@@ -62,6 +65,8 @@ class RichProgress(BarDisplay, RunProgress):
 
     def _side_task(self, slot: str, description: str, done: int, total: int) -> None:
         if getattr(self, slot) is None:
+            if done >= total:  # nothing to do (the scans or the refined ground truth come from the cache): no bar
+                return
             setattr(self, slot, self.bar.add_task(description, total=total, rate="", failed="-"))
         self.bar.update(getattr(self, slot), completed=done, total=total)
 
@@ -99,5 +104,28 @@ def print_summary(result: RunResult) -> None:
     if meta.get("untrained_pairs"):
         console.print(f"[bold yellow]warning:[/] {meta['untrained_pairs']} of {metrics['pairs']} pairs ran with random "
                       f"(untrained) weights; the report marks this run's row \"(untrained)\"")
-    console.print(f"{result.new_pairs} pairs evaluated, {result.skipped_pairs} already done")
+    if result.complete:
+        console.print(f"the run is complete: all {result.skipped_pairs} pairs were stored already; nothing was run")
+    else:
+        console.print(f"{result.new_pairs} pairs evaluated, {result.skipped_pairs} already done")
     console.print(f"run folder: [bold]{result.run_dir}[/bold]")
+    console.print(f"report: regbench report {shlex.quote(str(result.run_dir))}", highlight=False, soft_wrap=True)
+
+
+@contextmanager
+def side_bar(description: str):
+    """A transient bar for one long step; yields ``step(done, total)``. Nothing is drawn when there is no work."""
+    bar = Progress(TextColumn(description), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                   TextColumn("ETA"), TimeRemainingColumn(), console=console, transient=True)
+    task = None
+
+    def step(done: int, total: int) -> None:
+        nonlocal task
+        if task is None:
+            if done >= total:
+                return
+            task = bar.add_task(description, total=total)
+        bar.update(task, completed=done, total=total)
+
+    with bar:
+        yield step

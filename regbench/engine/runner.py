@@ -15,7 +15,7 @@ from typing import Any
 from ..errors import DataWarning, RegbenchError
 from ..limits import check_seed
 from ..recipe import Recipe
-from ..runs.folder import OwnerLock, Progress, RunFolder, RunResult, stored_ids
+from ..runs.folder import OwnerLock, Progress, RunFolder, RunResult, complete_result, stored_ids
 from ..runs.labels import check_label
 
 DEFAULT_RUNS_DIR = Path("runs")
@@ -92,8 +92,14 @@ def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
     folder = None
     try:
         plan = plan_run(opts)
-        _check_resume(plan, opts.resume)
+        stored = _check_resume(plan)
         folder = RunFolder(plan, progress)
+        if stored and not folder.todo:  # nothing left to evaluate: the run is complete, rerun or resumed
+            pool.close()
+            return complete_result(plan.run_dir, len(folder.specs))
+        if stored and not opts.resume:
+            raise RegbenchError(f"{plan.run_dir} already holds {stored} of its {len(folder.specs)} pairs: add "
+                                f"--resume to continue it, or choose another --out")
         folder.begin()
         for result in pool.imap(folder.todo):
             folder.add(result)
@@ -122,13 +128,11 @@ def _check_counts(opts: RunOptions) -> None:
     check_seed(opts.recipe.seed)
 
 
-def _check_resume(plan: RunPlan, resume: bool) -> None:
-    if plan.run_dir.is_dir():  # a folder in use is refused first, naming its owner, whatever it holds
+def _check_resume(plan: RunPlan) -> int:
+    """How many pairs the run folder holds already (a folder in use is refused first, naming its owner)."""
+    if plan.run_dir.is_dir():
         OwnerLock(plan.run_dir).release()
-    n = len(stored_ids(plan.run_dir, plan.fingerprint))
-    if n and not resume:
-        raise RegbenchError(f"{plan.run_dir} already holds {n} finished pairs: add --resume to continue it, "
-                            f"or choose another --out")
+    return len(stored_ids(plan.run_dir, plan.fingerprint))
 
 
 def _pool(opts: RunOptions):

@@ -157,6 +157,14 @@ class RunResult:
     summary: dict[str, Any]
     new_pairs: int
     skipped_pairs: int
+    complete: bool = False  # every pair was stored before this command: nothing was run
+
+
+def complete_result(run_dir: Path, pairs: int) -> RunResult:
+    """The result of a command that found its run complete: nothing evaluated, the outputs rewritten."""
+    with OwnerLock(run_dir):
+        summary = write_outputs(run_dir)
+    return RunResult(run_dir, summary, 0, pairs, complete=True)
 
 
 class Progress:

@@ -14,6 +14,7 @@ paper's two figures):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,8 +69,8 @@ def tap_features(method, cloud: np.ndarray) -> tuple[dict[str, np.ndarray], dict
     return feats, xyz
 
 
-def feature_distances(methods: dict, scans: list[np.ndarray], sigmas: list[float], seed: int = 0
-                      ) -> list[Distances]:
+def feature_distances(methods: dict, scans: list[np.ndarray], sigmas: list[float], seed: int = 0,
+                      progress: Callable[[int, int], None] | None = None) -> list[Distances]:
     """The distributions of :data:`SERIES` for every noise level, pooled over ``scans``.
 
     Args:
@@ -77,13 +78,24 @@ def feature_distances(methods: dict, scans: list[np.ndarray], sigmas: list[float
         scans: (N, 3) clean clouds.
         sigmas: noise standard deviations in metres.
         seed: the noise's seed (scan k at level sigma_j draws from ``[seed, j, k]``).
+        progress: ``progress(done, total)`` after each forward pass (methods x scans x (1 + noise levels)).
     """
     out: list[Distances] = []
-    clean = {name: [tap_features(m, scan) for scan in scans] for name, m in methods.items()}
+    total, done = len(methods) * len(scans) * (1 + len(sigmas)), 0
+
+    def tapped(method, scan: np.ndarray):
+        nonlocal done
+        features = tap_features(method, scan)
+        done += 1
+        if progress is not None:
+            progress(done, total)
+        return features
+
+    clean = {name: [tapped(m, scan) for scan in scans] for name, m in methods.items()}
     for j, sigma in enumerate(sigmas):
         noisy_scans = [scan + np.random.default_rng([seed, j, k]).normal(0.0, sigma, scan.shape)
                        for k, scan in enumerate(scans)]
-        noisy = {name: [tap_features(m, scan) for scan in noisy_scans] for name, m in methods.items()}
+        noisy = {name: [tapped(m, scan) for scan in noisy_scans] for name, m in methods.items()}
         for figure, module, variant, name, tap in SERIES:
             values = [normalised_distance(c[0][tap], c[1][tap], n[0][tap], n[1][tap])
                       for c, n in zip(clean[name], noisy[name])]
