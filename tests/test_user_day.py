@@ -122,3 +122,19 @@ def test_no_preparation_bar_when_the_scans_come_from_the_cache():
     progress.preparing(40, 100)  # some to simulate: a bar, which then completes
     progress.preparing(100, 100)
     assert progress.bar.tasks[progress.prep_task].completed == 100
+
+
+@pytest.mark.parametrize("words, cword, expected", [
+    ("regbench run --method icp", 3, {"icp", "icp-p2l"}),
+    ("regbench run --split sim-noi", 3, {"sim-noise", "sim-noise-paper"}),
+    ("regbench run --perturb gauss", 3, {"gaussian:"}),
+    ("regbench list metrics i", 3, {"isotropic", "indoor"}),
+    ("regbench info kiss", 2, {"kiss-icp", "kiss-matcher"}),
+    ("regbench rescore runs --metric rec", 4, {"recall"}),
+])
+def test_shell_completion_completes_names(words, cword, expected):
+    result = CliRunner().invoke(main, [], prog_name="regbench",
+                                env={"_REGBENCH_COMPLETE": "bash_complete", "COMP_WORDS": words,
+                                     "COMP_CWORD": str(cword)})
+    assert result.exit_code == 0, result.output
+    assert {line.split(",", 1)[1] for line in result.output.splitlines()} == expected

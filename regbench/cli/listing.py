@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import click
 
-from .options import plugin_option
+from .options import complete_any_name, plugin_option
 
 KINDS = ("methods", "splits", "perturbations", "metrics")
 
 
 @click.command(name="list")
 @click.argument("what", type=click.Choice(KINDS))
-@click.argument("name", required=False)
+@click.argument("name", required=False, shell_complete=complete_any_name)
 @plugin_option()
 def list_(what, name, plugins) -> None:
     """List methods, splits, perturbations or metrics, one line each; with NAME, its options and defaults."""
@@ -27,7 +27,7 @@ def list_(what, name, plugins) -> None:
 
 
 @click.command()
-@click.argument("name")
+@click.argument("name", shell_complete=complete_any_name)
 @plugin_option()
 def info(name, plugins) -> None:
     """The options of NAME, a method, split, perturbation or metric (what `regbench list KIND NAME` prints)."""

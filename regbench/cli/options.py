@@ -8,7 +8,7 @@ SPLIT_HELP = "Split name or path to a split .toml (see `regbench list splits`)."
 
 
 def split_option(help: str = SPLIT_HELP, name: str = "split"):
-    return click.option("--split", name, required=True, help=help)
+    return click.option("--split", name, required=True, help=help, shell_complete=complete_names("splits"))
 
 
 def split_overrides_option(help: str = "Override a split parameter."):
@@ -20,7 +20,7 @@ def data_root_option(help: str = "Root folder of a real dataset."):
 
 
 def perturb_option(f):
-    return click.option("--perturb", multiple=True, metavar="NAME:K=V,...",
+    return click.option("--perturb", multiple=True, metavar="NAME:K=V,...", shell_complete=complete_names("perturbations", ":"),
                         help="Add a perturbation after the split's own (repeatable, applied in order).")(f)
 
 
@@ -40,3 +40,29 @@ def at_least(name: str, value: int | float | None, low: int) -> None:
 
     if value is not None and value < low:
         raise RegbenchError(f"{name} must be >= {low}, got {value}")
+
+
+def complete_names(kind: str, suffix: str = ""):
+    """Shell completion of the names of ``kind`` (methods, splits, perturbations, metrics; plugins not loaded).
+    Imports the registry only when the shell asks, so ``--help`` stays instant."""
+
+    def complete(ctx, param, incomplete: str):
+        from click.shell_completion import CompletionItem
+
+        if kind == "splits" and ("/" in incomplete or incomplete.endswith(".toml")):
+            return [CompletionItem(incomplete, type="file")]  # a split file: the shell completes the path
+        if kind == "perturbations" and ":" in incomplete:
+            return []  # the parameters after NAME: are free text
+        from .catalog import _names
+
+        return [CompletionItem(name + suffix) for name in _names(kind) if name.startswith(incomplete)]
+
+    return complete
+
+
+def complete_any_name(ctx, param, incomplete: str):
+    """Completion of ``regbench list KIND NAME`` (the names of KIND) and ``regbench info NAME`` (all of them)."""
+    from .catalog import KINDS
+
+    kinds = [ctx.params["what"]] if ctx.params.get("what") else KINDS
+    return [item for kind in kinds for item in complete_names(kind)(ctx, param, incomplete)]

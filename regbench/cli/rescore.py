@@ -7,13 +7,13 @@ from pathlib import Path
 import click
 
 from ..errors import RegbenchError
-from .options import plugin_option
+from .options import complete_names, plugin_option
 
 
 @click.command()
 @click.argument("run_dirs", nargs=-1, required=True, type=click.Path(path_type=Path))
 @plugin_option("A Python file defining metrics to compute (every metric it defines, unless --metric); repeatable.")
-@click.option("--metric", "names", multiple=True, metavar="NAME",
+@click.option("--metric", "names", multiple=True, metavar="NAME", shell_complete=complete_names("metrics"),
               help="A registered metric to compute (a built-in added after the runs, or one of a --plugin's); "
                    "repeatable [default: every metric of the --plugin files].")
 def rescore(run_dirs, plugins, names) -> None:

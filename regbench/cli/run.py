@@ -10,6 +10,7 @@ import click
 from ..errors import RegbenchError
 from .options import (
     at_least,
+    complete_names,
     data_root_option,
     method_overrides_option,
     perturb_option,
@@ -20,7 +21,8 @@ from .options import (
 
 
 @click.command()
-@click.option("--method", "-m", required=True, help="Method name (see `regbench list methods`).")
+@click.option("--method", "-m", required=True, help="Method name (see `regbench list methods`).",
+              shell_complete=complete_names("methods"))
 @split_option()
 @click.option("--limit", type=int, default=None, help="Evaluate only the first N pairs.")
 @click.option("--workers", type=int, default=1, show_default=True, help="Worker processes.")

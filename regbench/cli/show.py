@@ -20,14 +20,15 @@ from .. import config as cfg
 from .. import se3
 from ..core import Cloud, Pair
 from ..errors import RegbenchError
-from .options import data_root_option, perturb_option, plugin_option, split_overrides_option
+from .options import complete_names, data_root_option, perturb_option, plugin_option, split_overrides_option
 
 SOURCE_COLOUR, TARGET_COLOUR = "#e4572e", "#2e86ab"
 
 
 @click.command()
 @click.argument("targets", nargs=-1, metavar="[RUN_DIR [PAIR_ID|IDX ...]]")
-@click.option("--split", "split", default=None, help="Split name or path to a split .toml (without RUN_DIR).")
+@click.option("--split", "split", default=None, help="Split name or path to a split .toml (without RUN_DIR).",
+              shell_complete=complete_names("splits"))
 @click.option("--pair", "index", type=int, default=None, help="Pair index K (0-based, the `idx` of a run's rows).")
 @perturb_option
 @split_overrides_option()

@@ -13,11 +13,19 @@ from typing import Any
 import click
 
 from ..errors import RegbenchError
-from .options import data_root_option, method_overrides_option, plugin_option, split_option, split_overrides_option
+from .options import (
+    complete_names,
+    data_root_option,
+    method_overrides_option,
+    plugin_option,
+    split_option,
+    split_overrides_option,
+)
 
 
 @click.command()
-@click.option("--method", "-m", required=True, help="A learned method (see `regbench list methods`).")
+@click.option("--method", "-m", required=True, help="A learned method (see `regbench list methods`).",
+              shell_complete=complete_names("methods"))
 @split_option("Training split name or .toml path (e.g. sim-train).")
 @click.option("--preset", default=None, help="The method's preset (posdiffnet: mini, reference, paper).")
 @click.option("--epochs", type=int, default=50, show_default=True, help="Epochs in all (a resumed run included).")
