@@ -1,14 +1,18 @@
-# The two entry points of the README. Both set up .venv on first use (scripts/bootstrap.sh).
+# The two entry points of the README. Both set up .venv on first use (scripts/bootstrap.sh): the demo with only
+# what it needs (the core), the tests with every extra they use, Chromium and pdflatex.
 VENV ?= .venv
 RB := $(VENV)/bin/regbench
 
-.PHONY: setup demo test bench
+.PHONY: setup setup-demo demo test bench
 
 setup:
-	@scripts/bootstrap.sh
+	@scripts/bootstrap.sh test
+
+setup-demo:
+	@scripts/bootstrap.sh demo
 
 # A benchmark of point-to-plane ICP on 50 simulated LiDAR pairs, then its report (tables + ECDF plots).
-demo: setup
+demo: setup-demo
 	$(RB) run --method icp-p2l --split sim --limit 50 --out runs/demo-icp-p2l-sim --resume
 	$(RB) report runs/demo-icp-p2l-sim --out reports/demo.md
 	@cat reports/demo.md

@@ -1,9 +1,19 @@
 #!/usr/bin/env bash
 # Creates the virtual environment when missing and installs regbench with its pinned dependencies.
-# Idempotent and quick when nothing changed (a stamp holds the hash of the dependency files).
+#   scripts/bootstrap.sh demo   what `make demo` needs: the core (classical methods, the simulator, reports)
+#   scripts/bootstrap.sh test   [default] every extra the tests use (learned, baselines, ray, test, browser), and
+#                               the system's chromium and pdflatex for the report tests
+# Idempotent and quick when nothing changed (a stamp holds the hash of the dependency files and the profile; a
+# test set-up holds everything the demo needs).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+PROFILE=${1:-test}
+case "$PROFILE" in
+  demo) EXTRAS="" ;;
+  test) EXTRAS="[learned,ray,test,browser,baselines]" ;;
+  *) echo "usage: scripts/bootstrap.sh [demo|test]" >&2; exit 2 ;;
+esac
 VENV=${REGBENCH_VENV:-.venv}
 PYTHON=${PYTHON:-$(command -v python3.11 || command -v python3)}
 
@@ -14,12 +24,13 @@ fi
 
 want=$(cat pyproject.toml constraints.txt | sha256sum | cut -d' ' -f1)
 stamp="$VENV/.regbench-deps"
-if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
-  echo "installing regbench and its pinned dependencies into $VENV"
+have=$(cat "$stamp" 2>/dev/null || true)
+if [ "$have" != "$want $PROFILE" ] && [ "$have" != "$want test" ]; then
+  echo "installing regbench ($PROFILE: ${EXTRAS:-the core}) and its pinned dependencies into $VENV"
   "$VENV/bin/python" -m pip install -q --upgrade pip
   # constraints.txt pins every transitive version we test with; torch==2.13.0 is the CPU build on disk here.
-  "$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[learned,ray,test,browser,baselines]"
-  echo "$want" > "$stamp"
+  "$VENV/bin/python" -m pip install -q -c constraints.txt -e ".$EXTRAS"
+  echo "$want $PROFILE" > "$stamp"
 fi
 
 # Open3D's wheel links against the system's libusb-1.0.
@@ -34,6 +45,7 @@ if ! "$VENV/bin/python" -c "import open3d" >/dev/null 2>&1; then
   "$VENV/bin/python" -c "import open3d" || { echo "error: open3d still fails to import" >&2; exit 1; }
 fi
 
+[ "$PROFILE" = test ] || exit 0
 # The report tests render the HTML report in the system's headless Chromium and compile the LaTeX report with
 # pdflatex (booktabs is in texlive-latex-recommended). Playwright drives the system browser: it downloads none.
 missing=()

@@ -117,3 +117,26 @@ def test_pairs_that_are_not_a_chain_are_refused_in_one_line():
 def test_export_of_a_missing_folder_is_one_line(tmp_path):
     result = CliRunner().invoke(main, ["export", str(tmp_path / "nope")])
     assert result.exit_code == 2 and "Traceback" not in result.output
+
+
+def test_the_report_has_an_odometry_section_for_consecutive_runs(tmp_path):
+    from .conftest import write_kitti, write_split
+
+    root = tmp_path / "kitti"
+    write_kitti(root, frames=112, step_m=1.0)  # 111 m of path: segments of 100 m from frames 0 and 10
+    split = write_split(tmp_path / "long.toml")
+    run_dir = tmp_path / "run"
+    result = CliRunner().invoke(main, ["run", "-m", "identity", "--split", str(split), "--data-root", str(root),
+                                       "--out", str(run_dir)])
+    assert result.exit_code == 0, result.output
+    [traj] = trajectories(read_run(run_dir)[1])
+    errors = segment_errors(traj.gt, traj.est)
+    assert len(errors) == 2
+    result = CliRunner().invoke(main, ["report", str(run_dir), "--no-plots"])
+    assert result.exit_code == 0, result.output
+    section = result.output.split("## Odometry (KITTI devkit metrics)")[1]
+    line = next(row for row in section.splitlines() if row.startswith("| identity"))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells[2:] == ["00", "111", "2", f"{errors.trans_pct:.2f}", f"{errors.rot_deg_per_100m:.3f}"]
+    # the identity estimate stays at the start: a segment's error is its whole ground-truth motion
+    assert errors.trans_pct > 90

@@ -108,6 +108,8 @@ def test_a_sweep_folder_is_a_folder_of_runs(tmp_path):
     assert list(frame["row"]) == ["icp voxel_size=0.25", "icp voxel_size=0.5", "icp voxel_size=1", "gicp"]
     assert list(frame["label"].fillna("")) == ["icp voxel_size=0.25", "icp voxel_size=0.5", "icp voxel_size=1", ""]
     code, out = _cli("report", str(tmp_path / "notes"), "--no-plots")
+    assert code == 2 and "does not exist" in out
+    code, out = _cli("report", str(sweep / "notes.txt"), "--no-plots")
     assert code == 2 and "not a regbench run folder" in out
 
 

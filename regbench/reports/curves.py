@@ -299,4 +299,8 @@ def extra_sections(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESE
         tables.append(PlainTable(f"sequences_{group}", f"Per sequence, split {group}",
                                  f"Success: {thresholds.label()}; medians over each sequence's pairs.",
                                  ("Row", "Sequence", "Pairs", *_NUMBER_HEADER), rows))
+    from .odometry import odometry_table
+
+    odometry = odometry_table(runs)
+    tables += [odometry] if odometry is not None else []
     return tables, figs

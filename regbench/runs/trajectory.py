@@ -18,8 +18,6 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ..datasets.generic import write_tum
-from ..datasets.kitti import write_poses as write_kitti
 from ..errors import RegbenchError
 from .store import matrices, read_run
 
@@ -88,6 +86,11 @@ def trajectories(df) -> list[Trajectory]:
 def export_run(run_dir: Path | str, out: Path | str, fmt: Literal["kitti", "tum"]) -> list[dict[str, Any]]:
     """Write ``SEQ_est.*`` and ``SEQ_gt.*`` per sequence (``.txt`` KITTI, ``.tum`` TUM) and ``export.json`` into
     ``out``; returns what was written per sequence."""
+    # the formats' writers live with their readers; imported here so that reports, which chain runs into
+    # trajectories (reports/odometry.py), load no dataset module
+    from ..datasets.generic import write_tum
+    from ..datasets.kitti import write_poses as write_kitti
+
     if fmt not in FORMATS:
         raise RegbenchError(f"unknown trajectory format {fmt!r}; choose one of {', '.join(FORMATS)}")
     meta, df = read_run(run_dir)
