@@ -138,3 +138,48 @@ def test_shell_completion_completes_names(words, cword, expected):
                                      "COMP_CWORD": str(cword)})
     assert result.exit_code == 0, result.output
     assert {line.split(",", 1)[1] for line in result.output.splitlines()} == expected
+
+
+EXTRAS_ONLY = ("torch", "torchdiffeq", "ray", "playwright", "igraph", "genz_icp", "evo", "pytest")
+
+
+def test_the_demo_needs_only_the_core(tmp_path):
+    """What `make demo` installs (scripts/bootstrap.sh demo: no extra) is enough for the demo's two commands: they
+    run, workers included, with every extra's package unimportable."""
+    import os
+    import subprocess
+    import sys
+
+    blocker = tmp_path / "block"
+    blocker.mkdir()
+    (blocker / "sitecustomize.py").write_text(
+        "import sys\n"
+        "class Block:\n"
+        f"    names = {EXTRAS_ONLY!r}\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] in self.names:\n"
+        "            raise ImportError(f'{name} is an extra, not installed by make demo')\n"
+        "sys.meta_path.insert(0, Block())\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(blocker), *sys.path])}
+    program = "import sys; from regbench.cli import main; sys.argv[0] = 'regbench'; main()"
+    run_dir, report = tmp_path / "demo", tmp_path / "demo.md"
+    for args in (["run", "--method", "icp-p2l", "--split", "sim", "-s", "frames=4", "--limit", "3", "--workers", "2",
+                  "--out", str(run_dir), "--resume"], ["report", str(run_dir), "--out", str(report)]):
+        done = subprocess.run([sys.executable, "-c", program, *args], env=env, capture_output=True, text=True,
+                              timeout=300)
+        assert done.returncode == 0, done.stdout + done.stderr
+        assert "is an extra" not in done.stderr
+    assert "icp-p2l" in report.read_text()
+    check = subprocess.run([sys.executable, "-c", "import torch"], env=env, capture_output=True, text=True)
+    assert check.returncode != 0 and "is an extra" in check.stderr  # the blocker works
+
+
+def test_bootstrap_takes_a_profile():
+    import subprocess
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "bootstrap.sh"
+    done = subprocess.run(["bash", str(script), "everything"], capture_output=True, text=True)
+    assert done.returncode == 2 and "usage: scripts/bootstrap.sh [demo|test]" in done.stderr
+    makefile = (script.parents[1] / "Makefile").read_text()
+    assert "demo: setup-demo" in makefile and "scripts/bootstrap.sh demo" in makefile
