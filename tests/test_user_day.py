@@ -183,3 +183,27 @@ def test_bootstrap_takes_a_profile():
     assert done.returncode == 2 and "usage: scripts/bootstrap.sh [demo|test]" in done.stderr
     makefile = (script.parents[1] / "Makefile").read_text()
     assert "demo: setup-demo" in makefile and "scripts/bootstrap.sh demo" in makefile
+
+
+def test_the_terminal_summary_prints_the_reports_numbers(tiny_kitti, tmp_path):
+    from pathlib import Path
+
+    root, split, _ = tiny_kitti
+    plugin = str(Path(__file__).resolve().parents[1] / "examples" / "my_baseline.py")
+    out = tmp_path / "run"
+    code, text = _run("run", "--plugin", plugin, "-m", "centroid", "--split", split, "--data-root", root, "--out", out)
+    assert code == 0, text
+    terminal = next(line for line in text.splitlines() if line.startswith("│") and any(c.isdigit() for c in line))
+    terminal = [c.strip() for c in terminal.strip("│").split("│")]
+    code, report = _run("report", out, "--no-plots")
+    assert code == 0, report
+
+    def row(title: str) -> list[str]:
+        section = report.split(f"## {title}")[1]
+        line = next(line for line in section.splitlines() if line.startswith("| centroid"))
+        return [c.strip() for c in line.strip("|").split("|")][1:]
+
+    paper, iso, recall = row("Accuracy, paper"), row("Accuracy, isotropic"), row("Registration recall")
+    compute = row("Compute")
+    assert terminal == [*paper[:4], recall[0], iso[2], compute[0]]
+    assert terminal[2] != "0.00"  # the centroid baseline's rotation error shows at this precision

@@ -86,21 +86,45 @@ def fmt(value: float | None, scale: float = 1.0, digits: int = 2) -> str:
     return "-" if value is None or value != value else f"{value * scale:.{digits}f}"
 
 
+#: The terminal summary's columns: (header, report column key, summary section, summary key, scale).
+SUMMARY_COLUMNS = (("RTE MAE cm", "paper_rte_mae_cm", "paper", "rte_mae_m", 100),
+                   ("RTE RMSE cm", "paper_rte_rmse_cm", "paper", "rte_rmse_m", 100),
+                   ("RRE MAE deg", "paper_rre_mae_deg", "paper", "rre_mae_deg", 1),
+                   ("RRE RMSE deg", "paper_rre_rmse_deg", "paper", "rre_rmse_deg", 1),
+                   ("RR %", "rr_pct", "recall", "rr", 100),
+                   ("RTE median cm", "iso_rte_median_cm", "isotropic", "rte_median_m", 100),
+                   ("time/pair s", "time_mean_s", "time", "mean_s", 1))
+
+
+def report_decimals(key: str, synthetic: bool) -> int:
+    """The precision the report prints a column at (the metric's table column), so both say the same number."""
+    from ..metrics.contract import active_metrics
+
+    for metric in active_metrics():
+        for spec in metric.tables:
+            for column in spec.columns:
+                if column.key == key:
+                    return column.shown_decimals(synthetic)
+    return 3
+
+
 def print_summary(result: RunResult) -> None:
     metrics = result.summary["metrics"]["geotransformer"]
     meta = result.summary["meta"]
     name = f"{meta['label']} ({meta['method']})" if meta.get("label") else meta["method"]
     table = Table(title=f"{name} on {meta['split']} ({metrics['pairs']} pairs, {metrics['failed']} failed)")
-    for column in ("RTE MAE cm", "RTE RMSE cm", "RRE MAE deg", "RRE RMSE deg", "RR %", "RTE median cm",
-                   "time/pair s"):
-        table.add_column(column, justify="right")
-    paper, iso, recall = metrics["paper"], metrics["isotropic"], metrics["recall"]
-    table.add_row(fmt(paper["rte_mae_m"], 100), fmt(paper["rte_rmse_m"], 100), fmt(paper["rre_mae_deg"], 1, 3),
-                  fmt(paper["rre_rmse_deg"], 1, 3), fmt(recall["rr"], 100, 1), fmt(iso["rte_median_m"], 100),
-                  fmt(metrics.get("time", {}).get("mean_s", float("nan")), 1, 3))
+    synthetic = "synthetic" in str(meta.get("gt_provenance", ""))
+    cells = []
+    for header, key, section, value, scale in SUMMARY_COLUMNS:
+        table.add_column(header, justify="right")
+        number = metrics.get(section, {}).get(value, float("nan"))
+        cells.append(fmt(number, scale, report_decimals(key, synthetic)))
+    table.add_row(*cells)
     Console().print(table)
+    recall = metrics["recall"]
     console.print("RTE / RRE MAE, RMSE: paper convention (per-axis Euler 'zyx', wrapped); RR: "
-                  f"RRE < {recall['thresholds']['rot_deg']:g} deg and RTE < {recall['thresholds']['trans_m']:g} m")
+                  f"RRE < {recall['thresholds']['rot_deg']:g} deg and RTE < {recall['thresholds']['trans_m']:g} m; "
+                  "at the report's precision")
     if meta.get("untrained_pairs"):
         console.print(f"[bold yellow]warning:[/] {meta['untrained_pairs']} of {metrics['pairs']} pairs ran with random "
                       f"(untrained) weights; the report marks this run's row \"(untrained)\"")
