@@ -66,6 +66,7 @@ _LAZY_COMMANDS = {
     "info": "regbench.cli.listing:info",
     "label": "regbench.cli.label:label",
     "list": "regbench.cli.listing:list_",
+    "plot": "regbench.cli.plot:plot",
     "report": "regbench.cli.report:report",
     "rescore": "regbench.cli.rescore:rescore",
     "run": "regbench.cli.run:run",

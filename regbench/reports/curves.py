@@ -194,30 +194,46 @@ def _three_panels(title: str):
     return fig, axes
 
 
-def robustness_figure(series: Series, frame: pd.DataFrame):
-    """RR, median RTE and median RRE against the parameter, one line per row label."""
+def robustness_figure(series: Series, frame: pd.DataFrame, colours: dict[str, str] | None = None):
+    """RR, median RTE and median RRE against the parameter, one line per row label (``n`` pairs in the legend)."""
     fig, axes = _three_panels(series.title)
     for ax, (key, label) in zip(axes, CURVE_NUMBERS):
         for row, points in frame.groupby("row", sort=False):
-            ax.plot(points["x"], points[key], marker="o", label=row)
+            ax.plot(points["x"], points[key], marker="o", label=_legend(row, points), color=(colours or {}).get(row))
         ax.set_xlabel(series.parameter + (" (0 = clean split)" if series.has_clean else ""))
-        ax.set_ylabel(label)
-        ax.grid(True, alpha=0.3)
+        _error_axis(ax, key, label, frame[key])
     axes[0].legend(fontsize="small")
     return fig
 
 
-def distance_figure(group: str, frame: pd.DataFrame):
+def distance_figure(group: str, frame: pd.DataFrame, colours: dict[str, str] | None = None):
     """The three numbers against the middle of each distance bin, one line per row label."""
     fig, axes = _three_panels(f"Error against pair distance, split {group}")
     for ax, (key, label) in zip(axes, CURVE_NUMBERS):
         for row, points in frame.groupby("row", sort=False):
-            ax.plot((points["lo_m"] + points["hi_m"]) / 2, points[key], marker="o", label=row)
+            ax.plot((points["lo_m"] + points["hi_m"]) / 2, points[key], marker="o", label=_legend(row, points),
+                    color=(colours or {}).get(row))
         ax.set_xlabel("distance between the scans (m)")
-        ax.set_ylabel(label)
-        ax.grid(True, alpha=0.3)
+        _error_axis(ax, key, label, frame[key])
     axes[0].legend(fontsize="small")
     return fig
+
+
+def _legend(row: str, points: pd.DataFrame) -> str:
+    """A curve's legend: its row and its pairs (one figure per point where they differ)."""
+    pairs = sorted({int(p) for p in points["pairs"]}) if "pairs" in points else []
+    return f"{row} (n={pairs[0]})" if len(pairs) == 1 else f"{row} (n={pairs[0]}-{pairs[-1]})" if pairs else row
+
+
+def _error_axis(ax, key: str, label: str, values) -> None:
+    """The y axis of an error: logarithmic where the errors span decades (max / median > 20)."""
+    from .style import spans_decades
+
+    log = key != "rr_pct" and spans_decades(values)
+    if log:
+        ax.set_yscale("log", nonpositive="clip")
+    ax.set_ylabel(label + (", log scale" if log else ""))
+    ax.grid(True, which="both" if log else "major", alpha=0.3)
 
 
 # --- the report sections --------------------------------------------------------------------------------------
@@ -263,7 +279,10 @@ def extra_sections(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESE
                    figures: bool = True) -> tuple[list[PlainTable], list[tuple[str, object]]]:
     """The robustness, distance and sequence tables of ``runs``, and (with ``figures``) their figures as
     (file stem, matplotlib Figure)."""
+    from .style import row_colours
+
     runs = unique_runs(runs)
+    colours = row_colours(run.row for run in runs)  # the ECDF figures' colours, row for row
     tables: list[PlainTable] = []
     figs: list[tuple[str, object]] = []
     for series in robustness_series(runs):
@@ -276,7 +295,7 @@ def extra_sections(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESE
                                  f"Success: {thresholds.label()}; medians over all pairs, isotropic convention.",
                                  ("Row", series.parameter, "Split", *_NUMBER_HEADER, "Pairs"), rows))
         if figures:
-            figs.append((f"robustness_{series.parameter}_{series.base}", robustness_figure(series, frame)))
+            figs.append((f"robustness_{series.parameter}_{series.base}", robustness_figure(series, frame, colours)))
     groups = by_group(runs)
     for group, members in distance_groups(runs).items():
         frame = distance_frame(members, thresholds)
@@ -289,7 +308,7 @@ def extra_sections(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESE
                                  f"quantiles of all pairs). Success: {thresholds.label()}.",
                                  ("Row", "Distance (m)", "Pairs", *_NUMBER_HEADER), rows))
         if figures:
-            figs.append((f"distance_{group}", distance_figure(group, frame)))
+            figs.append((f"distance_{group}", distance_figure(group, frame, colours)))
     for group, members in groups.items():
         frame = sequence_frame(members, thresholds)
         if frame.empty:

@@ -16,10 +16,10 @@ from ..errors import RegbenchError
 from ..metrics.pose_error import THRESHOLD_PRESETS, Thresholds
 from .tables import Run, unique_runs
 
-# (file tag, pairs column, axis label, Thresholds attribute, unit)
+# (file tag, pairs column, axis label in the tables' unit, Thresholds attribute, unit, scale from the column)
 ERROR_PLOTS = (
-    ("rte", "rte_m", "RTE (m)", "trans_m", "m"),
-    ("rre", "rre_deg", "RRE (deg)", "rot_deg", "deg"),
+    ("rte", "rte_m", "RTE (cm)", "trans_m", "cm", 100.0),
+    ("rre", "rre_deg", "RRE (deg)", "rot_deg", "deg", 1.0),
 )
 
 
@@ -43,46 +43,62 @@ def _writing(write, *args, **kwargs) -> None:
 
 
 def ecdf_figures(runs: Iterable[Run], thresholds: Thresholds | None = THRESHOLD_PRESETS["geotransformer"],
-                 max_points: int | None = None) -> list[tuple[str, object]]:
+                 max_points: int | None = None, log: bool | None = None, size: tuple[float, float] | None = None,
+                 errors: tuple[str, ...] = ("rte", "rre")) -> list[tuple[str, object]]:
     """The ECDF figures as (file stem, matplotlib Figure): per column group, one for RTE and one for RRE.
 
-    Each figure has one curve per row (label, else method) over all pairs of its run (failed pairs at their
-    initial guess, as in the tables), a log error axis (errors span centimetres to metres), and a dashed line at
-    the recall threshold (``thresholds=None`` leaves it out). ``max_points`` draws each curve through that many
-    evenly spaced quantiles at most (an HTML report stays small; the curve looks the same).
+    Each figure has one curve per row (label, else method; ``n`` pairs in the legend; the row's colour in every
+    figure, :func:`regbench.reports.style.row_colours`) over all pairs of its run (failed pairs at their initial
+    guess, as in the tables), in the tables' units (cm, deg), an error axis that is logarithmic where the errors
+    span decades (``log=None``: max / median > 20; True / False force it), and a dashed line at the recall threshold
+    (``thresholds=None`` leaves it out). ``max_points`` draws each curve through that many evenly spaced quantiles
+    at most (an HTML report stays small; the curve looks the same). ``size``: inches; ``errors``: which figures.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.ticker import FuncFormatter, NullFormatter
 
+    from .style import row_colours, spans_decades
+
     by_split: dict[str, list[Run]] = {}
-    for run in unique_runs(runs):
+    runs = unique_runs(runs)
+    colours = row_colours(run.row for run in runs)
+    for run in runs:
         by_split.setdefault(run.split_group, []).append(run)
     figures = []
     for split, split_runs in by_split.items():
-        for tag, column, label, threshold_attr, unit in ERROR_PLOTS:
-            fig = Figure(figsize=(6.4, 4.4))  # fixed margins: a constrained layout doubles the drawing time
+        for tag, column, label, threshold_attr, unit, scale in ERROR_PLOTS:
+            if tag not in errors:
+                continue
+            fig = Figure(figsize=size or (6.4, 4.4))  # fixed margins: a constrained layout doubles the drawing time
             FigureCanvasAgg(fig)
             ax = fig.add_subplot()
             fig.subplots_adjust(left=0.11, right=0.97, bottom=0.12, top=0.93)
+            values = {run.run_id: scale * run.pairs[column].to_numpy(dtype=np.float64) for run in split_runs}
+            drawn = [*values.values(), [getattr(thresholds, threshold_attr) * scale] if thresholds else []]
+            log_axis = spans_decades(np.concatenate(drawn)) if log is None else log  # the threshold is drawn too
             for run in split_runs:
-                x, y = ecdf(run.pairs[column].to_numpy(dtype=np.float64))
+                x, y = ecdf(values[run.run_id])
                 n = x.size
                 if max_points and n > max_points:
                     keep = np.unique(np.linspace(0, n - 1, max_points).round().astype(int))
                     x, y = x[keep], y[keep]
                 if n:
-                    ax.step(np.r_[x[0], x], np.r_[0.0, y], where="post", label=f"{run.row} (n={n})")
+                    ax.step(np.r_[x[0], x], np.r_[0.0, y], where="post", label=f"{run.row} (n={n})",
+                            color=colours[run.row])
             if thresholds is not None:
-                value = getattr(thresholds, threshold_attr)
+                value = getattr(thresholds, threshold_attr) * scale
                 ax.axvline(value, color="grey", linestyle="--", linewidth=1,
                            label=f"recall threshold {value:g} {unit} ({thresholds.name})")
-            ax.set_xscale("log", nonpositive="clip")
-            # plain tick labels (0.01, 0.1, 1): readable in metres, and no mathtext to parse per label
-            ax.xaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
-            ax.xaxis.set_minor_formatter(NullFormatter())
+            if log_axis:
+                ax.set_xscale("log", nonpositive="clip")
+                # plain tick labels (0.1, 1, 10): no mathtext to parse per label
+                ax.xaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
+                ax.xaxis.set_minor_formatter(NullFormatter())
+            else:
+                ax.set_xlim(left=0.0)
             ax.set_ylim(0.0, 1.02)
-            ax.set_xlabel(label)
+            ax.set_xlabel(label + (", log scale" if log_axis else ""))
             ax.set_ylabel("fraction of pairs with error ≤ x")
             ax.set_title(f"ECDF of {label}, split {split}")
             ax.grid(True, which="both", alpha=0.3)
@@ -91,14 +107,19 @@ def ecdf_figures(runs: Iterable[Run], thresholds: Thresholds | None = THRESHOLD_
     return figures
 
 
-def save_figures(figures: Iterable[tuple[str, object]], out_dir: Path | str) -> list[Path]:
-    """Write each (stem, Figure) as ``stem.png`` and ``stem.svg`` under ``out_dir``; returns the paths."""
+_METADATA = {".png": {"Software": None}, ".svg": {"Date": None}, ".pdf": {"CreationDate": None}}
+
+
+def save_figures(figures: Iterable[tuple[str, object]], out_dir: Path | str,
+                 formats: tuple[str, ...] = ("png", "svg")) -> list[Path]:
+    """Write each (stem, Figure) as ``stem.png`` and ``stem.svg`` (or ``formats``) under ``out_dir``; returns
+    the paths."""
     out_dir = Path(out_dir)
     _writing(out_dir.mkdir, parents=True, exist_ok=True)
     written = []
     for stem, fig in figures:
         safe = re.sub(r"[^A-Za-z0-9._-]+", "_", stem).strip("_")
-        for suffix, metadata in ((".png", {"Software": None}), (".svg", {"Date": None})):
+        for suffix, metadata in ((f".{f}", _METADATA[f".{f}"]) for f in formats):
             path = out_dir / (safe + suffix)  # not with_suffix: split names may hold dots
             _writing(fig.savefig, path, dpi=150, metadata=metadata)
             written.append(path)
