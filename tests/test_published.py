@@ -136,3 +136,24 @@ def test_the_ablation_rows_name_the_regbench_variant_that_makes_them():
         config = cfg.build(methods.get(name).Config, overrides)  # a real method, options it accepts
         for key, value in overrides.items():
             assert str(getattr(config, key)).lower() == value, (table, row)
+
+
+def test_a_whole_set_lists_the_tables_it_does_not_show_in_one_line(tiny_kitti, tmp_path):
+    from click.testing import CliRunner
+
+    from regbench.cli import main
+    from regbench.reports.published import published_tables
+
+    root, split, _ = tiny_kitti
+    run_dir = tmp_path / "run"
+    assert CliRunner().invoke(main, ["run", "-m", "identity", "--split", str(split), "--data-root", str(root),
+                                     "--limit", "1", "--out", str(run_dir)]).exit_code == 0
+    result = CliRunner().invoke(main, ["report", str(run_dir), "--no-plots", "--published", "posdiffnet_aaai24"])
+    assert result.exit_code == 0, result.output
+    notes = result.output.split("Published numbers:")[1].split("##")[0].strip().splitlines()
+    keys = [t.key for t in published_tables("posdiffnet_aaai24")]
+    assert notes == [f"- posdiffnet_aaai24: {len(keys)} tables for splits this report does not have, not shown: "
+                     + ", ".join(keys)]
+    result = CliRunner().invoke(main, ["report", str(run_dir), "--no-plots", "--published",
+                                       "posdiffnet_aaai24:kitti_noise"])
+    assert "posdiffnet_aaai24:kitti_noise (Table" in result.output and "none of which this report has" in result.output

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cache
 from importlib import resources
 
@@ -42,6 +42,7 @@ class PublishedValue:
     metric: str | None  # the regbench summary key it corresponds to
     group: str = ""  # the table's row group, where it has one ("Rain")
     variant: str = ""  # for ablation rows: the regbench method and -o overrides that make it
+    asked: bool = False  # its table was named (NAME:TABLE), not only its set (NAME)
 
     @property
     def value(self) -> float:
@@ -115,7 +116,7 @@ def published_values(spec: str) -> list[PublishedValue]:
     for key in wanted:
         if key not in known:
             raise UnknownNameError(f"table of {name}", key, known)
-    return [v for v in values if v.table in wanted]
+    return [replace(v, asked=bool(keys)) for v in values if v.table in wanted]
 
 
 def table_info(value: PublishedValue) -> PublishedTable:
@@ -158,15 +159,20 @@ def rows_for(table_name: str, column_keys: list[str], splits: list[str], values:
 
 
 def unplaced_notes(values: list[PublishedValue], splits: list[str], thresholds: Thresholds) -> list[str]:
-    """Why asked-for tables put nothing in the report: no matching split, or another convention."""
+    """Why asked-for tables put nothing in the report: no matching split, or another convention. The tables of a
+    whole set (``--published NAME``) for splits the report does not have are listed in one line per set; a table
+    named explicitly (``NAME:TABLE``) gets its own note."""
     notes = []
     by_table: dict[tuple[str, str], list[PublishedValue]] = {}
     for value in values:
         by_table.setdefault((value.source, value.table), []).append(value)
+    elsewhere: dict[str, list[str]] = {}
     for (source, key), members in by_table.items():
         info = table_info(members[0])
         target, needs = CONVENTION_TABLES.get(info.convention, (None, None))
-        if not any(split_matches(v.split, s) for v in members for s in splits):
+        if not any(split_matches(v.split, s) for v in members for s in splits) and not members[0].asked:
+            elsewhere.setdefault(source, []).append(key)
+        elif not any(split_matches(v.split, s) for v in members for s in splits):
             wanted = sorted({v.split for v in members if v.split})
             notes.append(f"{source}:{key} ({info.number}) names " + (
                 f"split(s) {', '.join(wanted)}, none of which this report has" if wanted else "no split")
@@ -176,4 +182,7 @@ def unplaced_notes(values: list[PublishedValue], splits: list[str], thresholds: 
         elif needs and thresholds.name != needs:
             notes.append(f"{source}:{key} ({info.number}) uses {needs} recall thresholds; this report uses "
                          f"{thresholds.name}: rerun with --thresholds {needs} to see it")
+    for source, keys in elsewhere.items():
+        notes.append(f"{source}: {len(keys)} table{'s' if len(keys) > 1 else ''} for splits this report does not "
+                     f"have, not shown: {', '.join(keys)}")
     return notes
