@@ -12,8 +12,8 @@ a perturbation's (``-s gaussian.sigma=0.5``), or the protocol itself (``-s proto
 
 from __future__ import annotations
 
+import copy
 import dataclasses
-import tomllib
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,17 +53,10 @@ def split_path(name: str) -> Path:
 
 def read_split_file(name: str) -> tuple[str, dict[str, Any]]:
     """(split name, parsed TOML) for a built-in name or a path to a .toml file."""
-    from .split_schema import validate
+    from .toml_files import read_toml, validate_split
 
     path = split_path(name)
-    try:
-        return path.stem, validate(tomllib.loads(path.read_text(encoding="utf-8")), path)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"split file {path} is not valid TOML: {exc}") from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"split file {path} is not UTF-8 text (byte {exc.start}): TOML files are UTF-8") from None
-    except OSError as exc:
-        raise ConfigError(f"cannot read split file {path}: {exc.strerror or exc}") from None
+    return path.stem, validate_split(read_toml(path, "split file"), path)
 
 
 @dataclass(frozen=True)
@@ -160,6 +153,14 @@ class Split:
             **({"input": cfg.as_dict(self.input)} if self.input.active else {}),
         }
 
+    def clean(self) -> Split:
+        """This split without its perturbation chain: the scans as the dataset gives them, in the split's input
+        setting (what every method of the split is given), for views that show a pair before and after."""
+        bare = copy.copy(self)
+        bare.perturbations = []
+        bare._input_at = method_input.position(bare.perturbations)
+        return bare
+
     def entries(self, progress=None, limit: int | None = None) -> list[PairEntry]:
         """The split's pairs (the first ``limit``) with their ground truth and its provenance, excluded pairs
         dropped, refined when ``gt.refine`` is ``icp`` or ``fcgf`` (which reads the scans of the pairs not refined before;
@@ -240,4 +241,12 @@ def pair_seed(seed: int, pair_id: str) -> np.random.SeedSequence:
     return np.random.SeedSequence([check_seed(seed), zlib.crc32(pair_id.encode())])
 
 
-__all__ = ["Split", "PairSpec", "builtin_splits", "pair_seed"]
+def pair_streams(seed: int, pair_id: str) -> tuple[np.random.SeedSequence, np.random.SeedSequence]:
+    """The pair's two independent streams, (data, method): the data stream draws the perturbations and the input
+    sampling, the method stream seeds whatever randomness the method uses. Every caller that evaluates, trains on or
+    draws a pair takes them from here, so one pair id gets the same clouds in ``run``, ``train`` and ``show``."""
+    data, method = pair_seed(seed, pair_id).spawn(2)
+    return data, method
+
+
+__all__ = ["Split", "PairSpec", "builtin_splits", "pair_seed", "pair_streams"]

@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from ..errors import RegbenchError
+from ..metrics.pose_error import DEFAULT_PRESET, THRESHOLD_PRESETS
 from .options import plugin_option
 
 
@@ -37,13 +38,12 @@ def _size(text: str | None) -> tuple[float, float] | None:
               help="Also the robustness and distance curves where the runs make them.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("plots"), show_default=True,
               help="Folder of the figures.")
-@click.option("--thresholds", type=click.Choice(["geotransformer", "mac"]), default="geotransformer",
+@click.option("--thresholds", type=click.Choice(list(THRESHOLD_PRESETS)), default=DEFAULT_PRESET,
               show_default=True, help="The recall threshold drawn on the ECDF figures.")
 @plugin_option("A Python file defining extra metrics; repeatable.")
 def plot(run_dirs, methods, errors, log, size, fmt, curves, out, thresholds, plugins) -> None:
     """ECDF figures of RTE (cm) and RRE (deg) per split, one colour per row in every figure, and the robustness
     and distance curves, for RUN_DIRS (run folders or a sweep's folder)."""
-    from ..metrics.pose_error import THRESHOLD_PRESETS
     from ..recipe import Recipe
     from ..reports import load_runs
     from ..reports.curves import extra_sections

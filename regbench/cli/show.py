@@ -8,7 +8,6 @@ child feeds the perturbations in the worker as here (regbench.engine.worker.Pair
 
 from __future__ import annotations
 
-import copy
 import json
 from pathlib import Path
 from typing import Any
@@ -101,7 +100,7 @@ def show(targets, split, index, perturb, split_opts, seed, data_root, out, save_
 
 def load_views(split: Any, index: int, seed: int) -> tuple[Pair, Pair]:
     """(clean, perturbed) pair ``index`` of ``split``, perturbed with the runner's stream for ``seed``."""
-    from ..split import pair_seed
+    from ..split import pair_streams
 
     if index < 0:
         raise RegbenchError(f"--pair is a 0-based pair index, got {index}")
@@ -110,10 +109,8 @@ def load_views(split: Any, index: int, seed: int) -> tuple[Pair, Pair]:
         raise RegbenchError(f"--pair {index} is out of range: split {split.name!r} has {len(specs)} pairs"
                             + (f" (0..{len(specs) - 1})" if specs else ""))
     spec = specs[index]
-    bare = copy.copy(split)  # the same split without its chain: the scans as the dataset gives them
-    bare.perturbations = []
-    clean = bare.load_pair(spec, np.random.default_rng(0))
-    data_stream, _ = pair_seed(seed, spec.pair_id).spawn(2)
+    clean = split.clean().load_pair(spec, np.random.default_rng(0))
+    data_stream, _ = pair_streams(seed, spec.pair_id)
     return clean, split.load_pair(spec, np.random.default_rng(data_stream))
 
 
@@ -122,7 +119,9 @@ def render(clean: Pair, perturbed: Pair, title: str, out: Path, extent_m: float 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    extent = extent_m or _fit_extent(clean)
+    from .show_run import fit_extent
+
+    extent = extent_m or fit_extent(clean)
     fig = Figure(figsize=(14, 7.4), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(1, 2, sharex=True, sharey=True)
@@ -186,14 +185,6 @@ def _ply_column(values: np.ndarray) -> np.ndarray:
     if values.dtype.kind in "biu" and (len(values) == 0 or (values.min() >= -2**31 and values.max() < 2**31)):
         return values.astype(np.int32).reshape(-1, 1)
     return values.astype(np.float32 if values.dtype.kind == "f" else np.float64).reshape(-1, 1)
-
-
-def _fit_extent(pair: Pair) -> float:
-    """A square view around the target sensor holding 98 % of the clean points (far stragglers left out)."""
-    points = np.concatenate([pair.target.points[:, :2], se3.apply(pair.T_gt, pair.source.points)[:, :2]])
-    if len(points) == 0:
-        return 10.0
-    return float(max(np.percentile(np.abs(points), 98), 1.0)) * 1.05
 
 
 def _spec(perturbation: Any) -> str:

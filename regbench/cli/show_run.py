@@ -82,15 +82,25 @@ def stored_pairs(df, pair_ids: tuple[str, ...], worst: int | None, thresholds) -
 
 
 def load_evaluated(split, row: dict[str, Any], seed: int) -> Pair:
-    """The pair as the run evaluated it: its scans with the split's perturbations from the pair's own stream."""
-    from .show import load_views
+    """The pair as the run evaluated it: its scans with the split's perturbations from the pair's own stream
+    (the first of :func:`regbench.split.pair_streams`, as the worker draws them)."""
+    from ..split import pair_streams
 
     idx = int(row["idx"])
-    specs = split.pairs(limit=idx + 1)
+    specs = split.pairs(limit=idx + 1)  # the limit spares refining the ground truth of later pairs
     if idx >= len(specs) or specs[idx].pair_id != row["pair_id"]:
         raise RegbenchError(f"pair {row['pair_id']} is not pair {idx} of the rebuilt split: the data changed since "
                             f"the run")
-    return load_views(split, idx, seed)[1]
+    data_stream, _ = pair_streams(seed, specs[idx].pair_id)
+    return split.load_pair(specs[idx], np.random.default_rng(data_stream))
+
+
+def fit_extent(pair: Pair) -> float:
+    """A square view around the target sensor holding 98 % of the points (far stragglers left out)."""
+    points = np.concatenate([pair.target.points[:, :2], se3.apply(pair.T_gt, pair.source.points)[:, :2]])
+    if len(points) == 0:
+        return 10.0
+    return float(max(np.percentile(np.abs(points), 98), 1.0)) * 1.05
 
 
 def title_of(meta: dict[str, Any], row: dict[str, Any]) -> str:
@@ -107,9 +117,7 @@ def render_estimate(pair: Pair, T_est: np.ndarray, title: str, out: Path, extent
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from .show import _fit_extent
-
-    extent = extent_m or _fit_extent(pair)
+    extent = extent_m or fit_extent(pair)
     fig = Figure(figsize=(14, 7.4), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(1, 2, sharex=True, sharey=True)
@@ -189,7 +197,7 @@ def file_stem(pair_id: str) -> str:
 
 def show_run(run_dir: Path, pair_ids: tuple[str, ...], worst: int | None, out: Path | None, clouds: str | None,
              extent_m: float | None, open_view: bool) -> None:
-    from ..metrics.pose_error import THRESHOLD_PRESETS
+    from ..metrics.pose_error import DEFAULT_THRESHOLDS
     from ..runs.store import PairResult, read_run
 
     if worst is None and not pair_ids:
@@ -199,7 +207,7 @@ def show_run(run_dir: Path, pair_ids: tuple[str, ...], worst: int | None, out: P
     if open_view:
         check_display()
     meta, df = read_run(run_dir)
-    rows = stored_pairs(df, pair_ids, worst, THRESHOLD_PRESETS["geotransformer"])
+    rows = stored_pairs(df, pair_ids, worst, DEFAULT_THRESHOLDS)
     split = rebuild_split(run_dir, meta)
     out = out or run_dir / "show"
     for rank, row in enumerate(rows, start=1):

@@ -22,11 +22,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..core import Estimate
+from ..core import UNTRAINED, Estimate
 from ..errors import ConfigError
 from .base import Method
 
-UNTRAINED = "random (untrained)"
 RANDOM_CHECKPOINTS = ("random", "none")
 
 

@@ -12,10 +12,11 @@ import html
 import json
 import re
 import shlex
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 import numpy as np
 
+from ..commandline import recipe_words, shell_line
 from ..metrics.pose_error import Thresholds
 from .curves import PlainTable, extra_sections
 from .export import conventions, input_by_split, published_notes
@@ -197,13 +198,13 @@ def show_command(run: Run, idx: int) -> str:
         return shlex.join(["regbench", "show", str(run.path), str(pair_id.iloc[0]) if len(pair_id) else str(idx)])
     command = [str(w) for w in run.meta.get("command") or []]
     split = next((v for _, v in _option_values(command, "--split")), run.split)
-    words = ["regbench", "show", "--split", split, "--pair", str(idx), "--seed", str(run.meta.get("seed", 0))]
-    for option, value in _option_values(command, "-s", "--perturb", "--data-root"):
-        words += [option, value]
-    for _, value in _option_values(command, "--gt-refine"):
-        words += ["-s", f"gt.refine={value}"]
-    words += ["--out", f"{run.run_id}_pair{idx}.png"]
-    return shlex.join(words)
+    overrides = [tuple(v.split("=", 1)) for _, v in _option_values(command, "-s") if "=" in v]
+    overrides += [("gt.refine", v) for _, v in _option_values(command, "--gt-refine")]
+    data_root = next((v for _, v in _option_values(command, "--data-root")), None)
+    words = recipe_words(split=split, split_overrides=overrides,
+                         perturb=[v for _, v in _option_values(command, "--perturb")],
+                         seed=run.meta.get("seed", 0), data_root=data_root)
+    return shell_line(["regbench", "show", *words, "--pair", str(idx), "--out", f"{run.run_id}_pair{idx}.png"])
 
 
 def worst_pairs(run: Run, thresholds: Thresholds, n: int = WORST_PAIRS):
@@ -271,7 +272,7 @@ def build_html(runs: list[Run], thresholds: Thresholds, published: list | None =
              '<link rel="icon" href="data:,">', "<title>regbench report</title>", f"<style>{_CSS}</style></head><body>",
              "<header><h1>regbench report</h1>",
              f'<p class="muted">{len(runs)} runs on {len({r.split_group for r in runs})} splits, recall thresholds '
-             f'{_e(thresholds.label())}; written {datetime.now(timezone.utc).isoformat(timespec="seconds")}. '
+             f'{_e(thresholds.label())}; written {datetime.now(UTC).isoformat(timespec="seconds")}. '
              f'<span class="hint">Click a column header to sort.</span></p></header>',
              "<nav><ol>" + "".join(f'<li><a href="#{_e(a)}">{_e(t)}</a></li>' for a, t in toc) + "</ol></nav>"]
     parts += [f'<p class="footnote">{_e(note)}</p>' for note in notes]

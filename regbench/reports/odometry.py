@@ -9,7 +9,6 @@ from collections.abc import Iterable
 from ..errors import RegbenchError
 from ..metrics.odometry import SegmentErrors, path_distances, segment_errors
 from ..runs.trajectory import trajectories
-from .curves import PlainTable
 from .tables import Run
 
 NOTE = ("The estimates of consecutive pairs chained into one trajectory per sequence (LiDAR frame) and scored as the "
@@ -24,8 +23,12 @@ def is_consecutive(run: Run) -> bool:
     return protocol == "consecutive"
 
 
-def odometry_table(runs: Iterable[Run]) -> PlainTable | None:
-    """One line per run and sequence with a segment (and a pooled line for a run of several); None when no run
+TITLE = "Odometry (KITTI devkit metrics)"
+HEADER = ("Row", "Split", "Sequence", "Path (m)", "Segments", "t_err (%)", "r_err (deg/100 m)")
+
+
+def odometry_rows(runs: Iterable[Run]) -> tuple[tuple[str, ...], ...]:
+    """One line per run and sequence with a segment (and a pooled line for a run of several); none when no run
     of consecutive pairs has 100 m of path."""
     rows = []
     for run in runs:
@@ -44,11 +47,7 @@ def odometry_table(runs: Iterable[Run]) -> PlainTable | None:
             rows.append(_row(run, traj.seq, float(path_distances(traj.gt)[-1]), errors))
         if len(parts) > 1:
             rows.append(_row(run, "all", float("nan"), SegmentErrors.pooled(parts)))
-    if not rows:
-        return None
-    return PlainTable("odometry", "Odometry (KITTI devkit metrics)", NOTE,
-                      ("Row", "Split", "Sequence", "Path (m)", "Segments", "t_err (%)", "r_err (deg/100 m)"),
-                      tuple(rows))
+    return tuple(rows)
 
 
 def _row(run: Run, seq: str, path_m: float, errors: SegmentErrors) -> tuple[str, ...]:

@@ -26,10 +26,13 @@ from .environment import describe_environment
 from .failures import to_rerun
 from .labels import LABEL_KEY, UNTRAINED_KEY, check_label
 from .store import PairResult, Store, pairs_provenance
+from .summary import write_summary
 
 LOCK_NAME = ".lock"
 # what a writer of this folder leaves while it writes: removed by the next owner (the writer is dead by then)
-TEMPORARY_GLOBS = ("pairs.csv.tmp*", "summary.json.tmp*", "results.sqlite.tmp*")
+# (regbench.files names them ".NAME.tmpPID"; folders written before it may hold "NAME.tmpPID")
+TEMPORARY_GLOBS = tuple(f"{hidden}{name}.tmp*" for name in ("pairs.csv", "summary.json", "results.sqlite")
+                        for hidden in (".", ""))
 
 
 class OwnerLock:
@@ -349,15 +352,13 @@ def write_outputs(run_dir: Path) -> dict[str, Any]:
         with Store(run_dir) as store:
             store.write_meta({UNTRAINED_KEY: untrained})
     summary = {"meta": meta, "metrics": summarize_run(columns)}
-    tmp = Path(run_dir) / f"summary.json.tmp{os.getpid()}"
-    tmp.write_text(json.dumps(summary, indent=2, default=str, allow_nan=True))
-    os.replace(tmp, Path(run_dir) / "summary.json")
+    write_summary(run_dir, summary)
     return summary
 
 
 def untrained_pairs(infos: list[Any]) -> int:
     """How many pairs a learned method estimated at its random initialisation (``info["weights"]``)."""
-    from ..methods._learned import UNTRAINED
+    from ..core import UNTRAINED
 
     needle = json.dumps(UNTRAINED)
     return sum(1 for info in infos if isinstance(info, str) and needle in info

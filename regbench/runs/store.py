@@ -16,7 +16,6 @@ from __future__ import annotations
 import contextlib
 import csv
 import json
-import os
 import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,13 +25,13 @@ import numpy as np
 
 from .. import se3
 from ..errors import RegbenchError
-from ..metrics.contract import PAIR_ERROR_COLUMNS
+from ..files import atomic_path
+from ..metrics.contract import BASE_COLUMNS, LEADING_COLUMNS
 
 DB_NAME = "results.sqlite"
 MATRIX_COLUMNS = tuple(f"est_{k}" for k in range(12)) + tuple(f"gt_{k}" for k in range(12))
-# The built-in metrics' columns, in the order every run folder has had them. indoor_err_m2: the 3DMatch
-# covariance error (metrics_indoor), NULL for pairs without a gt.info covariance.
-_REAL_COLUMNS = MATRIX_COLUMNS + PAIR_ERROR_COLUMNS + ("time_s", "mem_mb", "indoor_err_m2")
+# The built-in metrics' columns (the metrics' own list), after the transforms.
+_REAL_COLUMNS = MATRIX_COLUMNS + BASE_COLUMNS
 _KEY_COLUMNS = ("pair_id", "idx", "status", "error", "gt_provenance")
 _TAIL_COLUMNS = ("info", "meta", "finished_at")
 # failure: "method" or "machine" for a failed pair (failures.py); data_hash: what the pair was computed from
@@ -40,7 +39,7 @@ _TAIL_COLUMNS = ("info", "meta", "finished_at")
 _TEXT_COLUMNS = ("failure", "data_hash")
 COLUMNS = _KEY_COLUMNS + _REAL_COLUMNS + _TAIL_COLUMNS + _TEXT_COLUMNS
 # pairs.csv starts with these; the other columns follow in store order
-CSV_FIRST = ("pair_id",) + MATRIX_COLUMNS + ("rte_m", "rre_deg", "time_s", "status")
+CSV_FIRST = ("pair_id",) + MATRIX_COLUMNS + LEADING_COLUMNS + ("status",)
 
 
 @dataclass
@@ -150,15 +149,13 @@ class Store:
 
     def _create(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(f"{DB_NAME}.tmp{os.getpid()}")
-        tmp.unlink(missing_ok=True)
-        db = sqlite3.connect(tmp)
-        try:
-            db.execute("PRAGMA journal_mode=WAL")
-            db.executescript(_SCHEMA)
-        finally:
-            db.close()
-        os.replace(tmp, self.path)
+        with atomic_path(self.path) as tmp:
+            db = sqlite3.connect(tmp)
+            try:
+                db.execute("PRAGMA journal_mode=WAL")
+                db.executescript(_SCHEMA)
+            finally:
+                db.close()
 
     def _check_tables(self) -> None:
         tables = {row[0] for row in self.db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
@@ -287,12 +284,10 @@ class Store:
         rows = self.rows()
         order = list(CSV_FIRST) + [c for c in self.columns if c not in CSV_FIRST]
         position = [self.columns.index(c) for c in order]
-        tmp = Path(path).with_name(f"{Path(path).name}.tmp{os.getpid()}")
-        with open(tmp, "w", newline="") as f:
+        with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
             writer = csv.writer(f)
             writer.writerow(order)
             writer.writerows([row[k] for k in position] for row in rows)
-        os.replace(tmp, path)
         return rows
 
     def run_columns(self, rows: list[tuple] | None = None):

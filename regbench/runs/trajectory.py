@@ -83,14 +83,22 @@ def trajectories(df) -> list[Trajectory]:
     return out
 
 
+def write_kitti(path: Path, poses: np.ndarray) -> None:
+    """KITTI odometry format: the 3x4 row-major pose, 12 numbers per line."""
+    np.savetxt(path, poses[:, :3, :4].reshape(len(poses), 12), fmt="%.9e")
+
+
+def write_tum(path: Path, stamps: np.ndarray, poses: np.ndarray) -> None:
+    """TUM format: ``timestamp tx ty tz qx qy qz qw`` per line (scipy's quaternion order is TUM's)."""
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(poses[:, :3, :3]).as_quat()
+    np.savetxt(path, np.column_stack([stamps, poses[:, :3, 3], q]), fmt="%.9f")
+
+
 def export_run(run_dir: Path | str, out: Path | str, fmt: Literal["kitti", "tum"]) -> list[dict[str, Any]]:
     """Write ``SEQ_est.*`` and ``SEQ_gt.*`` per sequence (``.txt`` KITTI, ``.tum`` TUM) and ``export.json`` into
     ``out``; returns what was written per sequence."""
-    # the formats' writers live with their readers; imported here so that reports, which chain runs into
-    # trajectories (reports/odometry.py), load no dataset module
-    from ..datasets.generic import write_tum
-    from ..datasets.kitti import write_poses as write_kitti
-
     if fmt not in FORMATS:
         raise RegbenchError(f"unknown trajectory format {fmt!r}; choose one of {', '.join(FORMATS)}")
     meta, df = read_run(run_dir)
