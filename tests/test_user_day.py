@@ -28,10 +28,14 @@ def test_an_untrained_learned_method_says_so_on_the_console_and_in_the_report(ti
     code, report = _run("report", out, "--no-plots")
     assert code == 0, report
     assert "dcp (untrained)" in report
-    # asked for explicitly: no warning before the run, the row still marked
-    code, text = _run("run", "-m", "dcp", *DCP_TINY, "-o", "checkpoint=random", "--split", split, "--data-root",
-                      root, "--limit", "1", "--out", tmp_path / "asked")
-    assert code == 0 and "warning: dcp runs with" not in text and "1 of 1 pairs ran with random" in text
+    # asked for explicitly (checkpoint=random), or with the shipped weights: no warning before a run
+    from regbench.recipe import Recipe
+
+    options = [tuple(o.split("=")) for o in DCP_TINY[1::2]]
+    tiny = Recipe("dcp", options).build_method()
+    assert tiny.untrained_reason() and "another configuration" in tiny.untrained_reason()
+    asked = Recipe("dcp", [*options, ("checkpoint", "random")]).build_method()
+    assert asked.untrained_reason() is None and Recipe("dcp").build_method().untrained_reason() is None
 
 
 def test_list_prints_one_line_per_name_and_a_names_options():
