@@ -37,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from regbench.engine.local import LocalEngine  # noqa: E402
 from regbench.sweep.driver import run_sweep  # noqa: E402
-from regbench.sweep.spec import read_sweep  # noqa: E402
+from regbench.sweep.grid import read_sweep  # noqa: E402
 
 GRID = """
 limit = {pairs}

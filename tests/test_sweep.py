@@ -18,7 +18,7 @@ from regbench.errors import ConfigError
 from regbench.reports import load_runs
 from regbench.runs.store import read_run
 from regbench.sweep.driver import dry_run, plan_cells, run_sweep
-from regbench.sweep.spec import read_sweep
+from regbench.sweep.grid import read_sweep
 
 from .conftest import wait_for_pairs, write_kitti
 

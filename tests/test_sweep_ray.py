@@ -18,7 +18,7 @@ from regbench.engine.local import LocalEngine  # noqa: E402
 from regbench.engine.ray_engine import RayEngine  # noqa: E402
 from regbench.runs.store import read_run  # noqa: E402
 from regbench.sweep.driver import run_sweep  # noqa: E402
-from regbench.sweep.spec import read_sweep  # noqa: E402
+from regbench.sweep.grid import read_sweep  # noqa: E402
 
 from .test_sweep import FAULTY, PLUGINS, write_sweep  # noqa: E402
 

@@ -35,31 +35,31 @@ def sweep(sweep_file, engine, address, workers, limit, out, data_root, resume, d
     """Run the grid of SWEEP_FILE (methods x splits x perturbation axes x seeds); finished cells are reused."""
     from ..engine.base import EngineOptions, engines
     from ..registry import load_plugin_file
-    from ..sweep.spec import read_sweep
+    from ..sweep.grid import read_sweep
     from .sweep_ui import SweepDisplay, print_dry_run, print_sweep_summary
 
     for plugin in plugins:
         load_plugin_file(plugin)
     engine_class = engines.get(engine)  # an unknown name is refused with the close ones, before any work
     at_least("--workers", workers, 1)
-    spec = read_sweep(sweep_file, limit=limit, out=out, data_root_arg=data_root)
+    grid = read_sweep(sweep_file, limit=limit, out=out, data_root_arg=data_root)
     if dry_run:
         from ..sweep.driver import dry_run as list_cells
 
-        print_dry_run(spec, list_cells(spec))
+        print_dry_run(grid, list_cells(grid))
         return
     from ..sweep.driver import run_sweep
 
-    runner = engine_class.from_options(EngineOptions(workers, spec.threads, address, ship_data), spec.workers)
+    runner = engine_class.from_options(EngineOptions(workers, grid.threads, address, ship_data), grid.workers)
     command = ("regbench", *sys.argv[1:])
-    spec.cells = [replace(cell, opts=replace(cell.opts, command=command)) for cell in spec.cells]
-    with SweepDisplay(spec) as display:
+    grid.cells = [replace(cell, opts=replace(cell.opts, command=command)) for cell in grid.cells]
+    with SweepDisplay(grid) as display:
         try:
-            outcomes = run_sweep(spec, runner, resume=resume, progress=display)
+            outcomes = run_sweep(grid, runner, resume=resume, progress=display)
         except KeyboardInterrupt:
             display.stop()
             click.echo("interrupted: every finished pair is stored; rerun the same command with --resume", err=True)
             sys.exit(130)
-    print_sweep_summary(spec, outcomes)
+    print_sweep_summary(grid, outcomes)
     if any(o.state == "failed" for o in outcomes):
         sys.exit(1)

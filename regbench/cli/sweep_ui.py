@@ -7,7 +7,7 @@ from rich.table import Table
 
 from ..runs.store import PairResult
 from ..sweep.driver import DryRunCell, Outcome, SweepProgress
-from ..sweep.spec import Cell, Sweep
+from ..sweep.grid import Cell, Sweep
 from .ui import BarDisplay, console, fmt, progress_bar, rate
 
 

@@ -18,7 +18,7 @@ from ..errors import RegbenchError
 from ..runs.folder import Progress, RunFolder, stored_ids, write_outputs
 from ..runs.order import write_order
 from ..runs.store import PairResult
-from .spec import Cell, Sweep
+from .grid import Cell, Sweep
 
 
 class SweepProgress:
