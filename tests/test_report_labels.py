@@ -14,7 +14,8 @@ from regbench.cli import main
 from regbench.engine.runner import RunOptions, run
 from regbench.errors import RegbenchError
 from regbench.reports import build_report, load_runs
-from regbench.runs.labels import LABEL_KEY, check_label, expand_run_dirs, set_label
+from regbench.runs.discovery import expand_run_dirs
+from regbench.runs.labels import LABEL_KEY, check_label, set_label
 from regbench.runs.store import read_run
 
 from .report_data import split_config, synthetic_pairs, synthetic_run, write_run

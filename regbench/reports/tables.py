@@ -18,7 +18,8 @@ import pandas as pd
 from ..errors import RegbenchError
 from ..metrics.contract import Column, Metric, TableSpec, active_metrics
 from ..metrics.pose_error import DEFAULT_THRESHOLDS, Thresholds
-from ..runs.labels import LABEL_KEY, expand_run_dirs, row_name
+from ..runs.discovery import expand_run_dirs
+from ..runs.labels import LABEL_KEY, row_name
 from ..runs.store import frame_columns, pairs_provenance, read_run
 from .variants import method_difference, split_groups, variant_order
 

@@ -14,7 +14,7 @@ This module imports nothing heavy: the runner and the CLI use it.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -84,23 +84,3 @@ def set_label(run_dir: Path | str, label: str | None) -> str | None:
         except (OSError, ValueError) as exc:
             raise RegbenchError(f"labelled the store, but cannot update {summary_path}: {exc}") from None
     return text
-
-
-def expand_run_dirs(paths: Iterable[Path | str]) -> list[Path]:
-    """Run folders from the paths given: a run folder stands for itself, a folder of run folders (a sweep's
-    output) for its run folders, in the sweep file's order where a sweep recorded it
-    (:mod:`regbench.runs.order`), else in name order. Anything else is an error that says what a run folder is."""
-    from .order import in_grid_order
-    from .store import DB_NAME
-
-    out: list[Path] = []
-    for path in map(Path, paths):
-        if (path / DB_NAME).is_file():
-            out.append(path)
-            continue
-        children = sorted(p for p in path.iterdir() if (p / DB_NAME).is_file()) if path.is_dir() else []
-        if not children:
-            raise RegbenchError(f"{path} is not a regbench run folder (no {DB_NAME}) nor a folder of run folders "
-                                f"(a sweep's output); make one with `regbench run`")
-        out.extend(in_grid_order(path, children))
-    return out

@@ -15,8 +15,8 @@ from typing import Any
 
 from ..engine.runner import RunPlan, plan_run
 from ..errors import RegbenchError
+from ..runs.discovery import write_order
 from ..runs.folder import Progress, RunFolder, stored_ids, write_outputs
-from ..runs.order import write_order
 from ..runs.store import PairResult
 from .grid import Cell, Sweep
 

@@ -1,4 +1,7 @@
-"""The grid's order, kept beside a sweep's cells: ``<out>/sweep.json`` lists the cells' run folders in the order
+"""Which run folders a path holds, and in what order (:func:`expand_run_dirs`, what ``regbench report`` and
+``regbench label`` read).
+
+A sweep keeps its grid's order beside its cells: ``<out>/sweep.json`` lists the cells' run folders in the order
 of the sweep file (methods, then splits, then the axes' values, then seeds), so that ``regbench report <out>/``
 lays its rows and column groups out as the file does, not in the order of the folders' hashed names.
 
@@ -56,3 +59,22 @@ def in_grid_order(folder: Path, children: list[Path]) -> list[Path]:
     its order; the others after them, in name order."""
     place = {name: k for k, name in enumerate(read_order(folder))}
     return sorted(children, key=lambda child: (place.get(child.name, len(place)), child.name))
+
+
+def expand_run_dirs(paths: Iterable[Path | str]) -> list[Path]:
+    """Run folders from the paths given: a run folder stands for itself, a folder of run folders (a sweep's
+    output) for its run folders, in the sweep file's order where a sweep recorded it
+    (:mod:`regbench.runs.discovery`), else in name order. Anything else is an error that says what a run folder is."""
+    from .store import DB_NAME
+
+    out: list[Path] = []
+    for path in map(Path, paths):
+        if (path / DB_NAME).is_file():
+            out.append(path)
+            continue
+        children = sorted(p for p in path.iterdir() if (p / DB_NAME).is_file()) if path.is_dir() else []
+        if not children:
+            raise RegbenchError(f"{path} is not a regbench run folder (no {DB_NAME}) nor a folder of run folders "
+                                f"(a sweep's output); make one with `regbench run`")
+        out.extend(in_grid_order(path, children))
+    return out
