@@ -8,6 +8,8 @@ Importing this module loads no heavy library; torch is imported by the functions
   ``ARCH_FIELDS`` decide the weights (a checkpoint must agree on all of them).
 - Checkpoints: plain dicts ``{"format", "arch", "preset", "state_dict", "extra"}`` read with
   ``torch.load(weights_only=True)``; one made for another architecture is refused before any weight is touched.
+  A method whose authors released weights converts their files through ``from_release`` (a key mapping per
+  method, read with ``weights_only=True`` as well).
 - :class:`LearnedMethod`: ``register()`` with the network from ``-o checkpoint=PATH``, else the shipped weights of
   the ``mini`` preset (when the configuration is the one they were trained for), else the seeded random
   initialisation, which ``Estimate.info["weights"]`` reports as ``"random (untrained)"``.
@@ -40,6 +42,8 @@ class PresetConfig:
     ARCH_FIELDS: ClassVar[tuple[str, ...]] = ()
     #: Fields that change no weight but that the shipped weights were trained with (info says when they differ).
     INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = ()
+    #: Values of architecture fields that checkpoints written before the field existed were made with.
+    ARCH_DEFAULTS: ClassVar[dict[str, Any]] = {}
 
     def __post_init__(self) -> None:
         if self.preset not in self.PRESETS:
@@ -69,17 +73,26 @@ def checkpoint_dict(model, fmt: str, config, extra: dict[str, Any] | None = None
             "extra": dict(extra or {})}
 
 
-def read_checkpoint(path: str | Path, fmt: str, what: str) -> dict[str, Any]:
-    """The checkpoint dict of ``path`` (``weights_only=True``), checked to be of format ``fmt``."""
+def load_weights_file(path: str | Path) -> Any:
+    """What the torch file ``path`` holds, unpickled with ``weights_only=True`` (tensors and containers, no code)."""
     import torch
 
     path = Path(path).expanduser()
     if not path.is_file():
         raise ConfigError(f"checkpoint not found: {path}")
     try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
+        return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's configuration problem
         raise ConfigError(f"cannot read checkpoint {path}: {type(exc).__name__}: {exc}") from None
+
+
+def read_checkpoint(path: str | Path, fmt: str, what: str) -> dict[str, Any]:
+    """The checkpoint dict of ``path`` (``weights_only=True``), checked to be of format ``fmt``."""
+    return check_format(load_weights_file(path), Path(path).expanduser(), fmt, what)
+
+
+def check_format(data: Any, path: str | Path, fmt: str, what: str) -> dict[str, Any]:
+    """``data`` when it is a regbench checkpoint of format ``fmt``, else a ConfigError naming ``path``."""
     if not isinstance(data, dict) or data.get("format") != fmt:
         raise ConfigError(f"{path} is not a {what} checkpoint (expected format {fmt!r})")
     return data
@@ -87,7 +100,7 @@ def read_checkpoint(path: str | Path, fmt: str, what: str) -> dict[str, Any]:
 
 def arch_differences(data: dict[str, Any], config) -> list[str]:
     """The architecture fields on which checkpoint ``data`` and ``config`` disagree (empty: it fits)."""
-    saved = data.get("arch", {})
+    saved = {**config.ARCH_DEFAULTS, **data.get("arch", {})}
     return [f"{k}={saved.get(k)!r} (this run: {v!r})" for k, v in config.arch().items() if saved.get(k) != v]
 
 
@@ -169,9 +182,19 @@ class LearnedMethod(Method):
                              lambda path: arch_differences(read_checkpoint(path, self.FORMAT, self.name), self.config),
                              self.config.INFERENCE_FIELDS)
 
+    def from_release(self, data: Any, origin: str) -> dict[str, Any] | None:
+        """A checkpoint dict of this configuration made from the authors' released file content ``data``, or None
+        when ``data`` is not one of their files (a file of theirs that does not fit is a ConfigError)."""
+        return None
+
     def _load_weights(self, model, source: str | Path) -> None:
-        """Load the checkpoint file ``source`` into ``model``, refusing one made for another configuration."""
-        self.load_state(model, read_checkpoint(source, self.FORMAT, self.name), str(source))
+        """Load the checkpoint file ``source`` (ours or the authors' release) into ``model``, refusing one made
+        for another configuration."""
+        data = load_weights_file(source)
+        converted = self.from_release(data, str(source))
+        if converted is None:
+            converted = check_format(data, Path(source).expanduser(), self.FORMAT, self.name)
+        self.load_state(model, converted, str(source))
 
     @property
     def model(self):

@@ -7,6 +7,9 @@ subsampled to ``num_points`` (DCP's 1024) without replacement, by a generator se
 
 Presets: ``paper`` is DCP-v2 as published (DGCNN embedding 512, one encoder / decoder block, 4 heads, FFN 1024,
 k = 20, SVD head; its checkpoint would be ~22 MB); ``mini`` (the default, shipped weights) halves the widths.
+``v1`` and ``v2`` are the authors' released ModelNet40 networks, layer for layer (BatchNorm DGCNN, their LayerNorm),
+so that their ``.t7`` state dicts load (``-o checkpoint=dcp_v1.t7``, mapped by release.py); they take the clouds as
+given (the authors' inputs are objects inside the unit ball): no range crop, no voxelisation, no rescaling.
 """
 
 from __future__ import annotations
@@ -24,10 +27,15 @@ from .._common import check_non_negative, check_positive, crop_range
 from .._learned import LearnedMethod, PresetConfig
 
 _COMMON: dict[str, Any] = {"num_points": 1024, "k": 20, "blocks": 1, "heads": 4, "max_range": 40.0,
-                           "voxel_size": 0.3, "scale": 10.0, "cycle_weight": 0.0}
+                           "voxel_size": 0.3, "scale": 10.0, "cycle_weight": 0.0, "pointer": "transformer",
+                           "layers": "regbench"}
+_RELEASED: dict[str, Any] = {**_COMMON, "emb_dims": 512, "ff_dims": 1024, "max_range": 0.0, "voxel_size": 0.0,
+                             "scale": 1.0, "layers": "released"}
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {**_COMMON, "emb_dims": 512, "ff_dims": 1024},
     "mini": {**_COMMON, "emb_dims": 256, "ff_dims": 512},
+    "v1": {**_RELEASED, "pointer": "identity"},
+    "v2": _RELEASED,
 }
 
 
@@ -36,7 +44,8 @@ class DCPConfig(PresetConfig):
     """Options of DCP (distances in metres). ``None``: from the preset.
 
     Attributes:
-        preset: ``mini`` (default, shipped weights) or ``paper`` (the published DCP-v2 widths).
+        preset: ``mini`` (default, shipped weights), ``paper`` (the published DCP-v2 widths), ``v1`` / ``v2``
+            (the authors' released networks, for their ``.t7`` files).
         device: ``cpu`` or ``cuda`` (``cuda:N``).
         checkpoint: a checkpoint to load; empty: the shipped weights where they fit, else the random initialisation.
         seed: seed of the random initialisation and of the inference subsampling.
@@ -50,9 +59,11 @@ class DCPConfig(PresetConfig):
         voxel_size: voxel downsampling before the subsampling (0: none).
         scale: coordinates are divided by this (DCP was designed for clouds in the unit sphere).
         cycle_weight: weight of DCP's cycle-consistency term (0: off, as in the released DCP-v2 training).
+        pointer: ``transformer`` (DCP-v2) or ``identity`` (DCP-v1: the embeddings as they are).
+        layers: ``regbench`` (LayerNorm edge MLPs) or ``released`` (the authors' BatchNorm DGCNN and LayerNorm).
     """
 
-    preset: Literal["mini", "paper"] = "mini"
+    preset: Literal["mini", "paper", "v1", "v2"] = "mini"
     device: str = "cpu"
     checkpoint: str = ""
     seed: int = 0
@@ -66,10 +77,14 @@ class DCPConfig(PresetConfig):
     voxel_size: float | None = None
     scale: float | None = None
     cycle_weight: float | None = None
+    pointer: Literal["transformer", "identity"] | None = None
+    layers: Literal["regbench", "released"] | None = None
 
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = PRESETS
-    ARCH_FIELDS: ClassVar[tuple[str, ...]] = ("k", "emb_dims", "blocks", "heads", "ff_dims", "scale")
+    ARCH_FIELDS: ClassVar[tuple[str, ...]] = ("k", "emb_dims", "blocks", "heads", "ff_dims", "scale", "pointer",
+                                              "layers")
     INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = ("num_points", "max_range", "voxel_size")
+    ARCH_DEFAULTS: ClassVar[dict[str, Any]] = {"pointer": "transformer", "layers": "regbench"}
 
     def _validate(self) -> None:
         from ...errors import ConfigError
@@ -109,6 +124,12 @@ class DCP(LearnedMethod):
         from .model import DCPNet
 
         return DCPNet(self.config)
+
+    def from_release(self, data: Any, origin: str) -> dict | None:
+        """The authors' ``.t7`` state dict as a checkpoint of this configuration (None: not one of theirs)."""
+        from .release import checkpoint_from_release
+
+        return checkpoint_from_release(data, self.config, self.FORMAT, origin)
 
     def _prepare(self, source: np.ndarray, target: np.ndarray, cached: bool = True,
                  rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -5,6 +5,7 @@
                 phi(a, b) = Decoder(a, Encoder(b)): pre-norm transformer, shared by both directions
     soft map    m(x_i, Y) = softmax(Phi_Y Phi_{x_i}^T / sqrt(d));  y^_i = Y^T m(x_i, Y)
     SVD head    R, t = argmin sum_i |R x_i + t - y^_i|^2 (Kabsch, nn/lgr.weighted_svd)
+    DCP-v1      no pointer: the released code's identity pointer returns its inputs, so Phi = F + F = 2 F
     loss        ||R^T R_gt - I||^2 + ||t - t_gt||^2 (means over the entries; the paper's weight decay
                 is the optimiser's) [+ cycle_weight * cycle consistency of the Y -> X estimate]
 """
@@ -21,14 +22,31 @@ from ..nn.graph import check_shape
 from ..nn.lgr import weighted_svd
 
 
+class StdLayerNorm(nn.Module):
+    """The released DCP's LayerNorm: weight * (x - mean) / (std + eps) + bias, with the unbiased std and eps
+    outside the root (torch's LayerNorm divides by sqrt(biased variance + eps): 0.1 % apart at width 512)."""
+
+    def __init__(self, dim: int, eps: float = 1e-6):
+        super().__init__()
+        self.weight, self.bias = nn.Parameter(torch.ones(dim)), nn.Parameter(torch.zeros(dim))
+        self.eps = eps
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.weight * (x - x.mean(-1, keepdim=True)) / (x.std(-1, keepdim=True) + self.eps) + self.bias
+
+
+def layer_norm(dim: int, released: bool) -> nn.Module:
+    return StdLayerNorm(dim) if released else nn.LayerNorm(dim)
+
+
 class PreNormLayer(nn.Module):
     """One transformer block: pre-norm residual attention sublayers (self; and cross when ``memory``) and FFN."""
 
-    def __init__(self, dim: int, heads: int, ff_dims: int, cross: bool):
+    def __init__(self, dim: int, heads: int, ff_dims: int, cross: bool, released: bool = False):
         super().__init__()
         self.attn = nn.ModuleList([nn.MultiheadAttention(dim, heads, batch_first=True)
                                    for _ in range(2 if cross else 1)])
-        self.norms = nn.ModuleList([nn.LayerNorm(dim) for _ in range(len(self.attn) + 1)])
+        self.norms = nn.ModuleList([layer_norm(dim, released) for _ in range(len(self.attn) + 1)])
         self.ffn = nn.Sequential(nn.Linear(dim, ff_dims), nn.ReLU(), nn.Linear(ff_dims, dim))
 
     def forward(self, x: torch.Tensor, memory: torch.Tensor | None = None) -> torch.Tensor:
@@ -43,11 +61,11 @@ class PreNormLayer(nn.Module):
 class Transformer(nn.Module):
     """phi(a, b) = Decoder(a, Encoder(b)), each ``blocks`` layers and a final LayerNorm (DCP's EncoderDecoder)."""
 
-    def __init__(self, dim: int, heads: int, ff_dims: int, blocks: int):
+    def __init__(self, dim: int, heads: int, ff_dims: int, blocks: int, released: bool = False):
         super().__init__()
-        self.encoder = nn.ModuleList([PreNormLayer(dim, heads, ff_dims, cross=False) for _ in range(blocks)])
-        self.decoder = nn.ModuleList([PreNormLayer(dim, heads, ff_dims, cross=True) for _ in range(blocks)])
-        self.enc_norm, self.dec_norm = nn.LayerNorm(dim), nn.LayerNorm(dim)
+        self.encoder = nn.ModuleList([PreNormLayer(dim, heads, ff_dims, False, released) for _ in range(blocks)])
+        self.decoder = nn.ModuleList([PreNormLayer(dim, heads, ff_dims, True, released) for _ in range(blocks)])
+        self.enc_norm, self.dec_norm = layer_norm(dim, released), layer_norm(dim, released)
 
     def phi(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         memory = b[None]
@@ -70,13 +88,17 @@ def _finite_grad(grad: torch.Tensor) -> torch.Tensor:
 
 
 class DCPNet(nn.Module):
-    """DCP-v2 for one configuration (see :class:`~.method.DCPConfig`)."""
+    """DCP for one configuration (see :class:`~.method.DCPConfig`): v2 with ``pointer="transformer"``, v1 with
+    ``pointer="identity"``; ``layers="released"`` builds the authors' layers (their weights load through
+    :mod:`.release`)."""
 
     def __init__(self, config):
         super().__init__()
         self.config = config
-        self.embed = DGCNN(3, config.emb_dims // 8, config.k)
-        self.pointer = Transformer(config.emb_dims, config.heads, config.ff_dims, config.blocks)
+        released = config.layers == "released"
+        self.embed = DGCNN(3, config.emb_dims // 8, config.k, released=released)
+        self.pointer = (Transformer(config.emb_dims, config.heads, config.ff_dims, config.blocks, released)
+                        if config.pointer == "transformer" else None)
 
     def head(self, px: torch.Tensor, py: torch.Tensor, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """Soft pointer and SVD: the (4, 4) float64 transform of ``x`` (N, 3) onto ``y`` (M, 3)."""
@@ -90,7 +112,10 @@ class DCPNet(nn.Module):
     def embeddings(self, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         check_shape("x", x, None, 3)
         check_shape("y", y, None, 3)
-        return self.pointer(self.embed(x, x), self.embed(y, y))
+        fx, fy = self.embed(x, x), self.embed(y, y)
+        if self.pointer is None:
+            return fx + fx, fy + fy  # DCP-v1 as released (see the module docstring)
+        return self.pointer(fx, fy)
 
     def forward(self, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Register ``x`` (N, 3) onto ``y`` (M, 3): T_xy (4, 4) float64, and the embeddings (N, d), (M, d)."""
