@@ -7,8 +7,11 @@ and the point-to-node partition of the fine points into patches (each point in t
 
 Presets: ``paper`` is the published KITTI configuration (voxel 0.3 m, 5 stages, init_dim 64, 256-d fine features,
 transformer width 128 with 4 heads and 3 self/cross pairs, sigma_d 4.8 m, sigma_a 15 deg, k 3, 128 points per
-patch, 256 superpoint correspondences, 100 Sinkhorn iterations, LGR radius 0.6 m); ``mini`` (the default, shipped
-weights) is small enough to train on two CPU cores.
+patch, 256 superpoint correspondences, 100 Sinkhorn iterations, LGR radius 0.6 m) in the authors' released layers,
+so that their ``geotransformer-kitti.pth.tar`` loads (``-o checkpoint=...``, mapped by release.py);
+``paper-3dmatch`` is their 3DMatch configuration (voxel 2.5 cm, 4 stages, transformer width 256, sigma_d 0.2 m,
+64 points per patch, top-3 point matches, LGR radius 0.1 m), for ``geotransformer-3dmatch.pth.tar``; ``mini`` (the
+default, shipped weights) is small enough to train on two CPU cores.
 """
 
 from __future__ import annotations
@@ -29,13 +32,18 @@ _COMMON: dict[str, Any] = {
     "kpconv_radius": 4.25, "kpconv_sigma": 2.0, "kernel_points": 15, "fine_stage": 2, "heads": 4,
     "blocks": 3, "sigma_a": 15.0, "angle_k": 3, "angle_reduction": "max", "point_topk": 2,
     "point_threshold": 0.05, "lgr_min_correspondences": 3, "lgr_refine_steps": 5, "circle_pos_margin": 0.1,
-    "circle_neg_margin": 1.4, "circle_log_scale": 40.0, "circle_pos_overlap": 0.1,
+    "circle_neg_margin": 1.4, "circle_log_scale": 40.0, "circle_pos_overlap": 0.1, "layers": "regbench",
 }
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {**_COMMON, "voxel_size": 0.3, "num_stages": 5, "max_points": 30000, "max_neighbors": 36,
               "init_dim": 64, "fine_dim": 256, "hidden_dim": 128, "output_dim": 256, "sigma_d": 4.8,
               "patch_points": 128, "superpoint_matches": 256, "train_patch_pairs": 128, "sinkhorn_iters": 100,
-              "lgr_acceptance_radius": 0.6, "matching_radius": 0.6},
+              "lgr_acceptance_radius": 0.6, "matching_radius": 0.6, "layers": "released"},
+    "paper-3dmatch": {**_COMMON, "voxel_size": 0.025, "num_stages": 4, "max_points": 30000, "max_neighbors": 38,
+                      "kpconv_radius": 2.5, "init_dim": 64, "fine_dim": 256, "hidden_dim": 256, "output_dim": 256,
+                      "sigma_d": 0.2, "patch_points": 64, "superpoint_matches": 256, "train_patch_pairs": 128,
+                      "sinkhorn_iters": 100, "point_topk": 3, "lgr_acceptance_radius": 0.1, "matching_radius": 0.05,
+                      "layers": "released"},
     "mini": {**_COMMON, "voxel_size": 0.6, "num_stages": 4, "max_points": 4096, "max_neighbors": 20,
              "init_dim": 16, "fine_dim": 32, "hidden_dim": 32, "output_dim": 64, "sigma_d": 4.8,
              "patch_points": 32, "superpoint_matches": 128, "train_patch_pairs": 64, "sinkhorn_iters": 20,
@@ -48,7 +56,8 @@ class GeoTransformerConfig(PresetConfig):
     """Options of GeoTransformer (distances in metres). ``None``: from the preset.
 
     Attributes:
-        preset: ``mini`` (default, shipped weights) or ``paper`` (the published KITTI configuration).
+        preset: ``mini`` (default, shipped weights), ``paper`` (the published KITTI configuration) or
+            ``paper-3dmatch`` (the published 3DMatch configuration); both load the authors' ``.pth.tar``.
         device: ``cpu`` or ``cuda`` (``cuda:N``).
         checkpoint: a checkpoint to load; empty: the shipped weights where they fit, else the random initialisation.
         seed: seed of the random initialisation (inference is deterministic).
@@ -84,9 +93,11 @@ class GeoTransformerConfig(PresetConfig):
         circle_neg_margin: circle-loss negative margin (and optimum).
         circle_log_scale: circle-loss scale (GeoTransformer's KITTI: 40).
         circle_pos_overlap: superpoint pairs overlapping more than this are positives.
+        layers: ``regbench`` or ``released`` (the authors' layers: biases, GroupNorm 32, their KPConv neighbour
+            count, the target first in cross-attention; see nn/kpconv.py).
     """
 
-    preset: Literal["mini", "paper"] = "mini"
+    preset: Literal["mini", "paper", "paper-3dmatch"] = "mini"
     device: str = "cpu"
     checkpoint: str = ""
     seed: int = 0
@@ -122,13 +133,15 @@ class GeoTransformerConfig(PresetConfig):
     circle_neg_margin: float | None = None
     circle_log_scale: float | None = None
     circle_pos_overlap: float | None = None
+    layers: Literal["regbench", "released"] | None = None
 
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = PRESETS
     ARCH_FIELDS: ClassVar[tuple[str, ...]] = (
         "voxel_size", "num_stages", "max_neighbors", "kpconv_radius", "kpconv_sigma", "kernel_points", "init_dim",
         "fine_stage", "fine_dim", "hidden_dim", "output_dim", "heads", "blocks", "sigma_d", "sigma_a", "angle_k",
-        "angle_reduction", "patch_points",
+        "angle_reduction", "patch_points", "layers",
     )
+    ARCH_DEFAULTS: ClassVar[dict[str, Any]] = {"layers": "regbench"}
     INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = (
         "max_points", "superpoint_matches", "sinkhorn_iters", "point_topk", "point_threshold",
         "lgr_acceptance_radius", "lgr_refine_steps", "lgr_min_correspondences",
@@ -145,6 +158,9 @@ class GeoTransformerConfig(PresetConfig):
         if not 1 <= self.fine_stage < self.num_stages:
             raise ConfigError(f"fine_stage must be in [1, num_stages), got {self.fine_stage} with "
                               f"num_stages={self.num_stages}")
+        if self.layers == "released" and self.init_dim % 64:
+            raise ConfigError(f"layers=released needs init_dim a multiple of 64 (its narrowest GroupNorm, 32 groups, "
+                              f"has init_dim / 2 channels), got {self.init_dim}")
         if self.hidden_dim % self.heads or self.hidden_dim % 2:
             raise ConfigError(f"hidden_dim ({self.hidden_dim}) must be even and a multiple of heads ({self.heads})")
         if not 0 <= self.point_threshold < 1:
@@ -185,6 +201,12 @@ class GeoTransformer(LearnedMethod):
         from .model import GeoTransformerNet
 
         return GeoTransformerNet(self.config)
+
+    def from_release(self, data: Any, origin: str) -> dict | None:
+        """The authors' ``.pth.tar`` (a dict with its ``model`` state) as a checkpoint of this configuration."""
+        from .release import checkpoint_from_release
+
+        return checkpoint_from_release(data, self.config, self.FORMAT, origin)
 
     def _prepare(self, source: np.ndarray, target: np.ndarray, cached: bool = True):
         """Both clouds' voxel pyramids with the point-to-node patches (from the scan cache when ``cached``)."""

@@ -1,7 +1,8 @@
 """GeoTransformer's network (Qin et al., CVPR 2022, "Geometric Transformer for Fast and Robust Point Cloud
 Registration"); the equations and where each lives are in docs/learned-baselines.md.
 
-    backbone     KPConv-FPN (nn/kpconv.py): superpoint features (last level) and dense point features
+    backbone     KPConv-FPN (nn/kpconv.py): superpoint features (last level) and dense point features; the
+                 released layers run it once over both clouds (its GroupNorm statistics span the pair)
     patches      every dense point joins the patch of its nearest superpoint (point-to-node partition), at most
                  ``patch_points`` per patch, nearest first (:func:`node_partition`)
     embedding    r_ij = W_D g_D(rho_ij / sigma_d) + max_x W_A g_A(alpha^x_ijk / sigma_a)   (sinusoidal g)
@@ -24,7 +25,7 @@ import torch
 from torch import nn
 
 from ..nn import matching
-from ..nn.batch import CloudTensors
+from ..nn.batch import CloudTensors, stack_clouds
 from ..nn.graph import check_shape, pad_row
 from ..nn.kpconv import KPConvFPN
 from ..nn.lgr import local_to_global
@@ -154,11 +155,13 @@ class AttentionLayer(nn.Module):
 
 class GeometricTransformer(nn.Module):
     """in-projection, ``blocks`` x (geometric self-attention on each cloud, then cross-attention: the source
-    attends to the target, then the target to the updated source), out-projection."""
+    attends to the target, then the target to the updated source; in the released layers the target goes first,
+    as the authors' reference cloud does), out-projection."""
 
     def __init__(self, config, in_dim: int):
         super().__init__()
         d = config.hidden_dim
+        self.target_first = config.layers == "released"
         self.embedding = GeometricStructureEmbedding(d, config.sigma_d, config.sigma_a, config.angle_k,
                                                      config.angle_reduction)
         self.in_proj, self.out_proj = nn.Linear(in_dim, d), nn.Linear(d, config.output_dim)
@@ -170,8 +173,12 @@ class GeometricTransformer(nn.Module):
         fs, ft = self.in_proj(fs), self.in_proj(ft)
         for i in range(0, len(self.layers), 2):
             fs, ft = self.layers[i](fs, fs, rs), self.layers[i](ft, ft, rt)
-            fs = self.layers[i + 1](fs, ft)
-            ft = self.layers[i + 1](ft, fs)
+            if self.target_first:
+                ft = self.layers[i + 1](ft, fs)
+                fs = self.layers[i + 1](fs, ft)
+            else:
+                fs = self.layers[i + 1](fs, ft)
+                ft = self.layers[i + 1](ft, fs)
         return self.out_proj(fs), self.out_proj(ft)
 
 
@@ -182,20 +189,34 @@ class GeoTransformerNet(nn.Module):
         super().__init__()
         self.config = config
         self.fine = config.fine_stage - 1
-        self.backbone = KPConvFPN(config)
+        self.backbone = KPConvFPN(config, released=config.layers == "released")
         self.transformer = GeometricTransformer(config, self.backbone.coarse_dim)
         self.sinkhorn = matching.Sinkhorn(config.sinkhorn_iters)
 
+    def features(self, pair: PairTensors):
+        """The backbone's superpoint and dense features: (Ps, D), (Ns, d'), (Pt, D), (Nt, d')."""
+        if self.config.layers == "released":  # one backbone pass over both clouds, target first (their batch)
+            (c, d), nc, nf = self.backbone(stack_clouds(pair.tgt, pair.src)), len(pair.tgt.patches), \
+                len(pair.tgt.points[self.fine])
+            ct, cs, dt, ds = c[:nc], c[nc:], d[:nf], d[nf:]
+        else:
+            (cs, ds), (ct, dt) = self.backbone(pair.src), self.backbone(pair.tgt)
+        return cs, ds, ct, dt
+
     def encode(self, pair: PairTensors):
         """Superpoint features (Ps, d), (Pt, d) after the transformer and dense features (Ns, d'), (Nt, d')."""
-        (cs, ds), (ct, dt) = self.backbone(pair.src), self.backbone(pair.tgt)
+        cs, ds, ct, dt = self.features(pair)
         fs, ft = self.transformer(pair.src.patches, pair.tgt.patches, cs, ct)
         return fs, ft, ds, dt
 
     def _match_points(self, pair: PairTensors, ds, dt, rows, cols):
         sf, sm = matching.patch_point_features(ds, pair.src.patch_points, rows)
         tf, tm = matching.patch_point_features(dt, pair.tgt.patch_points, cols)
-        log_assign = self.sinkhorn(sf @ tf.transpose(1, 2) / math.sqrt(sf.shape[-1]), sm, tm)
+        scores = sf @ tf.transpose(1, 2) / math.sqrt(sf.shape[-1])
+        if self.config.layers == "released":  # their Sinkhorn has the target's points as rows (it starts with them)
+            log_assign = self.sinkhorn(scores.transpose(1, 2), tm, sm).transpose(1, 2)
+        else:
+            log_assign = self.sinkhorn(scores, sm, tm)
         sp = pad_row(pair.src.points[self.fine])[pair.src.patch_points[rows]]
         tp = pad_row(pair.tgt.points[self.fine])[pair.tgt.patch_points[cols]]
         return sp, tp, sm, tm, log_assign
@@ -203,13 +224,23 @@ class GeoTransformerNet(nn.Module):
     def _has_points(self, cloud: CloudTensors) -> torch.Tensor:
         return (cloud.patch_points < cloud.points[self.fine].shape[0]).any(1)
 
+    def _match_superpoints(self, pair: PairTensors, fs: torch.Tensor, ft: torch.Tensor):
+        """The ``superpoint_matches`` best superpoint pairs (source rows, target cols) among those with points."""
+        has_s, has_t = self._has_points(pair.src), self._has_points(pair.tgt)
+        if self.config.layers != "released":
+            scores = matching.dual_normalized_scores(fs, ft)
+            return matching.topk_pairs(scores, self.config.superpoint_matches, has_s[:, None] & has_t[None, :])[:2]
+        # the released code normalises over the superpoints with points only, target rows first
+        keep_s, keep_t = torch.nonzero(has_s)[:, 0], torch.nonzero(has_t)[:, 0]
+        t_rows, s_cols, _ = matching.topk_pairs(matching.dual_normalized_scores(ft[keep_t], fs[keep_s]),
+                                                self.config.superpoint_matches)
+        return keep_s[s_cols], keep_t[t_rows]
+
     def forward(self, pair: PairTensors) -> tuple[torch.Tensor, dict[str, Any]]:
         """Register the pair: the (4, 4) float64 transform of the source into the target, and facts."""
         c = self.config
         fs, ft, ds, dt = self.encode(pair)
-        mask = self._has_points(pair.src)[:, None] & self._has_points(pair.tgt)[None, :]
-        scores = matching.dual_normalized_scores(fs, ft)
-        rows, cols, _ = matching.topk_pairs(scores, c.superpoint_matches, mask)
+        rows, cols = self._match_superpoints(pair, fs, ft)
         sp, tp, sm, tm, log_assign = self._match_points(pair, ds, dt, rows, cols)
         corr, probs = matching.mutual_topk(log_assign, sm, tm, c.point_topk, c.point_threshold)
         b, m, n = corr.shape

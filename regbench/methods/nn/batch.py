@@ -38,6 +38,25 @@ class CloudTensors:
         return self.points[-1]
 
 
+def stack_clouds(first: CloudTensors, second: CloudTensors) -> CloudTensors:
+    """The two clouds as one (the released GeoTransformer's "stack mode": its backbone's GroupNorm statistics
+    are taken over both): points concatenated level by level, ``second``'s indices shifted past ``first``'s
+    points and every padding index moved to the new end. Patches and windows are ``first``'s (unused)."""
+
+    def shift(a: torch.Tensor, b: torch.Tensor, na: int, nb: int) -> torch.Tensor:
+        pad = na + nb
+        return torch.cat([torch.where(a >= na, pad, a), torch.where(b >= nb, pad, b + na)])
+
+    n1, n2 = [len(p) for p in first.points], [len(p) for p in second.points]
+    levels = range(len(first.points))
+    return CloudTensors(
+        [torch.cat([a, b]) for a, b in zip(first.points, second.points)],
+        [shift(first.neighbors[s], second.neighbors[s], n1[s], n2[s]) for s in levels],
+        [shift(first.subsampling[s], second.subsampling[s], n1[s], n2[s]) for s in levels[:-1]],
+        [shift(first.upsampling[s], second.upsampling[s], n1[s + 1], n2[s + 1]) for s in levels[:-1]],
+        first.patch_points, first.windows, first.window_of_patch)
+
+
 @dataclass
 class Supervision:
     """Ground truth of one pair.

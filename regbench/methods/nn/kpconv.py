@@ -3,6 +3,11 @@
 Stage s (0-based) works on pyramid level s and outputs ``init_dim * 2**(s+1)`` channels; the decoder climbs
 back to the fine level with nearest upsampling and skip connections. The last stage gives the patch-level
 features (the released code: 2048-d at stage 5), the decoder the point-level ones (256-d at stage 2).
+
+``released=True`` builds GeoTransformer's released layers, so that the authors' weights load and compute what they
+computed: KPConv and unary layers with a bias, GroupNorm with 32 groups everywhere, and KPConv's normalisation by
+the neighbours whose input features sum to more than zero (the released code's count; ours counts every real
+neighbour).
 """
 
 from __future__ import annotations
@@ -38,12 +43,15 @@ def group_norm(channels: int) -> nn.GroupNorm:
     return nn.GroupNorm(groups, channels)
 
 
-class PointNorm(nn.Module):
-    """``group_norm`` applied to (N, C) point features."""
+RELEASED_GROUPS = 32  # GeoTransformer's group_norm
 
-    def __init__(self, channels: int):
+
+class PointNorm(nn.Module):
+    """``group_norm`` (or ``groups`` groups) applied to (N, C) point features."""
+
+    def __init__(self, channels: int, groups: int | None = None):
         super().__init__()
-        self.norm = group_norm(channels)
+        self.norm = group_norm(channels) if groups is None else nn.GroupNorm(groups, channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.norm(x.t().unsqueeze(0)).squeeze(0).t()
@@ -52,10 +60,10 @@ class PointNorm(nn.Module):
 class Unary(nn.Module):
     """Linear + GroupNorm (+ LeakyReLU) on (N, C_in) -> (N, C_out)."""
 
-    def __init__(self, c_in: int, c_out: int, act: bool = True):
+    def __init__(self, c_in: int, c_out: int, act: bool = True, released: bool = False):
         super().__init__()
-        self.linear = nn.Linear(c_in, c_out, bias=False)
-        self.norm = PointNorm(c_out)
+        self.linear = nn.Linear(c_in, c_out, bias=released)
+        self.norm = PointNorm(c_out, RELEASED_GROUPS if released else None)
         self.act = nn.LeakyReLU(0.1) if act else nn.Identity()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -65,13 +73,15 @@ class Unary(nn.Module):
 class KPConv(nn.Module):
     """Kernel point convolution with linear influence ``max(0, 1 - |y - k_m| / sigma)``."""
 
-    def __init__(self, c_in: int, c_out: int, num_kernel: int, radius: float, sigma: float):
+    def __init__(self, c_in: int, c_out: int, num_kernel: int, radius: float, sigma: float, released: bool = False):
         super().__init__()
         self.sigma = sigma
+        self.released = released
         self.register_buffer("kernel", kernel_points(num_kernel, radius))
         self.weights = nn.Parameter(torch.empty(num_kernel, c_in, c_out))
         bound = math.sqrt(3.0 / (num_kernel * c_in))  # unit-variance output for unit-variance inputs
         nn.init.uniform_(self.weights, -bound, bound)
+        self.bias = nn.Parameter(torch.zeros(c_out)) if released else None
 
     def forward(self, queries: torch.Tensor, supports: torch.Tensor, features: torch.Tensor,
                 neighbors: torch.Tensor) -> torch.Tensor:
@@ -95,17 +105,18 @@ class KPConv(nn.Module):
         gathered = pad_row(features)[neighbors]  # (Q, H, C_in)
         weighted = torch.einsum("qhk,qhc->qkc", influence, gathered)
         out = torch.einsum("qkc,kcd->qd", weighted, self.weights)
-        count = (neighbors < supports.shape[0]).sum(1, keepdim=True).clamp(min=1)
-        return out / count
+        counted = gathered.sum(-1) > 0 if self.released else neighbors < supports.shape[0]
+        out = out / counted.sum(1, keepdim=True).clamp(min=1)
+        return out if self.bias is None else out + self.bias
 
 
 class ConvBlock(nn.Module):
     """KPConv + GroupNorm + LeakyReLU."""
 
-    def __init__(self, c_in: int, c_out: int, num_kernel: int, radius: float, sigma: float):
+    def __init__(self, c_in: int, c_out: int, num_kernel: int, radius: float, sigma: float, released: bool = False):
         super().__init__()
-        self.conv = KPConv(c_in, c_out, num_kernel, radius, sigma)
-        self.norm = PointNorm(c_out)
+        self.conv = KPConv(c_in, c_out, num_kernel, radius, sigma, released)
+        self.norm = PointNorm(c_out, RELEASED_GROUPS if released else None)
 
     def forward(self, queries, supports, features, neighbors) -> torch.Tensor:
         return nn.functional.leaky_relu(self.norm(self.conv(queries, supports, features, neighbors)), 0.1)
@@ -114,14 +125,15 @@ class ConvBlock(nn.Module):
 class ResidualBlock(nn.Module):
     """KPConv bottleneck with a shortcut; ``strided`` blocks go one pyramid level down (max-pooled shortcut)."""
 
-    def __init__(self, c_in: int, c_out: int, num_kernel: int, radius: float, sigma: float, strided: bool = False):
+    def __init__(self, c_in: int, c_out: int, num_kernel: int, radius: float, sigma: float, strided: bool = False,
+                 released: bool = False):
         super().__init__()
         mid = max(c_out // 4, 1)
         self.strided = strided
-        self.reduce = Unary(c_in, mid) if c_in != mid else nn.Identity()
-        self.conv = ConvBlock(mid, mid, num_kernel, radius, sigma)
-        self.expand = Unary(mid, c_out, act=False)
-        self.shortcut = Unary(c_in, c_out, act=False) if c_in != c_out else nn.Identity()
+        self.reduce = Unary(c_in, mid, released=released) if c_in != mid else nn.Identity()
+        self.conv = ConvBlock(mid, mid, num_kernel, radius, sigma, released)
+        self.expand = Unary(mid, c_out, act=False, released=released)
+        self.shortcut = Unary(c_in, c_out, act=False, released=released) if c_in != c_out else nn.Identity()
 
     def forward(self, queries, supports, features, neighbors) -> torch.Tensor:
         x = self.expand(self.conv(queries, supports, self.reduce(features), neighbors))
@@ -130,26 +142,27 @@ class ResidualBlock(nn.Module):
 
 
 class KPConvFPN(nn.Module):
-    """The backbone: point-level and patch-level features of one cloud."""
+    """The backbone: point-level and patch-level features of one cloud (``released``: see the module docstring)."""
 
-    def __init__(self, config):
+    def __init__(self, config, released: bool = False):
         super().__init__()
         d0, stages, k = config.init_dim, config.num_stages, config.kernel_points
         radius = [config.kpconv_radius * config.voxel_size * 2**s for s in range(stages)]
         sigma = [config.kpconv_sigma * config.voxel_size * 2**s for s in range(stages)]
         width = [d0 * 2 ** (s + 1) for s in range(stages)]
         self.fine = config.fine_stage - 1
+        r = released
         self.encoders = nn.ModuleList([nn.ModuleList([
-            ConvBlock(1, d0, k, radius[0], sigma[0]), ResidualBlock(d0, width[0], k, radius[0], sigma[0])])])
+            ConvBlock(1, d0, k, radius[0], sigma[0], r), ResidualBlock(d0, width[0], k, radius[0], sigma[0], released=r)])])
         for s in range(1, stages):
             self.encoders.append(nn.ModuleList([
-                ResidualBlock(width[s - 1], width[s - 1], k, radius[s - 1], sigma[s - 1], strided=True),
-                ResidualBlock(width[s - 1], width[s], k, radius[s], sigma[s]),
-                ResidualBlock(width[s], width[s], k, radius[s], sigma[s]),
+                ResidualBlock(width[s - 1], width[s - 1], k, radius[s - 1], sigma[s - 1], strided=True, released=r),
+                ResidualBlock(width[s - 1], width[s], k, radius[s], sigma[s], released=r),
+                ResidualBlock(width[s], width[s], k, radius[s], sigma[s], released=r),
             ]))
         self.decoders = nn.ModuleDict({
             str(s): (nn.Linear(width[s + 1] + width[s], config.fine_dim) if s == self.fine
-                     else Unary(width[s + 1] + width[s], width[s]))
+                     else Unary(width[s + 1] + width[s], width[s], released=r))
             for s in range(self.fine, stages - 1)
         })
         self.coarse_dim, self.fine_dim = width[-1], config.fine_dim
