@@ -152,3 +152,15 @@ def test_the_estimate_does_not_depend_on_the_ground_truth() -> None:
         for T_gt in (T, se3.make_T(se3.rot_z(2.0), [30.0, 5.0, 1.0])):
             with_gt = method.model(make_pair(src, tgt, method.config, device, T_gt=T_gt))[0]
             assert torch.equal(with_gt, plain)
+
+
+def test_the_side_by_side_script_skips_cleanly_without_the_authors_repositories(tmp_path) -> None:
+    import subprocess
+    import sys
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "check_learned_vs_authors.py"
+    done = subprocess.run([sys.executable, str(script), "--geotransformer", str(tmp_path / "absent")],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "geotransformer: skipped, the authors' repository is not there" in done.stdout
+    assert "dcp: skipped" in done.stdout
