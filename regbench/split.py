@@ -12,8 +12,8 @@ a perturbation's (``-s gaussian.sigma=0.5``), or the protocol itself (``-s proto
 
 from __future__ import annotations
 
+import copy
 import dataclasses
-import tomllib
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,17 +53,10 @@ def split_path(name: str) -> Path:
 
 def read_split_file(name: str) -> tuple[str, dict[str, Any]]:
     """(split name, parsed TOML) for a built-in name or a path to a .toml file."""
-    from .split_schema import validate
+    from .toml_files import read_toml, validate_split
 
     path = split_path(name)
-    try:
-        return path.stem, validate(tomllib.loads(path.read_text(encoding="utf-8")), path)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"split file {path} is not valid TOML: {exc}") from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"split file {path} is not UTF-8 text (byte {exc.start}): TOML files are UTF-8") from None
-    except OSError as exc:
-        raise ConfigError(f"cannot read split file {path}: {exc.strerror or exc}") from None
+    return path.stem, validate_split(read_toml(path, "split file"), path)
 
 
 @dataclass(frozen=True)
@@ -125,14 +118,14 @@ class Split:
         if protocol_name not in PROTOCOLS:
             raise UnknownNameError("protocol", protocol_name, PROTOCOLS)
         self._protocol = PROTOCOLS[protocol_name]
-        protocol_cls = self._protocol.Params
+        protocol_cls = self._protocol.Config
 
         perturb_names = [p.get("name", "") for p in perturb_raw]
-        sections = {"dataset": (dataset_raw, dataset_cls.Params), "protocol": (protocol_raw, protocol_cls),
+        sections = {"dataset": (dataset_raw, dataset_cls.Config), "protocol": (protocol_raw, protocol_cls),
                     "gt": (gt_raw, GtParams), "scans": (scans_raw, ScanParams), "input": (input_raw, InputParams)}
         _apply_overrides(overrides, sections, perturb_raw, perturb_names)
 
-        self.dataset = dataset_cls(cfg.build(dataset_cls.Params, dataset_raw, what=f"{dataset_cls.name} parameter"),
+        self.dataset = dataset_cls(cfg.build(dataset_cls.Config, dataset_raw, what=f"{dataset_cls.name} parameter"),
                                    data_root=data_root)
         self.protocol_name = protocol_name
         self.protocol = cfg.build(protocol_cls, protocol_raw, what=f"{protocol_name} protocol parameter")
@@ -159,6 +152,14 @@ class Split:
             # only when set: a full-scan split keeps the identity (and the stored runs) it had before [input]
             **({"input": cfg.as_dict(self.input)} if self.input.active else {}),
         }
+
+    def clean(self) -> Split:
+        """This split without its perturbation chain: the scans as the dataset gives them, in the split's input
+        setting (what every method of the split is given), for views that show a pair before and after."""
+        bare = copy.copy(self)
+        bare.perturbations = []
+        bare._input_at = method_input.position(bare.perturbations)
+        return bare
 
     def entries(self, progress=None, limit: int | None = None) -> list[PairEntry]:
         """The split's pairs (the first ``limit``) with their ground truth and its provenance, excluded pairs
@@ -240,4 +241,12 @@ def pair_seed(seed: int, pair_id: str) -> np.random.SeedSequence:
     return np.random.SeedSequence([check_seed(seed), zlib.crc32(pair_id.encode())])
 
 
-__all__ = ["Split", "PairSpec", "builtin_splits", "pair_seed"]
+def pair_streams(seed: int, pair_id: str) -> tuple[np.random.SeedSequence, np.random.SeedSequence]:
+    """The pair's two independent streams, (data, method): the data stream draws the perturbations and the input
+    sampling, the method stream seeds whatever randomness the method uses. Every caller that evaluates, trains on or
+    draws a pair takes them from here, so one pair id gets the same clouds in ``run``, ``train`` and ``show``."""
+    data, method = pair_seed(seed, pair_id).spawn(2)
+    return data, method
+
+
+__all__ = ["Split", "PairSpec", "builtin_splits", "pair_seed", "pair_streams"]

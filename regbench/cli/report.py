@@ -7,16 +7,18 @@ from pathlib import Path
 import click
 
 from ..errors import RegbenchError
+from ..metrics.pose_error import DEFAULT_PRESET, THRESHOLD_PRESETS
+from ..reports import FORMATS
 from .options import plugin_option
 
 
 @click.command()
 @click.argument("run_dirs", nargs=-1, required=True, type=click.Path(path_type=Path))
-@click.option("--format", "fmt", type=click.Choice(["md", "csv", "latex", "html"]), default="md", show_default=True,
+@click.option("--format", "fmt", type=click.Choice(FORMATS), default="md", show_default=True,
               help="html: one self-contained page with every table, the figures inline and the run provenance.")
 @click.option("--out", type=click.Path(path_type=Path), default=None,
               help="Write the report here (plots go beside it) [default: print; plots into ./report-plots].")
-@click.option("--thresholds", type=click.Choice(["geotransformer", "mac"]), default="geotransformer",
+@click.option("--thresholds", type=click.Choice(list(THRESHOLD_PRESETS)), default=DEFAULT_PRESET,
               show_default=True, help="Registration-recall thresholds: 5 deg / 2 m, or MAC's 5 deg / 0.6 m.")
 @click.option("--published", multiple=True, metavar="NAME[:TABLE,...]",
               help="Add a paper's published rows beside the measured ones of the same split and convention "
