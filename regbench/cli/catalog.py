@@ -89,7 +89,7 @@ def print_details(what: str, name: str) -> None:
         if getattr(cls, "needs_data", False):
             out.print("computed by runs only (it needs the scans or the run's measurements): not by `regbench rescore`")
         return
-    config = getattr(cls, "Config" if what == "methods" else "Params")
+    config = cls.Config  # every kind names its options Config
     options = option_rows(config)
     if not options:
         out.print("no options")

@@ -22,7 +22,7 @@ def rescore(run_dirs, plugins, names) -> None:
     interrupted rescore continues); pairs.csv and summary.json are rewritten and the run's metadata records it.
     A metric that needs the pairs' scans is refused."""
     from ..registry import load_plugin_file, metrics
-    from ..runs.labels import expand_run_dirs
+    from ..runs.discovery import expand_run_dirs
     from ..runs.rescore import check_rescorable, rescore_run
 
     sources: dict[str, str] = {}

@@ -12,7 +12,7 @@ from typing import Any
 
 from ..config import parse_assignments
 from ..errors import ConfigError
-from .spec import Cell, Sweep, _text
+from .grid import Cell, Sweep, _text
 
 
 def parse_only(items: tuple[str, ...] | list[str]) -> dict[str, list[str]]:
