@@ -79,6 +79,11 @@ class Pair:
         self.meta.setdefault(key, []).append(value)
 
 
+#: ``Estimate.info["weights"]`` of a learned method that ran at its random initialisation (the run's metadata
+#: counts such pairs, and reports mark its row "(untrained)").
+UNTRAINED = "random (untrained)"
+
+
 @dataclass
 class Estimate:
     """What a method returns: ``T`` (float64 4x4) maps the source into the target frame; ``info`` holds small

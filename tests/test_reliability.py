@@ -130,7 +130,7 @@ def test_a_report_never_replaces_a_store_or_a_run_folders_files(tiny_run, tmp_pa
 
 
 def test_a_run_inside_a_sweep_folder_must_be_one_of_its_cells(tiny_run, tmp_path):
-    from regbench.runs.order import write_order
+    from regbench.runs.discovery import write_order
 
     run, args = tiny_run
     sweep = tmp_path / "sweep"
@@ -369,7 +369,7 @@ def test_a_huge_grid_is_counted_first_and_its_dry_run_streams(tmp_path, monkeypa
     from regbench.cli import sweep_ui
     from regbench.engine import runner
     from regbench.sweep import driver
-    from regbench.sweep.spec import read_sweep
+    from regbench.sweep.grid import read_sweep
 
     huge = tmp_path / "huge.toml"
     huge.write_text('methods = ["identity", "icp"]\nsplits = ["sim"]\nseeds = [' + ", ".join(map(str, range(1000)))

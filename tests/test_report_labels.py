@@ -14,7 +14,8 @@ from regbench.cli import main
 from regbench.engine.runner import RunOptions, run
 from regbench.errors import RegbenchError
 from regbench.reports import build_report, load_runs
-from regbench.runs.labels import LABEL_KEY, check_label, expand_run_dirs, set_label
+from regbench.runs.discovery import expand_run_dirs
+from regbench.runs.labels import LABEL_KEY, check_label, set_label
 from regbench.runs.store import read_run
 
 from .report_data import split_config, synthetic_pairs, synthetic_run, write_run
@@ -101,6 +102,8 @@ def test_a_sweep_folder_is_a_folder_of_runs(tmp_path):
     assert list(frame["row"]) == ["icp voxel_size=0.25", "icp voxel_size=0.5", "icp voxel_size=1", "gicp"]
     assert list(frame["label"].fillna("")) == ["icp voxel_size=0.25", "icp voxel_size=0.5", "icp voxel_size=1", ""]
     code, out = _cli("report", str(tmp_path / "notes"), "--no-plots")
+    assert code == 2 and "does not exist" in out
+    code, out = _cli("report", str(sweep / "notes.txt"), "--no-plots")
     assert code == 2 and "not a regbench run folder" in out
 
 

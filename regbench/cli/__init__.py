@@ -62,9 +62,13 @@ def _exit_now(code) -> None:
 _LAZY_COMMANDS = {
     "analyze": "regbench.cli.analyze:analyze",
     "data": "regbench.cli.data:data",
+    "export": "regbench.cli.export:export",
+    "info": "regbench.cli.listing:info",
     "label": "regbench.cli.label:label",
     "list": "regbench.cli.listing:list_",
+    "plot": "regbench.cli.plot:plot",
     "report": "regbench.cli.report:report",
+    "rescore": "regbench.cli.rescore:rescore",
     "run": "regbench.cli.run:run",
     "show": "regbench.cli.show:show",
     "sweep": "regbench.cli.sweep:sweep",

@@ -7,14 +7,15 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..errors import RegbenchError
+from ..errors import DataWarning, RegbenchError
 from ..limits import check_seed
 from ..recipe import Recipe
-from ..runs.folder import OwnerLock, Progress, RunFolder, RunResult, stored_ids
+from ..runs.folder import OwnerLock, Progress, RunFolder, RunResult, complete_result, stored_ids
 from ..runs.labels import check_label
 from ..runs.places import check_run_place
 
@@ -74,6 +75,7 @@ def plan_run(opts: RunOptions, runs_dir: Path = DEFAULT_RUNS_DIR) -> RunPlan:
     if recipe.label is not None:
         check_label(recipe.label)  # a table row: one printable line
     method = recipe.build_method(opts.threads)  # loads the plugins; validates -o before any work
+    _warn_untrained(method)
     split = recipe.build_split()
     fingerprint, identity = recipe.fingerprint(method, split)
     run_dir = Path(opts.out) if opts.out else \
@@ -91,8 +93,14 @@ def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
     folder = None
     try:
         plan = plan_run(opts)
-        _check_resume(plan, opts.resume)
+        stored = _check_resume(plan)
         folder = RunFolder(plan, progress)
+        if stored and not folder.todo:  # nothing left to evaluate: the run is complete, rerun or resumed
+            pool.close()
+            return complete_result(plan.run_dir, len(folder.specs))
+        if stored and not opts.resume:
+            raise RegbenchError(f"{plan.run_dir} already holds {stored} of its {len(folder.specs)} pairs: add "
+                                f"--resume to continue it, or choose another --out")
         folder.begin()
         for result in pool.imap(folder.todo):
             folder.add(result)
@@ -105,20 +113,28 @@ def run(opts: RunOptions, progress: Progress | None = None) -> RunResult:
     return folder.finish()
 
 
+def _warn_untrained(method) -> None:
+    """A learned method that will run at its random initialisation says so before the first pair (its rows are
+    marked "(untrained)" in every report)."""
+    reason = getattr(method, "untrained_reason", lambda: None)()
+    if reason:
+        warnings.warn(f"{method.name} runs with random (untrained) weights: {reason}; its errors measure an "
+                      f"untrained network. Give trained weights with -o checkpoint=PATH (regbench train), or "
+                      f"-o checkpoint=random to say that is intended", DataWarning, stacklevel=2)
+
+
 def _check_counts(opts: RunOptions) -> None:
     if opts.workers < 1 or opts.threads < 1 or not opts.timeout_s > 0 or (opts.limit is not None and opts.limit < 1):
         raise ValueError(f"run needs workers, threads, limit >= 1 and timeout_s > 0: {opts}")
     check_seed(opts.recipe.seed)
 
 
-def _check_resume(plan: RunPlan, resume: bool) -> None:
+def _check_resume(plan: RunPlan) -> int:
+    """How many pairs the run folder holds already (a folder in use is refused first, naming its owner)."""
     check_run_place(plan.run_dir)
-    if plan.run_dir.is_dir():  # a folder in use is refused first, naming its owner, whatever it holds
+    if plan.run_dir.is_dir():
         OwnerLock(plan.run_dir).release()
-    n = len(stored_ids(plan.run_dir, plan.fingerprint))
-    if n and not resume:
-        raise RegbenchError(f"{plan.run_dir} already holds {n} finished pairs: add --resume to continue it, "
-                            f"or choose another --out")
+    return len(stored_ids(plan.run_dir, plan.fingerprint))
 
 
 def _pool(opts: RunOptions):

@@ -100,6 +100,7 @@ class Compute(Metric):
                    "learned method's size, over the successful pairs")
     columns = ("time_s", "mem_mb", "prep_s", "parameters", "checkpoint_mb")
     per_preset = always_reported = True
+    needs_data = True  # measured while the method ran
     tables = (TableSpec("compute", "Compute",
                         "Per pair over the successful pairs, as the runner recorded them (see the device of each run "
                         "above): the forward pass in seconds (the paper's figure: synchronised on GPU, data loading "

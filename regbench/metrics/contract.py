@@ -117,6 +117,9 @@ class Metric:
     tables: ClassVar[tuple[TableSpec, ...]] = ()
     per_preset: ClassVar[bool] = False
     always_reported: ClassVar[bool] = False
+    #: It needs what only a run has: the pair's scans or split entry (``ScoredPair.spec`` / ``dataset``), or the
+    #: method's own measurements; ``regbench rescore``, which scores the stored transforms, refuses it.
+    needs_data: ClassVar[bool] = False
 
     def score(self, pair: ScoredPair) -> dict[str, float | None]:
         """Values of :attr:`columns` for one pair (None is stored as NULL)."""

@@ -18,7 +18,8 @@ import pandas as pd
 from ..errors import RegbenchError
 from ..metrics.contract import Column, Metric, TableSpec, active_metrics
 from ..metrics.pose_error import DEFAULT_THRESHOLDS, Thresholds
-from ..runs.labels import LABEL_KEY, expand_run_dirs, row_name
+from ..runs.discovery import expand_run_dirs
+from ..runs.labels import LABEL_KEY, row_name
 from ..runs.store import frame_columns, pairs_provenance, read_run
 from .variants import method_difference, split_groups, variant_order
 
@@ -37,6 +38,7 @@ class Run:
     meta: dict[str, Any]
     pairs: pd.DataFrame
     group: str | None = None
+    path: Path | None = None  # the run folder, where the run was read from one
 
     @property
     def run_id(self) -> str:
@@ -80,7 +82,7 @@ def load_runs(run_dirs: Iterable[Path | str]) -> list[Run]:
     once. A run's id is its folder's name, or, where two folders share a name (``runs/sim/dcp`` and
     ``runs/sim-noise/dcp``), as many of its last path parts as tell them apart (``sim/dcp``, ``sim-noise/dcp``)."""
     dirs = list(dict.fromkeys(Path(d).resolve() for d in expand_run_dirs(run_dirs)))
-    runs = [Run(*read_run(run_dir)) for run_dir in dirs]
+    runs = [Run(*read_run(run_dir), path=run_dir) for run_dir in dirs]
     return [run if name == run.run_id else replace(run, meta={**run.meta, "run_id": name})
             for run, name in zip(runs, _distinct_names(dirs))]
 

@@ -25,7 +25,7 @@ from ..errors import DataWarning, RegbenchError
 from ..files import open_lock
 from .environment import describe_environment
 from .failures import to_rerun
-from .labels import LABEL_KEY, check_label
+from .labels import LABEL_KEY, UNTRAINED_KEY, check_label
 from .store import PairResult, Store, pairs_provenance
 from .summary import write_summary
 
@@ -161,6 +161,14 @@ class RunResult:
     summary: dict[str, Any]
     new_pairs: int
     skipped_pairs: int
+    complete: bool = False  # every pair was stored before this command: nothing was run
+
+
+def complete_result(run_dir: Path, pairs: int) -> RunResult:
+    """The result of a command that found its run complete: nothing evaluated, the outputs rewritten."""
+    with OwnerLock(run_dir):
+        summary = write_outputs(run_dir)
+    return RunResult(run_dir, summary, 0, pairs, complete=True)
 
 
 class Progress:
@@ -276,8 +284,18 @@ def _meta(store: Store, plan, retried: int = 0) -> dict:
     label = {LABEL_KEY: check_label(opts.recipe.label)} if opts.recipe.label else {}
     return {"run_id": plan.run_dir.name, "fingerprint": plan.fingerprint, **plan.identity, "split": split.name,
             **label, "split_config": split.resolved(), "split_description": split.description,
+            "recipe": recipe_record(opts.recipe),
             "gt_provenance": split.gt_provenance, "method_description": type(plan.method).description,
             **session, "sessions": sessions}
+
+
+def recipe_record(recipe) -> dict[str, Any]:
+    """The recipe as JSON (what ``regbench show RUN_DIR PAIR`` rebuilds the run's split and pairs from)."""
+    split = str(Path(recipe.split).resolve()) if recipe.split.endswith(".toml") else recipe.split
+    return {"method": recipe.method, "method_overrides": [list(kv) for kv in recipe.method_overrides],
+            "split": split, "split_overrides": [list(kv) for kv in recipe.split_overrides],
+            "seed": recipe.seed, "perturb": list(recipe.perturb), "plugins": list(recipe.plugins),
+            "data_root": str(Path(recipe.data_root).resolve()) if recipe.data_root else None}
 
 
 def _has_pairs(run_dir: Path) -> bool:
@@ -329,7 +347,20 @@ def write_outputs(run_dir: Path) -> dict[str, Any]:
         meta["gt_provenance"] = provenance
         with Store(run_dir) as store:
             store.write_meta({"gt_provenance": meta["gt_provenance"]})
+    untrained = untrained_pairs(column["info"])
+    if untrained != meta.get(UNTRAINED_KEY, 0):
+        meta[UNTRAINED_KEY] = untrained
+        with Store(run_dir) as store:
+            store.write_meta({UNTRAINED_KEY: untrained})
     summary = {"meta": meta, "metrics": summarize_run(columns)}
     write_summary(run_dir, summary)
     return summary
 
+
+def untrained_pairs(infos: list[Any]) -> int:
+    """How many pairs a learned method estimated at its random initialisation (``info["weights"]``)."""
+    from ..core import UNTRAINED
+
+    needle = json.dumps(UNTRAINED)
+    return sum(1 for info in infos if isinstance(info, str) and needle in info
+               and json.loads(info).get("weights") == UNTRAINED)

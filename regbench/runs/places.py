@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import RegbenchError
-from .order import ORDER_FILE, read_order
+from .discovery import ORDER_FILE, read_order
 from .store import DB_NAME
 
 #: the files a run folder (or a sweep's folder) is made of

@@ -16,10 +16,10 @@ from typing import Any
 
 from ..engine.runner import RunPlan, plan_run
 from ..errors import RegbenchError
+from ..runs.discovery import write_order
 from ..runs.folder import Progress, RunFolder, stored_ids, write_outputs
-from ..runs.order import write_order
 from ..runs.store import PairResult
-from .spec import Cell, Sweep
+from .grid import Cell, Sweep
 
 
 class SweepProgress:
