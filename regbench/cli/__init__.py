@@ -16,7 +16,7 @@ if sys.argv[:1] == ["-m"] or os.path.basename(sys.argv[0]) == "regbench":  # the
     # ... nor a worker: one started by multiprocessing runs the program's script again to rebuild its __main__
     # (the console script `regbench` imports this module), with the program's sys.argv
     if not getattr(multiprocessing.process.current_process(), "_inheriting", False):
-        from .. import prefork
+        from ..engine import prefork
 
         prefork.start_for_command_line(sys.argv[1:])  # before click: the fork server's imports gate the first pair
 
@@ -62,9 +62,13 @@ def _exit_now(code) -> None:
 _LAZY_COMMANDS = {
     "analyze": "regbench.cli.analyze:analyze",
     "data": "regbench.cli.data:data",
+    "export": "regbench.cli.export:export",
+    "info": "regbench.cli.listing:info",
     "label": "regbench.cli.label:label",
     "list": "regbench.cli.listing:list_",
+    "plot": "regbench.cli.plot:plot",
     "report": "regbench.cli.report:report",
+    "rescore": "regbench.cli.rescore:rescore",
     "run": "regbench.cli.run:run",
     "show": "regbench.cli.show:show",
     "sweep": "regbench.cli.sweep:sweep",
@@ -98,11 +102,20 @@ class _Group(click.Group):
     def invoke(self, ctx):
         import warnings
 
+        from ..resources import describe, ignore_file_size_signal
+
         warnings.showwarning = _show_warning
+        ignore_file_size_signal()
         try:
             return super().invoke(ctx)
         except RegbenchError as exc:
             click.echo(f"error: {exc}", err=True)
+            sys.exit(2)
+        except Exception as exc:  # a full disk, a read-only home...: one line naming the path and what to do
+            message = describe(exc)
+            if message is None:
+                raise
+            click.echo(f"error: {message}", err=True)
             sys.exit(2)
         except KeyboardInterrupt:
             click.echo("interrupted", err=True)

@@ -9,7 +9,6 @@ writes.
 
 from __future__ import annotations
 
-import copy
 import csv
 from pathlib import Path
 
@@ -53,9 +52,11 @@ def _sigmas(text: str) -> list[float]:
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Output folder.")
 def features(method, split, noise, pairs, method_opts, split_opts, data_root, seed, out) -> None:
     """Feature distance clean vs noisy (PNG / SVG figures, CSV numbers) for a PosDiffNet variant."""
+    from ..limits import check_seed
     from ..methods.posdiffnet.analysis import feature_distances
     from ..recipe import Recipe
 
+    check_seed(seed)
     sigmas = _sigmas(noise)
     if pairs < 1:
         raise RegbenchError(f"--pairs must be >= 1, got {pairs}")
@@ -70,11 +71,13 @@ def features(method, split, noise, pairs, method_opts, split_opts, data_root, se
     specs = resolved.pairs(limit=pairs)
     if not specs:
         raise RegbenchError(f"split {resolved.name!r} has no pairs")
-    bare = copy.copy(resolved)  # the split without its perturbations: the scans as the dataset gives them
-    bare.perturbations = []
+    bare = resolved.clean()
     scans = [bare.load_pair(spec, np.random.default_rng(0)).source.points.astype(np.float64) for spec in specs]
     click.echo(f"{len(scans)} scans of {resolved.name}, noise sigma {', '.join(map(str, sigmas))} m", err=True)
-    results = feature_distances(built, scans, sigmas, seed)
+    from .ui import side_bar
+
+    with side_bar("feature distances (forward passes)") as step:
+        results = feature_distances(built, scans, sigmas, seed, step)
     out.mkdir(parents=True, exist_ok=True)
     written = [*_write_csv(results, out), *_plot(results, sigmas, out)]
     weights = {name: m.model and m._weights for name, m in built.items()}

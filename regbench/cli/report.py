@@ -7,16 +7,18 @@ from pathlib import Path
 import click
 
 from ..errors import RegbenchError
+from ..metrics.pose_error import DEFAULT_PRESET, THRESHOLD_PRESETS
+from ..reports import FORMATS
 from .options import plugin_option
 
 
 @click.command()
 @click.argument("run_dirs", nargs=-1, required=True, type=click.Path(path_type=Path))
-@click.option("--format", "fmt", type=click.Choice(["md", "csv", "latex", "html"]), default="md", show_default=True,
+@click.option("--format", "fmt", type=click.Choice(FORMATS), default="md", show_default=True,
               help="html: one self-contained page with every table, the figures inline and the run provenance.")
 @click.option("--out", type=click.Path(path_type=Path), default=None,
               help="Write the report here (plots go beside it) [default: print; plots into ./report-plots].")
-@click.option("--thresholds", type=click.Choice(["geotransformer", "mac"]), default="geotransformer",
+@click.option("--thresholds", type=click.Choice(list(THRESHOLD_PRESETS)), default=DEFAULT_PRESET,
               show_default=True, help="Registration-recall thresholds: 5 deg / 2 m, or MAC's 5 deg / 0.6 m.")
 @click.option("--published", multiple=True, metavar="NAME[:TABLE,...]",
               help="Add a paper's published rows beside the measured ones of the same split and convention "
@@ -31,13 +33,17 @@ def report(run_dirs, fmt, out, thresholds, published, no_plots, plugins) -> None
     RUN_DIRS are run folders, or folders of run folders (a sweep's output, in the sweep file's order). Rows are
     runs' labels (their methods where they have none); columns are splits.
     """
-    from ..metrics import THRESHOLD_PRESETS
+    from ..metrics.pose_error import THRESHOLD_PRESETS
     from ..recipe import Recipe
     from ..reports import build_report, load_runs, write_plots
     from ..reports.published import published_values
 
     if fmt == "html" and out is None:
         raise RegbenchError("--format html writes a file: add --out report.html")
+    if out is not None:
+        from ..runs.places import check_report_target
+
+        check_report_target(out)
     for spec in published:  # a misspelt name is reported before any run is read
         published_values(spec)
     Recipe(plugins=tuple(plugins)).load_plugins()
@@ -47,9 +53,11 @@ def report(run_dirs, fmt, out, thresholds, published, no_plots, plugins) -> None
         click.echo(text)
         plot_dir = Path("report-plots")
     else:
+        from ..files import write_atomically
+
         try:
             out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(text, encoding="utf-8")
+            write_atomically(out, text)
         except OSError as exc:
             raise RegbenchError(f"cannot write the report to {out}: {exc.strerror or exc}") from None
         click.echo(f"report written to {out}", err=True)

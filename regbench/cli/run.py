@@ -8,12 +8,21 @@ from pathlib import Path
 import click
 
 from ..errors import RegbenchError
-from .options import (at_least, data_root_option, method_overrides_option, perturb_option, plugin_option,
-                      split_option, split_overrides_option)
+from .options import (
+    at_least,
+    complete_names,
+    data_root_option,
+    method_overrides_option,
+    perturb_option,
+    plugin_option,
+    split_option,
+    split_overrides_option,
+)
 
 
 @click.command()
-@click.option("--method", "-m", required=True, help="Method name (see `regbench list methods`).")
+@click.option("--method", "-m", required=True, help="Method name (see `regbench list methods`).",
+              shell_complete=complete_names("methods"))
 @split_option()
 @click.option("--limit", type=int, default=None, help="Evaluate only the first N pairs.")
 @click.option("--workers", type=int, default=1, show_default=True, help="Worker processes.")
@@ -48,24 +57,24 @@ from .options import (at_least, data_root_option, method_overrides_option, pertu
 def run(method, split, limit, workers, threads, seed, timeout_s, out, method_opts, split_opts, perturb, data_root,
         checkpoint, gt_refine, resume, retry_failed, max_memory_gb, label, plugins) -> None:
     """Run METHOD over the pairs of SPLIT and store the results in a run folder."""
-    from .. import prefork
-    from ..limits import check_positive, check_seed
+    from ..engine import prefork
+    from ..limits import MAX_MEMORY_GB, TIMEOUT_S, check_seed
 
     at_least("--workers", workers, 1)
     at_least("--threads", threads, 1)
     at_least("--limit", limit, 1)
     check_seed(seed)
-    check_positive(timeout_s, "--timeout")
-    check_positive(max_memory_gb, "--max-memory")
+    TIMEOUT_S.check(timeout_s, "--timeout")
+    MAX_MEMORY_GB.check(max_memory_gb, "--max-memory")
     if retry_failed and not resume:
         raise RegbenchError("--retry-failed continues a run: add --resume")
     prefork.start(threads)  # the workers' libraries load in the fork server while this process imports its own
 
     from ..config import parse_assignments
+    from ..engine.runner import RunOptions
+    from ..engine.runner import run as run_benchmark
     from ..recipe import Recipe
-    from ..reports.labels import check_label
-    from ..runner import RunOptions
-    from ..runner import run as run_benchmark
+    from ..runs.labels import check_label
     from .ui import RichProgress, print_summary
 
     split_overrides = parse_assignments(split_opts, "-s")

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import shlex
+from contextlib import contextmanager
+
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from ..runner import Progress as RunProgress
-from ..runner import RunResult
+from ..runs.folder import Progress as RunProgress
+from ..runs.folder import RunResult
 
 console = Console(stderr=True)
 
@@ -62,6 +65,8 @@ class RichProgress(BarDisplay, RunProgress):
 
     def _side_task(self, slot: str, description: str, done: int, total: int) -> None:
         if getattr(self, slot) is None:
+            if done >= total:  # nothing to do (the scans or the refined ground truth come from the cache): no bar
+                return
             setattr(self, slot, self.bar.add_task(description, total=total, rate="", failed="-"))
         self.bar.update(getattr(self, slot), completed=done, total=total)
 
@@ -81,66 +86,70 @@ def fmt(value: float | None, scale: float = 1.0, digits: int = 2) -> str:
     return "-" if value is None or value != value else f"{value * scale:.{digits}f}"
 
 
+#: The terminal summary's columns: (header, report column key, summary section, summary key, scale).
+SUMMARY_COLUMNS = (("RTE MAE cm", "paper_rte_mae_cm", "paper", "rte_mae_m", 100),
+                   ("RTE RMSE cm", "paper_rte_rmse_cm", "paper", "rte_rmse_m", 100),
+                   ("RRE MAE deg", "paper_rre_mae_deg", "paper", "rre_mae_deg", 1),
+                   ("RRE RMSE deg", "paper_rre_rmse_deg", "paper", "rre_rmse_deg", 1),
+                   ("RR %", "rr_pct", "recall", "rr", 100),
+                   ("RTE median cm", "iso_rte_median_cm", "isotropic", "rte_median_m", 100),
+                   ("time/pair s", "time_mean_s", "time", "mean_s", 1))
+
+
+def report_decimals(key: str, synthetic: bool) -> int:
+    """The precision the report prints a column at (the metric's table column), so both say the same number."""
+    from ..metrics.contract import active_metrics
+
+    for metric in active_metrics():
+        for spec in metric.tables:
+            for column in spec.columns:
+                if column.key == key:
+                    return column.shown_decimals(synthetic)
+    return 3
+
+
 def print_summary(result: RunResult) -> None:
     metrics = result.summary["metrics"]["geotransformer"]
     meta = result.summary["meta"]
     name = f"{meta['label']} ({meta['method']})" if meta.get("label") else meta["method"]
     table = Table(title=f"{name} on {meta['split']} ({metrics['pairs']} pairs, {metrics['failed']} failed)")
-    for column in ("RTE MAE cm", "RTE RMSE cm", "RRE MAE deg", "RRE RMSE deg", "RR %", "RTE median cm",
-                   "time/pair s"):
-        table.add_column(column, justify="right")
-    paper, iso, recall = metrics["paper"], metrics["isotropic"], metrics["recall"]
-    table.add_row(fmt(paper["rte_mae_m"], 100), fmt(paper["rte_rmse_m"], 100), fmt(paper["rre_mae_deg"], 1, 3),
-                  fmt(paper["rre_rmse_deg"], 1, 3), fmt(recall["rr"], 100, 1), fmt(iso["rte_median_m"], 100),
-                  fmt(metrics.get("time", {}).get("mean_s", float("nan")), 1, 3))
+    synthetic = "synthetic" in str(meta.get("gt_provenance", ""))
+    cells = []
+    for header, key, section, value, scale in SUMMARY_COLUMNS:
+        table.add_column(header, justify="right")
+        number = metrics.get(section, {}).get(value, float("nan"))
+        cells.append(fmt(number, scale, report_decimals(key, synthetic)))
+    table.add_row(*cells)
     Console().print(table)
+    recall = metrics["recall"]
     console.print("RTE / RRE MAE, RMSE: paper convention (per-axis Euler 'zyx', wrapped); RR: "
-                  f"RRE < {recall['thresholds']['rot_deg']:g} deg and RTE < {recall['thresholds']['trans_m']:g} m")
-    console.print(f"{result.new_pairs} pairs evaluated, {result.skipped_pairs} already done")
+                  f"RRE < {recall['thresholds']['rot_deg']:g} deg and RTE < {recall['thresholds']['trans_m']:g} m; "
+                  "at the report's precision")
+    if meta.get("untrained_pairs"):
+        console.print(f"[bold yellow]warning:[/] {meta['untrained_pairs']} of {metrics['pairs']} pairs ran with random "
+                      f"(untrained) weights; the report marks this run's row \"(untrained)\"")
+    if result.complete:
+        console.print(f"the run is complete: all {result.skipped_pairs} pairs were stored already; nothing was run")
+    else:
+        console.print(f"{result.new_pairs} pairs evaluated, {result.skipped_pairs} already done")
     console.print(f"run folder: [bold]{result.run_dir}[/bold]")
+    console.print(f"report: regbench report {shlex.quote(str(result.run_dir))}", highlight=False, soft_wrap=True)
 
 
-def print_listing(what: str) -> None:
-    """``regbench list``: one row per name, with what it needs or the defaults it can be given."""
-    from .. import config as cfg
-    from ..registry import methods, metrics, perturbations
+@contextmanager
+def side_bar(description: str):
+    """A transient bar for one long step; yields ``step(done, total)``. Nothing is drawn when there is no work."""
+    bar = Progress(TextColumn(description), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                   TextColumn("ETA"), TimeRemainingColumn(), console=console, transient=True)
+    task = None
 
-    out = Console()
-    if not out.is_terminal:  # piped into a file or a pager: no terminal width to fit, so do not squeeze
-        out = Console(width=140)
-    if what == "splits":
-        from ..split import builtin_splits, read_split_file
+    def step(done: int, total: int) -> None:
+        nonlocal task
+        if task is None:
+            if done >= total:
+                return
+            task = bar.add_task(description, total=total)
+        bar.update(task, completed=done, total=total)
 
-        table = Table("split", "recipe (dataset / protocol / perturbations)", "description")
-        table.columns[0].no_wrap = True
-        for name in builtin_splits():
-            _, raw = read_split_file(name)
-            perturb = " + ".join(p.get("name", "?") for p in raw.get("perturb", []))
-            recipe = f"{raw.get('dataset', {}).get('name', '?')} / {raw.get('protocol', {}).get('name', '?')}"
-            table.add_row(name, recipe + (f" / {perturb}" if perturb else ""), raw.get("description", ""))
-        out.print(table)
-        return
-    if what == "metrics":
-        table = Table("metric", "description", "per-pair columns")
-        table.columns[0].no_wrap = True
-        for name in metrics.ordered_names():
-            try:
-                cls = metrics.get(name)
-                table.add_row(name, cls.description, ", ".join(cls.columns) or "-")
-            except Exception as exc:  # noqa: BLE001 - a broken plugin must not hide the others
-                table.add_row(name, f"[red]cannot load: {exc}[/red]", "")
-        out.print(table)
-        return
-    registry = methods if what == "methods" else perturbations
-    attr = "Config" if what == "methods" else "Params"
-    how = "-o key=value" if what == "methods" else "NAME:key=value"
-    table = Table(what[:-1], "description", f"defaults (override with {how})")
-    table.columns[0].no_wrap = True
-    for name in registry.names():
-        try:
-            cls = registry.get(name)
-            defaults = ", ".join(f"{k}={v}" for k, v in cfg.describe(getattr(cls, attr)).items()) or "-"
-            table.add_row(name, cls.description, defaults)
-        except Exception as exc:  # noqa: BLE001 - a broken plugin must not hide the others
-            table.add_row(name, f"[red]cannot load: {exc}[/red]", "")
-    out.print(table)
+    with bar:
+        yield step

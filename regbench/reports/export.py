@@ -5,12 +5,12 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Iterable
+from typing import Any
 
 from ..errors import RegbenchError, UnknownNameError
-from ..metrics import PAIR_COLUMNS, THRESHOLD_PRESETS, Thresholds
+from ..metrics.pose_error import DEFAULT_THRESHOLDS, PAIR_COLUMNS, Thresholds
+from . import FORMATS, escape
 from .tables import Run, Table, build_tables, provenance_by_split, summary_frame, unique_runs
-
-FORMATS = ("md", "csv", "latex", "html")
 
 MARKUP = {
     "md": {"best": "**{}**", "second": "<u>{}</u>", "": "{}"},
@@ -46,9 +46,18 @@ def conventions(thresholds: Thresholds) -> list[str]:
 
 def input_by_split(runs: list[Run]) -> dict[str, str]:
     """What every method of each split was given (``full scans`` or the ``[input]`` setting), from the runs."""
-    from ..datasets.input import describe
+    return {run.split_group: describe_input((run.meta.get("split_config") or {}).get("input")) for run in runs}
 
-    return {run.split_group: describe((run.meta.get("split_config") or {}).get("input")) for run in runs}
+
+def describe_input(setting: dict[str, Any] | None) -> str:
+    """One line from a run's recorded ``[input]`` setting (``split_config.input``, as
+    :class:`regbench.datasets.method_input.InputParams` resolved it): ``full scans`` or ``1024 points per cloud
+    (random subset, padded)``. Runs recorded before the setting existed have none: full scans."""
+    points = int((setting or {}).get("points") or 0)
+    if points <= 0:
+        return "full scans"
+    rule = "random subset" if setting.get("sampling", "random") == "random" else "first points in file order"
+    return f"{points} points per cloud ({rule}{', padded' if setting.get('pad', True) else ''})"
 
 
 def _run_notes(runs: list[Run]) -> list[str]:
@@ -99,6 +108,18 @@ def _grid(table: Table, fmt: str) -> list[tuple[str, list[str]]]:
     return rows
 
 
+def report_inputs(runs: Iterable[Run], fmt: str, published: Iterable[str]) -> tuple[list[Run], list]:
+    """The runs of a report (one per row and split, checked) and the published values it places beside them."""
+    from .published import published_values
+
+    if fmt not in FORMATS:
+        raise UnknownNameError("report format", fmt, FORMATS)
+    runs = unique_runs(runs)
+    if not runs:
+        raise RegbenchError("no runs to report")
+    return runs, [v for spec in published for v in published_values(spec)]
+
+
 def published_notes(runs: list[Run], thresholds: Thresholds, published: list | None) -> list[str]:
     from .published import unplaced_notes
 
@@ -108,7 +129,7 @@ def published_notes(runs: list[Run], thresholds: Thresholds, published: list | N
 # --- Markdown -------------------------------------------------------------------------------------------------
 
 def _md_escape(text: str) -> str:
-    return str(text).replace("|", "\\|").replace("*", "\\*")
+    return escape.markdown(text)
 
 
 def _md_table(header: list[str], rows: list[list[str]], numeric: bool = True) -> list[str]:
@@ -127,7 +148,8 @@ def _md_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
     inputs = input_by_split(runs)
     for split, provenance in provenance_by_split(runs).items():
         description = f" — {descriptions[split]}" if descriptions.get(split) else ""
-        lines.append(f"- `{split}`: {provenance}; input: {inputs[split]}{description}")
+        lines.append(f"- `{_md_escape(split)}`: {_md_escape(provenance)}; input: {_md_escape(inputs[split])}"
+                     f"{_md_escape(description)}")
     lines += ["", f"## Runs ({len(runs)})", ""]
     rows = [[_md_escape(run.run_id), _md_escape(run.label or ""), _md_escape(run.method), _md_escape(run.split_group),
              str(run.meta.get("seed", "")), str(run.meta.get("created", "")), _md_escape(run.meta.get("device", "")),
@@ -158,15 +180,8 @@ def _md_plain(table) -> list[str]:
 
 # --- LaTeX ----------------------------------------------------------------------------------------------------
 
-_LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
-                  "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}", "|": r"\textbar{}",
-                  "<": r"$<$", ">": r"$>$", "†": r"$^\dagger$", "∼": r"$\sim$", "–": "--", "²": r"$^2$",
-                  "≤": r"$\le$"}
-
-
 def _tex(text: str) -> str:
-    escaped = re.sub(r"[\\&%$#_{}~^|<>†∼–²≤]", lambda m: _LATEX_SPECIAL[m.group()], str(text))
-    return escaped.replace("(deg)", "($^\\circ$)")
+    return escape.latex(text).replace("(deg)", "($^\\circ$)")
 
 
 def _spans(labels: list[str], start: int) -> list[tuple[str, int, int]]:
@@ -212,7 +227,8 @@ def _latex_render(table: Table, thresholds: Thresholds) -> list[str]:
     caption = f"{spec.title}. {spec.note.format(thresholds=thresholds.label())}"
     lines += ["\\bottomrule", "\\end{tabular}"]
     lines += [f"\\par\\footnotesize {_tex(note)}" for note in table.footnotes()]
-    lines += [f"\\caption{{{_tex(caption)}}}", f"\\label{{tab:regbench_{spec.name}}}", "\\end{table}"]
+    label = re.sub(r"[^A-Za-z0-9]+", "_", spec.name).strip("_")
+    lines += [f"\\caption{{{_tex(caption)}}}", f"\\label{{tab:regbench_{label}}}", "\\end{table}"]
     return lines
 
 
@@ -243,48 +259,22 @@ def _latex_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
     lines += [f"% - {run.run_id}: {run.row} ({run.method}) on {run.split_group} (seed {run.meta.get('seed', '?')}, "
               f"device {run.meta.get('device', '?')}, created {run.meta.get('created', '?')})" for run in runs]
     lines += [f"% Note: {note}" for note in _run_notes(runs)]
-    return lines
+    # a comment ends at a newline: every line above must stay one line, or what follows it is LaTeX
+    return [escape.latex_comment(line) for line in lines]
 
 
 # --- the report -----------------------------------------------------------------------------------------------
 
-def build_report(runs: Iterable[Run], fmt: str = "md",
-                 thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
-                 published: Iterable[str] = ()) -> str:
-    """The whole report over ``runs`` as text: a header, then the accuracy (paper and isotropic), recall and
-    compute tables, with one row per label (or method) and one column group per split, then the robustness,
-    distance and per-sequence tables where the runs make them.
-
-    Args:
-        runs: the order of first appearance orders the rows and the split groups.
-        fmt: ``"md"`` (GitHub Markdown), ``"latex"`` (booktabs tables, the header as ``%`` comments), ``"html"``
-            (one self-contained page, :mod:`regbench.reports.html`) or ``"csv"`` (one row per (row, split) with
-            every number in report units, no markup; the conventions are in the column names: ``paper_*`` /
-            ``iso_*``, units ``_cm`` / ``_deg`` / ``_pct`` / ``_ms`` / ``_mb``, the recall thresholds in
-            ``rr_thresholds``; published numbers are not part of it).
-        thresholds: registration-recall thresholds.
-        published: ``--published`` arguments (``posdiffnet_aaai24``, ``posdiffnet_aaai24:kitti_training``):
-            published rows beside the measured ones of the same split and convention.
-
-    Raises:
-        RegbenchError: no runs, an unknown format or published set, or two different runs that would share a
-            row (same label, or same method unlabelled, on one split).
-    """
+def build_text_report(runs: Iterable[Run], fmt: str = "md",
+                      thresholds: Thresholds = DEFAULT_THRESHOLDS,
+                      published: Iterable[str] = ()) -> str:
+    """The report as Markdown, LaTeX or CSV (:func:`regbench.reports.render.build_report` documents the arguments;
+    the HTML page is :mod:`regbench.reports.html`)."""
     from .curves import extra_sections
-    from .published import published_values
 
-    if fmt not in FORMATS:
-        raise UnknownNameError("report format", fmt, FORMATS)
-    runs = unique_runs(runs)
-    if not runs:
-        raise RegbenchError("no runs to report")
-    values = [v for spec in published for v in published_values(spec)]
+    runs, values = report_inputs(runs, fmt, published)
     if fmt == "csv":
-        return summary_frame(runs, thresholds).to_csv(index=False)
-    if fmt == "html":
-        from .html import build_html
-
-        return build_html(runs, thresholds, values)
+        return escape.csv_frame(summary_frame(runs, thresholds)).to_csv(index=False)
     tables = build_tables(runs, thresholds, values)
     extra = extra_sections(runs, thresholds, figures=False)[0]
     notes = published_notes(runs, thresholds, values)
@@ -297,7 +287,7 @@ def build_report(runs: Iterable[Run], fmt: str = "md",
             lines += ["", *_md_plain(table)]
     else:
         lines = _latex_header(runs, thresholds)
-        lines += [f"% Published: {note}" for note in notes]
+        lines += [escape.latex_comment(f"% Published: {note}") for note in notes]
         for table in tables:
             lines += ["", *_latex_render(table, thresholds)]
         for table in extra:

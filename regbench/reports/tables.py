@@ -1,6 +1,6 @@
 """The numbers of the report tables: one tidy frame per table, built from a list of runs.
 
-Every number comes from a metric's :meth:`~regbench.metric.Metric.report` over a run's stored pairs (the
+Every number comes from a metric's :meth:`~regbench.metrics.contract.Metric.report` over a run's stored pairs (the
 tables are the metrics' ``tables``); this module lays the numbers out and ranks them.
 Presentation (Markdown, CSV, LaTeX) lives in :mod:`regbench.reports.export`.
 """
@@ -16,10 +16,11 @@ import numpy as np
 import pandas as pd
 
 from ..errors import RegbenchError
-from ..metric import Column, Metric, TableSpec, active_metrics
-from ..metrics import THRESHOLD_PRESETS, Thresholds
-from ..store import frame_columns, pairs_provenance, read_run
-from .labels import LABEL_KEY, expand_run_dirs, row_name
+from ..metrics.contract import Column, Metric, TableSpec, active_metrics
+from ..metrics.pose_error import DEFAULT_THRESHOLDS, Thresholds
+from ..runs.discovery import expand_run_dirs
+from ..runs.labels import LABEL_KEY, row_name
+from ..runs.store import frame_columns, pairs_provenance, read_run
 from .variants import method_difference, split_groups, variant_order
 
 __all__ = ["Column", "TableSpec", "Table", "Run", "TABLES", "SUMMARY_KEYS", "build_table", "build_tables",
@@ -28,7 +29,7 @@ __all__ = ["Column", "TableSpec", "Table", "Run", "TABLES", "SUMMARY_KEYS", "bui
 
 @dataclass(frozen=True)
 class Run:
-    """One finished (or partial) run: its metadata and its pairs frame, as :func:`regbench.store.read_run` gives.
+    """One finished (or partial) run: its metadata and its pairs frame, as :func:`regbench.runs.store.read_run` gives.
 
     ``group`` is the column group the run's numbers go in (set by :func:`unique_runs`: the split name, with the
     differing parameters where runs of one split name ran it differently); None before that.
@@ -37,6 +38,7 @@ class Run:
     meta: dict[str, Any]
     pairs: pd.DataFrame
     group: str | None = None
+    path: Path | None = None  # the run folder, where the run was read from one
 
     @property
     def run_id(self) -> str:
@@ -80,7 +82,7 @@ def load_runs(run_dirs: Iterable[Path | str]) -> list[Run]:
     once. A run's id is its folder's name, or, where two folders share a name (``runs/sim/dcp`` and
     ``runs/sim-noise/dcp``), as many of its last path parts as tell them apart (``sim/dcp``, ``sim-noise/dcp``)."""
     dirs = list(dict.fromkeys(Path(d).resolve() for d in expand_run_dirs(run_dirs)))
-    runs = [Run(*read_run(run_dir)) for run_dir in dirs]
+    runs = [Run(*read_run(run_dir), path=run_dir) for run_dir in dirs]
     return [run if name == run.run_id else replace(run, meta={**run.meta, "run_id": name})
             for run, name in zip(runs, _distinct_names(dirs))]
 
@@ -170,7 +172,7 @@ def unique_runs(runs: Iterable[Run]) -> list[Run]:
     return out
 
 
-def run_summary(run: Run, thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+def run_summary(run: Run, thresholds: Thresholds = DEFAULT_THRESHOLDS,
                 metrics: list[Metric] | None = None) -> dict[str, Any]:
     """One run's printed numbers, in report units, keyed by the metrics' table columns (plus its identity)."""
     columns = frame_columns(run.pairs)
@@ -182,7 +184,7 @@ def run_summary(run: Run, thresholds: Thresholds = THRESHOLD_PRESETS["geotransfo
     return out
 
 
-def summary_frame(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+def summary_frame(runs: Iterable[Run], thresholds: Thresholds = DEFAULT_THRESHOLDS,
                   metrics: list[Metric] | None = None) -> pd.DataFrame:
     """One row per (table row, split group): identity, ground-truth provenance and every printed number, in
     report units. ``row`` is the label, or the method where a run has none; ``split`` the column group."""
@@ -234,7 +236,7 @@ def build_table(summary: pd.DataFrame, spec: TableSpec) -> Table:
                  synthetic)
 
 
-def build_tables(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+def build_tables(runs: Iterable[Run], thresholds: Thresholds = DEFAULT_THRESHOLDS,
                  published: list | None = None) -> list[Table]:
     """The report tables of the given runs: every metric's (paper accuracy, isotropic accuracy, recall, compute,
     then the 3DMatch recall and plugin metrics' tables where some run has a number for them); ``published``
