@@ -381,7 +381,7 @@ def battery(sim: Side, real: Side, seed: int = 0, progress=None) -> list[Statist
     ]
     bands = []
     for lo, hi in NN_RANGE_BANDS:
-        def band(facts_):
+        def band(facts_, lo=lo, hi=hi):
             s, r = P(facts_, "spacing"), P(facts_, "spacing_range")
             return np.log10(np.maximum(s[(r >= lo) & (r < hi)], 1e-4))
         bands.append((lo, hi, band(fs), band(fr)))
