@@ -92,7 +92,7 @@ def test_published_rows_stand_beside_the_measured_ones_of_their_split():
     assert "not measured here" in report
     # published numbers are never ranked: the measured best stays bold
     measured = [table.loc[r, "kitti<br>RTE (cm) MAE"] for r in ("posdiffnet", "w/o window")]
-    assert sum(cell.startswith("**") for cell in measured) == 1
+    assert sum(cell.startswith("**") and not cell.endswith("≈") for cell in measured) == 1
     # other tables and conventions get no published rows
     assert all("†" not in name for name in md_table(report, "Accuracy, isotropic convention (GeoTransformer)").index)
 

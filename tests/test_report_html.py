@@ -86,11 +86,12 @@ def test_the_report_reads_right_in_chromium(report_runs, tmp_path):
     column = TABLES[0].columns[0]
     for name, cells in measured.items():
         expected = summary.loc[(name, first_split), column.key] if (name, first_split) in summary.index else None
-        assert cells[1] == ("" if expected is None else f"{expected:.{column.decimals}f}")
+        assert cells[1].split(" ±")[0] == ("" if expected is None else f"{expected:.{column.decimals}f}")
     k = len(TABLES[0].columns)
     for name in ("posdiffnet", "w/o window", "icp"):  # the kitti group comes second
-        assert measured[name][1 + k] == f"{summary.loc[(name, 'kitti'), column.key]:.{column.decimals}f}"
-    values = [float(r[1 + k]) for r in rows]
+        value, _, half = measured[name][1 + k].removesuffix(" ≈").partition(" ± ")
+        assert value == f"{summary.loc[(name, 'kitti'), column.key]:.{column.decimals}f}" and float(half) > 0
+    values = [float(r[1 + k].split(" ")[0]) for r in rows]
     assert values == sorted(values)  # the click sorted it, published rows among the measured ones
     # ...and the paper's, as printed
     published = {r[0]: r for r in rows if "†" in r[0]}

@@ -14,6 +14,7 @@ from scipy.spatial.transform import Rotation
 from regbench.errors import RegbenchError
 from regbench.metrics import THRESHOLD_PRESETS, pair_errors
 from regbench.reports import Run, build_report, load_runs, write_plots
+from regbench.reports.paired import ReportOptions
 from regbench.reports.plots import ecdf
 from regbench.reports.tables import TABLES, build_table, summary_frame
 from regbench.store import PairResult, Store
@@ -22,6 +23,7 @@ N = 20
 FAILED = [0, 5, 9, 13]  # pairs of the "dcp" run on "sim" that fail and are scored at the identity initial guess
 SCALES = {("icp", "sim"): 1.0, ("gicp", "sim"): 2.0, ("dcp", "sim"): 4.0, ("icp", "kitti"): 3.0, ("gicp", "kitti"): 1.0}
 PROVENANCE = {"sim": "simulator", "kitti": "official"}
+NO_CI = ReportOptions(ci=None)  # the numbers alone, as printed before intervals
 
 
 def _transform(angles_zyx_deg: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -128,32 +130,38 @@ def test_paper_and_isotropic_numbers_match_numpy(runs, runs_and_truth):
         assert row["time_mean_s"] == pytest.approx(known["time_s"][ok].mean())
         assert row["mem_peak_gb"] == pytest.approx(known["mem_mb"][ok].max() / 1024)
     # and the Markdown prints them, in cm
-    report = build_report(runs, "md")
+    report = build_report(runs, "md", options=NO_CI)
     table = md_table(report, TABLES[0].title)
     icp = truth[("icp", "sim")]
     assert table.loc["icp", "sim<br>RTE (cm) MAE"] == f"**{100 * np.mean(np.abs(icp['dt'])):.2f}**"
 
 
-def test_best_bold_second_underlined(runs):
-    table = md_table(build_report(runs, "md"), TABLES[0].title)
+def test_best_bold_and_rows_not_significantly_worse_marked(runs):
+    """Per pair, gicp's errors are twice icp's and dcp's four times (every difference has one sign): the signed-
+    rank test finds both worse than icp, so only icp is bold. In the recall, dcp fails 4 of 20 pairs that icp
+    gets right: exact McNemar p = 2 / 2^4 = 0.125, so 80 % is not significantly worse than 100 % (bold, marked)."""
+    report = build_report(runs, "md", options=NO_CI)
+    table = md_table(report, TABLES[0].title)
     for stat in ("RTE (cm) MAE", "RTE (cm) RMSE", "RRE (deg) MAE", "RRE (deg) RMSE"):
         column = f"sim<br>{stat}"
         assert table.loc["icp", column].startswith("**") and table.loc["icp", column].endswith("**")
-        assert table.loc["gicp", column].startswith("<u>") and table.loc["gicp", column].endswith("</u>")
-        assert "*" not in table.loc["dcp", column] and "<u>" not in table.loc["dcp", column]
-        # two methods on kitti: gicp (scale 1) is best; the other is just last, not "second"
-        kitti = f"kitti<br>{stat}"
-        assert table.loc["gicp", kitti].startswith("**")
-        assert "*" not in table.loc["icp", kitti] and "<u>" not in table.loc["icp", kitti]
+        assert "*" not in table.loc["gicp", column] and "*" not in table.loc["dcp", column]
+        kitti = f"kitti<br>{stat}"  # gicp (scale 1) is best there
+        assert table.loc["gicp", kitti].startswith("**") and "*" not in table.loc["icp", kitti]
+    assert "<u>" not in report
+    recall = md_table(report, TABLES[2].title)
+    assert recall.loc["icp", "sim<br>RR (%)"] == recall.loc["gicp", "sim<br>RR (%)"] == "**100.0**"  # a tie
+    assert recall.loc["dcp", "sim<br>RR (%)"] == "**80.0** ≈"
+    assert "exact McNemar tests on success" in report and "Holm-corrected" in report
 
 
 def test_recall_failed_pairs_and_ties(runs):
     report = build_report(runs, "md")
     recall = md_table(report, TABLES[2].title)
-    # icp and gicp succeed on every pair (a tie: both bold); dcp fails 4 of 20 -> 80 %, third, so not "second"
-    assert recall.loc["icp", "sim<br>RR (%)"] == "**100.0**"
-    assert recall.loc["gicp", "sim<br>RR (%)"] == "**100.0**"
-    assert recall.loc["dcp", "sim<br>RR (%)"] == "80.0"
+    # icp and gicp succeed on every pair (a tie: both bold); dcp fails 4 of 20 -> 80 %
+    assert recall.loc["icp", "sim<br>RR (%)"].startswith("**100.0")
+    assert recall.loc["gicp", "sim<br>RR (%)"].startswith("**100.0")
+    assert recall.loc["dcp", "sim<br>RR (%)"].startswith("**80.0")
     compute = md_table(report, TABLES[3].title)
     assert compute.loc["dcp", "sim<br>Pairs failed"] == str(len(FAILED))
     assert compute.loc["dcp", "sim<br>Pairs total"] == str(N)
@@ -166,11 +174,11 @@ def test_nan_is_never_marked_and_prints_a_dash(runs):
     values = build_table(summary, TABLES[2]).values.set_index(["row", "column"])
     assert values.loc[("a", "te_cm"), "mark"] == ""
     assert values.loc[("c", "te_cm"), "mark"] == "best"
-    assert values.loc[("b", "te_cm"), "mark"] == ""  # only two values: no "second"
+    assert values.loc[("b", "te_cm"), "mark"] == ""  # without paired tests, only the best is marked
     assert values.loc[("b", "re_deg"), "mark"] == "" and values.loc[("c", "re_deg"), "mark"] == ""  # all equal
-    assert values.loc[("c", "rr_pct"), "mark"] == "best" and values.loc[("b", "rr_pct"), "mark"] == "second"
+    assert values.loc[("c", "rr_pct"), "mark"] == "best" and values.loc[("b", "rr_pct"), "mark"] == ""
     all_failed = Run(runs[2].meta, runs[2].pairs.assign(status="failed"))  # no successful pair: TE / RE undefined
-    recall = md_table(build_report([runs[0], runs[1], all_failed], "md"), TABLES[2].title)
+    recall = md_table(build_report([runs[0], runs[1], all_failed], "md", options=NO_CI), TABLES[2].title)
     assert recall.loc["dcp", "sim<br>TE (cm)"] == "–" and recall.loc["dcp", "sim<br>RR (%)"] == "0.0"
     assert recall.loc["icp", "sim<br>TE (cm)"].startswith("**")
 
@@ -197,11 +205,13 @@ def test_csv_parses_back_to_the_same_numbers(runs):
 
 def test_latex_booktabs_with_marks(runs, runs_and_truth):
     renamed = [Run({**run.meta, "method": "small_gicp"}, run.pairs) if run.method == "gicp" else run for run in runs]
-    text = build_report(renamed, "latex")
+    text = build_report(renamed, "latex", options=NO_CI)
     best = 100 * np.mean(np.abs(runs_and_truth[1][("icp", "sim")]["dt"]))
     second = 100 * np.mean(np.abs(runs_and_truth[1][("gicp", "sim")]["dt"]))
     assert f"\\textbf{{{best:.2f}}}" in text
-    assert f"\\underline{{{second:.2f}}}" in text
+    assert f" & {second:.2f} & " in text  # significantly worse: plain
+    assert "\\textbf{80.0}$^{\\approx}$" in text  # dcp's recall: not significantly worse
+    assert "$\\pm$" in build_report(renamed, "latex")
     for piece in ("\\toprule", "\\midrule", "\\bottomrule", "\\multicolumn{4}{c}{sim}", "\\multicolumn{4}{c}{kitti}",
                   "\\cmidrule(lr){2-5}", "\\multicolumn{2}{c}{RRE ($^\\circ$)}", "\\textit{RMSE}", "small\\_gicp"):
         assert piece in text
@@ -319,7 +329,7 @@ def test_one_split_name_run_with_different_parameters_gets_a_column_group_per_va
     plain = [Run({**run.meta, "split_config": config}, run.pairs) for run in runs]
     noisy = {**config, "perturb": [{"name": "gaussian", "sigma": 0.5, "on": "both"}]}
     icp_noisy = Run({**plain[0].meta, "run_id": "icp-sim-noisy", "split_config": noisy}, plain[1].pairs)
-    report = build_report([plain[0], icp_noisy], "md")
+    report = build_report([plain[0], icp_noisy], "md", options=NO_CI)
     table = md_table(report, TABLES[0].title)
     variant = "sim [gaussian.sigma=0.5 gaussian.on=both]"
     assert list(table.index) == ["icp"]

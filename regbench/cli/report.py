@@ -16,8 +16,18 @@ from .options import plugin_option
               help="html: one self-contained page with every table, the figures inline and the run provenance.")
 @click.option("--out", type=click.Path(path_type=Path), default=None,
               help="Write the report here (plots go beside it) [default: print; plots into ./report-plots].")
-@click.option("--thresholds", type=click.Choice(["geotransformer", "mac"]), default="geotransformer",
-              show_default=True, help="Registration-recall thresholds: 5 deg / 2 m, or MAC's 5 deg / 0.6 m.")
+@click.option("--thresholds", default="geotransformer", show_default=True, metavar="PRESET|rte=M,rre=DEG",
+              help="Registration-recall thresholds: geotransformer (2 m / 5 deg), mac (0.6 m / 5 deg), consecutive "
+                   "(0.3 m / 2 deg), or your own, e.g. rte=0.3,rre=2.")
+@click.option("--pairs", "pair_mode", type=click.Choice(["common", "all"]), default="common", show_default=True,
+              help="Compare the rows of a split on the pairs they all have, or show each on all its pairs (a split "
+                   "whose rows then differ in pairs is not ranked).")
+@click.option("--ci", type=float, default=0.95, show_default=True,
+              help="Confidence level of the bootstrap intervals on every number.")
+@click.option("--no-ci", is_flag=True, help="No intervals (the paired tests and their marks stay).")
+@click.option("--ci-style", type=click.Choice(["pm", "interval"]), default="pm", show_default=True,
+              help="Print an interval as 12.3 ± 1.4 (half its width) or 12.3 [10.9, 13.8].")
+@click.option("--resamples", type=int, default=1000, show_default=True, help="Bootstrap resamples (seeded).")
 @click.option("--published", multiple=True, metavar="NAME[:TABLE,...]",
               help="Add a paper's published rows beside the measured ones of the same split and convention "
                    "(e.g. posdiffnet_aaai24, or posdiffnet_aaai24:kitti_training); repeatable.")
@@ -25,16 +35,21 @@ from .options import plugin_option
               help="Skip the plot files (ECDF, robustness and distance curves; an HTML report never writes them: "
                    "its figures are inline).")
 @plugin_option("A Python file defining extra metrics (their report tables); repeatable.")
-def report(run_dirs, fmt, out, thresholds, published, no_plots, plugins) -> None:
+def report(run_dirs, fmt, out, thresholds, pair_mode, ci, no_ci, ci_style, resamples, published, no_plots,
+           plugins) -> None:
     """Tables across runs (paper layout), ECDF plots of RTE and RRE, and robustness curves.
 
     RUN_DIRS are run folders, or folders of run folders (a sweep's output, in the sweep file's order). Rows are
     runs' labels (their methods where they have none); columns are splits.
     """
-    from ..metrics import THRESHOLD_PRESETS
     from ..recipe import Recipe
     from ..reports import build_report, load_runs, write_plots
+    from ..reports.paired import ReportOptions
     from ..reports.published import published_values
+    from ..reports.thresholds import parse_thresholds
+
+    limits = parse_thresholds(thresholds)
+    options = ReportOptions(pairs=pair_mode, ci=None if no_ci else ci, ci_style=ci_style, resamples=resamples)
 
     if fmt == "html" and out is None:
         raise RegbenchError("--format html writes a file: add --out report.html")
@@ -42,7 +57,7 @@ def report(run_dirs, fmt, out, thresholds, published, no_plots, plugins) -> None
         published_values(spec)
     Recipe(plugins=tuple(plugins)).load_plugins()
     runs = load_runs(run_dirs)
-    text = build_report(runs, fmt=fmt, thresholds=THRESHOLD_PRESETS[thresholds], published=published)
+    text = build_report(runs, fmt=fmt, thresholds=limits, published=published, options=options)
     if out is None:
         click.echo(text)
         plot_dir = Path("report-plots")
@@ -55,5 +70,5 @@ def report(run_dirs, fmt, out, thresholds, published, no_plots, plugins) -> None
         click.echo(f"report written to {out}", err=True)
         plot_dir = out.parent / f"{out.stem}-plots"
     if not no_plots and fmt != "html":  # the page carries its figures inline
-        paths = write_plots(runs, plot_dir, THRESHOLD_PRESETS[thresholds])
+        paths = write_plots(runs, plot_dir, limits)
         click.echo(f"{len(paths)} plot files written to {plot_dir}/", err=True)

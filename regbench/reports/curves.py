@@ -259,14 +259,37 @@ def _x_text(x: float) -> str:
     return f"{x:g}"
 
 
+def on_common_pairs(series: Series) -> Series:
+    """The series with every point cut to the pairs (seed and id) all its points have, so that a clean point
+    of 50 pairs is never joined to noisy points of 10."""
+    from dataclasses import replace
+
+    from .paired import pair_keys
+
+    keys = [set(pair_keys(run)) for _, run in series.points]
+    common = set.intersection(*keys) if keys else set()
+    if not common or all(len(k) == len(common) for k in keys):
+        return series
+    points = tuple((x, replace(run, pairs=run.pairs[np.isin(pair_keys(run), list(common))].reset_index(drop=True)))
+                   for x, run in series.points)
+    return replace(series, points=points)
+
+
 def extra_sections(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
-                   figures: bool = True) -> tuple[list[PlainTable], list[tuple[str, object]]]:
+                   figures: bool = True, compared=None) -> tuple[list[PlainTable], list[tuple[str, object]]]:
     """The robustness, distance and sequence tables of ``runs``, and (with ``figures``) their figures as
-    (file stem, matplotlib Figure)."""
+    (file stem, matplotlib Figure); with ``compared`` (:func:`~regbench.reports.tables.comparison`), the
+    critical-difference tables across splits too (their figures are :mod:`regbench.reports.cd`'s)."""
     runs = unique_runs(runs)
     tables: list[PlainTable] = []
     figs: list[tuple[str, object]] = []
+    if compared is not None:
+        from .cd import cd_table
+        from .tables import critical_differences
+
+        tables += [cd_table(result) for result in critical_differences(compared, thresholds)]
     for series in robustness_series(runs):
+        series = on_common_pairs(series)
         frame = robustness_frame(series, thresholds)
         synthetic = _synthetic(run for _, run in series.points)
         rows = tuple((r["row"], _x_text(r["x"]) + (" (clean)" if r["clean"] else ""), r["split"],

@@ -8,15 +8,17 @@ from collections.abc import Iterable
 
 from ..errors import RegbenchError, UnknownNameError
 from ..metrics import PAIR_COLUMNS, THRESHOLD_PRESETS, Thresholds
-from .tables import Run, Table, build_tables, provenance_by_split, summary_frame, unique_runs
+from .paired import TIE_MARK, ReportOptions
+from .tables import Run, Table, build_tables, comparison, provenance_by_split, row_frame, unique_runs
 
 FORMATS = ("md", "csv", "latex", "html")
 
 MARKUP = {
-    "md": {"best": "**{}**", "second": "<u>{}</u>", "": "{}"},
-    "latex": {"best": "\\textbf{{{}}}", "second": "\\underline{{{}}}", "": "{}"},
-    "html": {"best": "{}", "second": "{}", "": "{}"},  # the page marks cells with a class instead
+    "md": {"best": "**{}**", "tie": "**{}** " + TIE_MARK, "": "{}"},
+    "latex": {"best": "\\textbf{{{}}}", "tie": "\\textbf{{{}}}$^{{\\approx}}$", "": "{}"},
+    "html": {"best": "{}", "tie": "{} " + TIE_MARK, "": "{}"},  # the page marks cells with a class too
 }
+PLUS_MINUS = {"md": " ± ", "latex": " $\\pm$ ", "html": " ± "}
 NAN_TEXT = {"md": "–", "latex": "--", "html": "–"}
 PUBLISHED_MARKUP = {"md": "*{}*", "latex": "\\textit{{{}}}", "html": "{}"}
 
@@ -36,11 +38,12 @@ def conventions(thresholds: Thresholds) -> list[str]:
         "TE / RE are averaged over the successful pairs.",
         "Numbers print with the paper's precision: RTE and RRE (and TE / RE) with two decimals, three on splits "
         "whose ground truth is synthetic (the paper's SE(3) tables).",
-        "Rows are runs, named by their label or, unlabelled, their method. Per split and column, the best value is "
-        "in bold and the second best (exactly one value better) underlined, compared as printed; ties share a "
-        "mark, and a second best is marked only when at least three rows have a value. Published rows (marked "
-        "with a dagger) are never ranked. Blank cells: no run of that row on that split; a dash: no value (e.g. "
-        "no successful pair).",
+        "Rows are runs, named by their label or, unlabelled, their method; several seeds of one method and split "
+        "are one row (its numbers the mean over the seeds). Per split and column, the best value is in bold, "
+        "compared as printed, and so is every row a paired test does not find significantly worse (marked "
+        f"{TIE_MARK}; each table's footnote says which tests). Published rows (marked with a dagger) and the "
+        "identity's recall (the floor) are never ranked. Blank cells: no run of that row on that split; a dash: "
+        "no value (e.g. no successful pair).",
     ]
 
 
@@ -70,25 +73,48 @@ def _run_notes(runs: list[Run]) -> list[str]:
     return notes
 
 
-def _cell_text(value: float, decimals: int, mark: str, fmt: str) -> str:
+def _cell_text(record, decimals: int, fmt: str, style: str = "pm") -> str:
+    """A number as printed: the value, then its interval (``12.30 ± 1.40``, half the interval's width, or
+    ``12.30 [10.90, 13.70]``), or for a row of several seeds the standard deviation over them (``± 0.40``)."""
+    value = float(record.value)
     if math.isnan(value):
         return NAN_TEXT[fmt]
-    return MARKUP[fmt][mark].format(f"{value:.{decimals}f}")
+    text = f"{value:.{decimals}f}"
+    lo, hi = float(getattr(record, "lo", math.nan)), float(getattr(record, "hi", math.nan))
+    std, seeds = float(getattr(record, "std", math.nan)), int(getattr(record, "seeds", 1))
+    if seeds > 1 and math.isfinite(std):
+        text += f"{PLUS_MINUS[fmt]}{std:.{decimals}f}"
+        if style == "interval" and math.isfinite(lo):
+            text += f" [{lo:.{decimals}f}, {hi:.{decimals}f}]"
+    elif math.isfinite(lo) and math.isfinite(hi):
+        text += (f"{PLUS_MINUS[fmt]}{(hi - lo) / 2:.{decimals}f}" if style == "pm"
+                 else f" [{lo:.{decimals}f}, {hi:.{decimals}f}]")
+    return MARKUP[fmt][record.mark].format(text)
 
 
-def _grid(table: Table, fmt: str) -> list[tuple[str, list[str]]]:
-    """Body rows as (row name, cells): the measured rows (label, else method), then the published ones; the
-    cells are each split group's columns in order. Published numbers print as the paper printed them."""
-    cells = {(r.row, r.split, r.column): (r.value, r.mark) for r in table.values.itertuples(index=False)}
+def row_display(table: Table, name: str) -> str:
+    """A row's name as printed: a row of several seeds says how many."""
+    seeds = table.values.loc[table.values["row"] == name, "seeds"]
+    most = int(seeds.max()) if len(seeds) else 1
+    return f"{name} ({most} seeds)" if most > 1 else name
+
+
+def _grid(table: Table, fmt: str, style: str = "pm") -> list[tuple[str, list[str]]]:
+    """Body rows as (row name, cells): the measured rows (label, else method), the reference rows (the
+    identity's recall), then the published ones; the cells are each split group's columns in order. Published
+    numbers print as the paper printed them."""
+    cells = {(r.row, r.split, r.column): r for r in table.values.itertuples(index=False)}
     rows = []
     for name in table.rows:
         row = []
         for split in table.splits:
             for column in table.spec.columns:
                 found = cells.get((name, split, column.key))
-                row.append("" if found is None else
-                           _cell_text(found[0], table.decimals(column, split), found[1], fmt))
-        rows.append((name, row))
+                row.append("" if found is None else _cell_text(found, table.decimals(column, split), fmt, style))
+        rows.append((row_display(table, name), row))
+    for name, texts in table.reference:
+        rows.append((name, ["" if (split, c.key) not in texts else PUBLISHED_MARKUP[fmt].format(texts[(split, c.key)])
+                            for split in table.splits for c in table.spec.columns]))
     for published in table.published:
         row = []
         for split in table.splits:
@@ -99,10 +125,38 @@ def _grid(table: Table, fmt: str) -> list[tuple[str, list[str]]]:
     return rows
 
 
-def published_notes(runs: list[Run], thresholds: Thresholds, published: list | None) -> list[str]:
+def published_notes(runs: list[Run], thresholds: Thresholds, published: list | None,
+                    protocol: dict[str, str] | None = None) -> list[str]:
     from .published import unplaced_notes
 
-    return unplaced_notes(published, sorted({run.split_group for run in runs}), thresholds) if published else []
+    return (unplaced_notes(published, sorted({run.split_group for run in runs}), thresholds, protocol)
+            if published else [])
+
+
+def comparison_notes(compared, options: ReportOptions) -> list[str]:
+    """What the rows were compared on, and how the intervals were made."""
+    lines = []
+    left = [c for c in compared.counts if c.left_out]
+    if options.pairs == "common":
+        lines.append("Rows are compared on the pairs common to every row of their column group (--pairs common); "
+                     + (f"{len(left)} row(s) had pairs left out (see the pair counts)." if left else
+                        "no row had pairs left out."))
+    else:
+        lines.append("Rows are shown on all their pairs (--pairs all); a column group whose rows are over "
+                     "different pairs is not ranked.")
+    if options.ci is None:
+        lines.append("No intervals (--no-ci).")
+    else:
+        shown = "± half the interval's width" if options.ci_style == "pm" else "[low, high]"
+        lines.append(f"Intervals: {100 * options.ci:g} % percentile bootstrap over {compared.bootstrap}, "
+                     f"{options.resamples} resamples, seed {options.seed}, printed as {shown}; rows of one column "
+                     f"group over the same pairs share the draws. Rows of several seeds print the mean ± the "
+                     f"standard deviation over the seeds.")
+    return lines + compared.notes
+
+
+def pair_count_rows(compared) -> list[list[str]]:
+    return [[c.group, c.row, str(c.stored), str(c.used), str(c.left_out)] for c in compared.counts]
 
 
 # --- Markdown -------------------------------------------------------------------------------------------------
@@ -117,6 +171,12 @@ def _md_table(header: list[str], rows: list[list[str]], numeric: bool = True) ->
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join(aligns) + "|"]
     lines += ["| " + " | ".join(row) + " |" for row in rows]
     return lines
+
+
+def _md_comparison(compared, options: ReportOptions) -> list[str]:
+    lines = ["", "## Pairs compared", ""] + [f"- {note}" for note in comparison_notes(compared, options)] + [""]
+    return lines + _md_table(["split", "row", "pairs", "compared", "left out"],
+                             [[_md_escape(c) for c in row] for row in pair_count_rows(compared)], numeric=False)
 
 
 def _md_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
@@ -141,11 +201,11 @@ def _md_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
     return lines
 
 
-def _md_render(table: Table, thresholds: Thresholds) -> list[str]:
+def _md_render(table: Table, thresholds: Thresholds, style: str = "pm") -> list[str]:
     spec = table.spec
     header = ["Method"] + [f"{_md_escape(split)}<br>{c.family} {c.stat}".rstrip()
                            for split in table.splits for c in spec.columns]
-    rows = [[_md_escape(name)] + row for name, row in _grid(table, "md")]
+    rows = [[_md_escape(name)] + row for name, row in _grid(table, "md", style)]
     lines = [f"## {spec.title}", "", spec.note.format(thresholds=thresholds.label()), "", *_md_table(header, rows)]
     footnotes = table.footnotes()
     return lines + (["", *(f"{note}  " for note in footnotes)] if footnotes else [])
@@ -188,7 +248,7 @@ def _cmidrules(spans: list[tuple[str, int, int]]) -> str:
     return " ".join(f"\\cmidrule(lr){{{lo}-{hi}}}" for _, lo, hi in spans)
 
 
-def _latex_render(table: Table, thresholds: Thresholds) -> list[str]:
+def _latex_render(table: Table, thresholds: Thresholds, style: str = "pm") -> list[str]:
     """A booktabs table like the paper's: split groups, then quantity (with unit), then statistic."""
     spec = table.spec
     k, n = len(spec.columns), len(table.splits)
@@ -204,7 +264,7 @@ def _latex_render(table: Table, thresholds: Thresholds) -> list[str]:
     else:
         lines.append("Method & " + _multicolumns(family_spans) + " \\\\")
     lines.append("\\midrule")
-    grid = _grid(table, "latex")
+    grid = _grid(table, "latex", style)
     for i, (name, row) in enumerate(grid):
         if i == len(table.rows) and i:
             lines.append("\\midrule")  # the published rows, apart from the measured ones
@@ -218,7 +278,7 @@ def _latex_render(table: Table, thresholds: Thresholds) -> list[str]:
 
 def _tex_cell(cell: str) -> str:
     """A rendered cell: marks are LaTeX already; only a published value's approximation sign needs escaping."""
-    return cell.replace("∼", "$\\sim$")
+    return cell.replace("∼", "$\\sim$").replace("–", "--")
 
 
 def _latex_plain(table) -> list[str]:
@@ -248,9 +308,18 @@ def _latex_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
 
 # --- the report -----------------------------------------------------------------------------------------------
 
+def csv_frame(compared, thresholds: Thresholds):
+    """One row per (row, column group): every number in report units, with ``KEY_lo`` / ``KEY_hi`` (the
+    interval), ``KEY_std`` (over seeds), ``seeds`` and ``pairs_compared``."""
+    frame = row_frame(compared.runs, thresholds, intervals=compared.intervals)
+    used = {(c.row, c.group): c.used for c in compared.counts}
+    frame["pairs_compared"] = [used.get((r, g), 0) for r, g in zip(frame["row"], frame["split"])]
+    return frame
+
+
 def build_report(runs: Iterable[Run], fmt: str = "md",
                  thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
-                 published: Iterable[str] = ()) -> str:
+                 published: Iterable[str] = (), options: ReportOptions | None = None) -> str:
     """The whole report over ``runs`` as text: a header, then the accuracy (paper and isotropic), recall and
     compute tables, with one row per label (or method) and one column group per split, then the robustness,
     distance and per-sequence tables where the runs make them.
@@ -264,7 +333,8 @@ def build_report(runs: Iterable[Run], fmt: str = "md",
             ``rr_thresholds``; published numbers are not part of it).
         thresholds: registration-recall thresholds.
         published: ``--published`` arguments (``posdiffnet_aaai24``, ``posdiffnet_aaai24:kitti_training``):
-            published rows beside the measured ones of the same split and convention.
+            published rows beside the measured ones of the same split, convention and protocol.
+        options: on which pairs rows are compared, the intervals and the tests (:class:`ReportOptions`).
 
     Raises:
         RegbenchError: no runs, an unknown format or published set, or two different runs that would share a
@@ -278,28 +348,35 @@ def build_report(runs: Iterable[Run], fmt: str = "md",
     runs = unique_runs(runs)
     if not runs:
         raise RegbenchError("no runs to report")
+    options = options or ReportOptions()
     values = [v for spec in published for v in published_values(spec)]
+    compared = comparison(runs, thresholds, options)
     if fmt == "csv":
-        return summary_frame(runs, thresholds).to_csv(index=False)
+        return csv_frame(compared, thresholds).to_csv(index=False)
     if fmt == "html":
         from .html import build_html
 
-        return build_html(runs, thresholds, values)
-    tables = build_tables(runs, thresholds, values)
+        return build_html(runs, thresholds, values, options, compared)
+    tables = build_tables(runs, thresholds, values, options, compared)
     extra = extra_sections(runs, thresholds, figures=False)[0]
-    notes = published_notes(runs, thresholds, values)
+    notes = published_notes(runs, thresholds, values, compared.protocol_ok)
+    style = options.ci_style
     if fmt == "md":
         lines = _md_header(runs, thresholds)
         lines += (["", "Published numbers:", ""] + [f"- {note}" for note in notes]) if notes else []
+        lines += _md_comparison(compared, options)
         for table in tables:
-            lines += ["", *_md_render(table, thresholds)]
+            lines += ["", *_md_render(table, thresholds, style)]
         for table in extra:
             lines += ["", *_md_plain(table)]
     else:
         lines = _latex_header(runs, thresholds)
         lines += [f"% Published: {note}" for note in notes]
+        lines += [f"% Pairs: {note}" for note in comparison_notes(compared, options)]
+        lines += ["% Pair counts (split, row, pairs, compared, left out):"]
+        lines += [f"% - {', '.join(row)}" for row in pair_count_rows(compared)]
         for table in tables:
-            lines += ["", *_latex_render(table, thresholds)]
+            lines += ["", *_latex_render(table, thresholds, style)]
         for table in extra:
             lines += ["", *_latex_plain(table)]
     return "\n".join(lines) + "\n"

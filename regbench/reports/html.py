@@ -20,7 +20,7 @@ from ..metrics import Thresholds
 from .curves import PlainTable, extra_sections
 from .export import conventions, input_by_split, published_notes
 from .plots import ecdf_figures, svg_markup
-from .tables import Run, Table, build_tables, provenance_by_split
+from .tables import Run, Table, build_tables, critical_differences, provenance_by_split
 
 WORST_PAIRS = 10
 MONO = ' class="mono"'
@@ -45,7 +45,7 @@ thead tr.groups th { text-align: center; border-left: 1px solid var(--rule); }
 thead tr.sort th { cursor: pointer; user-select: none; }
 thead tr.sort th[aria-sort="ascending"]::after { content: " ▲"; font-size: .7em; }
 thead tr.sort th[aria-sort="descending"]::after { content: " ▼"; font-size: .7em; }
-td.best { font-weight: 700; color: var(--best); } td.second { text-decoration: underline; }
+td.best, td.tie { font-weight: 700; color: var(--best); }
 tr.published td, tr.published th { font-style: italic; color: var(--muted); background: #fbfbf7; }
 td.cmd { font-family: ui-monospace, Menlo, Consolas, monospace; font-size: .78rem; white-space: normal;
          text-align: left; min-width: 28rem; }
@@ -109,7 +109,7 @@ def _number_attr(text: str) -> str:
     return match.group() if match else ""
 
 
-def _results_table(table: Table, thresholds: Thresholds) -> str:
+def _results_table(table: Table, thresholds: Thresholds, style: str = "pm") -> str:
     from .export import _grid
 
     spec = table.spec
@@ -121,12 +121,12 @@ def _results_table(table: Table, thresholds: Thresholds) -> str:
     head.append('<tr class="sort"><th class="text" title="sort">Method</th>'
                 + "".join(f'<th title="sort">{_e(label)}</th>' for label in labels) + "</tr>")
     body = []
-    for i, (name, cells) in enumerate(_grid(table, "html")):
+    for i, (name, cells) in enumerate(_grid(table, "html", style)):
         published = i >= len(table.rows)
         tds = []
         for j, text in enumerate(cells):
             split, column = table.splits[j // k], spec.columns[j % k]
-            mark = "" if published else marks.get((name, split, column.key), "")
+            mark = "" if published else marks.get((table.rows[i], split, column.key), "")
             klass = f' class="{mark}"' if mark else ""
             tds.append(f'<td{klass} data-value="{_number_attr(text)}">{_e(text)}</td>')
         row_class = ' class="published"' if published else ""
@@ -252,12 +252,26 @@ def _run_section(run: Run, thresholds: Thresholds) -> str:
             f'<div class="scroll">{worst}</div></div>')
 
 
-def build_html(runs: list[Run], thresholds: Thresholds, published: list | None = None) -> str:
+def build_html(runs: list[Run], thresholds: Thresholds, published: list | None = None, options=None,
+               compared=None) -> str:
     """The report page over ``runs`` (already through :func:`~regbench.reports.tables.unique_runs`)."""
-    tables = build_tables(runs, thresholds, published)
-    extra, extra_figs = extra_sections(runs, thresholds)
+    from .cd import cd_figure
+    from .export import comparison_notes, pair_count_rows
+    from .paired import ReportOptions
+    from .tables import comparison
+
+    options = options or ReportOptions()
+    compared = compared or comparison(runs, thresholds, options)
+    tables = build_tables(runs, thresholds, published, options, compared)
+    extra, extra_figs = extra_sections(runs, thresholds, compared=compared)
+    cd = critical_differences(compared, thresholds)
+    extra_figs = [*extra_figs, *((f"cd_{r.measure}", cd_figure(r)) for r in cd)]
     ecdf = ecdf_figures(runs, thresholds, max_points=ECDF_POINTS)
-    notes = published_notes(runs, thresholds, published)
+    notes = published_notes(runs, thresholds, published, compared.protocol_ok)
+    counts = PlainTable("pairs", "Pairs compared", " ".join(comparison_notes(compared, options)),
+                        ("Split", "Row", "Pairs", "Compared", "Left out"),
+                        tuple(tuple(row) for row in pair_count_rows(compared)))
+    extra = [counts, *extra]
     toc = [(f"table-{t.spec.name}", t.spec.title) for t in tables]
     toc += [(f"extra-{i}", t.title) for i, t in enumerate(extra)]
     toc += [("figures", "Figures"), ("conventions", "Conventions, ground truth and input"),
@@ -271,7 +285,7 @@ def build_html(runs: list[Run], thresholds: Thresholds, published: list | None =
              f'<span class="hint">Click a column header to sort.</span></p></header>',
              "<nav><ol>" + "".join(f'<li><a href="#{_e(a)}">{_e(t)}</a></li>' for a, t in toc) + "</ol></nav>"]
     parts += [f'<p class="footnote">{_e(note)}</p>' for note in notes]
-    parts += [_results_table(table, thresholds) for table in tables]
+    parts += [_results_table(table, thresholds, options.ci_style) for table in tables]
     parts += [_plain_table(table, f"extra-{i}") for i, table in enumerate(extra)]
     parts.append('<h2 id="figures">Figures</h2>')
     figures = [(fig, fig.texts[0].get_text() if fig.texts else stem) for stem, fig in extra_figs]

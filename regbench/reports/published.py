@@ -127,6 +127,22 @@ def split_matches(published_split: str | None, report_split: str) -> bool:
     return bool(published_split) and report_split in (published_split, f"{published_split}-paper")
 
 
+def protocol_problems(run) -> str:
+    """Why a run does not follow its split's published protocol ("" where it does): split overrides (other
+    sequences, fewer frames) or a ``--limit`` (not the full pair set). The input setting is the split's own
+    (``kitti-paper`` is the paper's), checked by :func:`split_matches`."""
+    from .variants import split_overrides
+
+    problems = []
+    overrides = split_overrides(run.meta)
+    if overrides:
+        problems.append("run with " + " ".join(f"-s {k}={v}" for k, v in overrides.items()))
+    limits = [s.get("limit") for s in run.meta.get("sessions") or []] or [run.meta.get("limit")]
+    if any(limits):
+        problems.append(f"limited to {max(int(x) for x in limits if x)} pairs (--limit), not the full pair set")
+    return "; ".join(problems)
+
+
 @dataclass(frozen=True)
 class PublishedRow:
     """A row of published numbers in one report table: ``cells`` maps (split group, summary key) -> text."""
@@ -137,15 +153,18 @@ class PublishedRow:
 
 
 def rows_for(table_name: str, column_keys: list[str], splits: list[str], values: list[PublishedValue],
-             thresholds: Thresholds) -> list[PublishedRow]:
-    """The published rows that belong in one report table, in the order of the data file."""
+             thresholds: Thresholds, protocol: dict[str, str] | None = None) -> list[PublishedRow]:
+    """The published rows that belong in one report table, in the order of the data file; ``protocol`` (column
+    group -> why its runs do not follow the published protocol, "" where they do) keeps them from groups that
+    do not (:func:`unplaced_notes` says why)."""
     rows: dict[tuple[str, str, str, str], PublishedRow] = {}
+    protocol = protocol or {}
     for value in values:
         target, needs = CONVENTION_TABLES.get(value.convention, (None, None))
         if target != table_name or (needs and thresholds.name != needs) or value.metric not in column_keys:
             continue
         for split in splits:
-            if not split_matches(value.split, split):
+            if not split_matches(value.split, split) or protocol.get(split):
                 continue
             info = table_info(value)
             key = (value.source, value.table, value.group, value.row)
@@ -157,9 +176,16 @@ def rows_for(table_name: str, column_keys: list[str], splits: list[str], values:
     return list(rows.values())
 
 
-def unplaced_notes(values: list[PublishedValue], splits: list[str], thresholds: Thresholds) -> list[str]:
-    """Why asked-for tables put nothing in the report: no matching split, or another convention."""
+def unplaced_notes(values: list[PublishedValue], splits: list[str], thresholds: Thresholds,
+                   protocol: dict[str, str] | None = None) -> list[str]:
+    """Why asked-for tables put nothing in the report (no matching split, another convention), or are kept
+    from a column group whose runs do not follow the published protocol."""
     notes = []
+    protocol = protocol or {}
+    for split in splits:
+        if protocol.get(split) and any(split_matches(v.split, split.split(" [")[0]) for v in values):
+            notes.append(f"`{split}`: published numbers are not placed beside it: its runs do not follow the "
+                         f"published protocol ({protocol[split]})")
     by_table: dict[tuple[str, str], list[PublishedValue]] = {}
     for value in values:
         by_table.setdefault((value.source, value.table), []).append(value)

@@ -20,6 +20,7 @@ from ..metric import Column, Metric, TableSpec, active_metrics
 from ..metrics import THRESHOLD_PRESETS, Thresholds
 from ..store import frame_columns, pairs_provenance, read_run
 from .labels import LABEL_KEY, expand_run_dirs, row_name
+from .paired import TIE_MARK
 from .variants import method_difference, split_groups, variant_order
 
 __all__ = ["Column", "TableSpec", "Table", "Run", "TABLES", "SUMMARY_KEYS", "build_table", "build_tables",
@@ -114,9 +115,11 @@ class Table:
     """A built table.
 
     ``values`` is tidy, one row per (row, split, column) that has a run: ``row, split, run_id, column, value,
-    rank, mark``. ``row`` is a run's label, or its method where it has none. ``rank`` is the rank of the value as
-    printed (1 = best) among the rows of that split (competition ranking: ties share it, the next one skips),
-    NaN for unranked columns and NaN values; ``mark`` is ``"best"``, ``"second"`` or ``""``.
+    rank, mark`` (and, from :func:`row_frame`, ``lo, hi, std, seeds``; after :func:`significance`, ``p_holm``).
+    ``row`` is a run's label, or its method where it has none. ``rank`` is the rank of the value as printed
+    (1 = best) among the rows of that split (competition ranking: ties share it, the next one skips), NaN for
+    unranked columns and NaN values; ``mark`` is ``"best"``, ``"tie"`` (not significantly worse than the best)
+    or ``""``.
     ``rows`` and ``splits`` give the row and group order (first appearance in the runs).
     """
 
@@ -126,13 +129,15 @@ class Table:
     splits: list[str]
     synthetic: frozenset[str] = frozenset()  # splits whose ground truth is synthetic (printed with more decimals)
     published: tuple = ()  # PublishedRow objects (regbench.reports.published), printed after the measured rows
+    notes: tuple[str, ...] = ()  # how the marks were decided, and the comparisons too small for a test
+    reference: tuple = ()  # (name, {(split, key): text}) rows never ranked: the identity's recall, the floor
 
     def decimals(self, column: Column, split: str) -> int:
         return column.shown_decimals(split in self.synthetic)
 
     def footnotes(self) -> list[str]:
-        """One footnote per published table whose rows this table shows."""
-        return list(dict.fromkeys(row.table.footnote() for row in self.published))
+        """The marks' footnote, then one per published table whose rows this table shows."""
+        return [*self.notes, *dict.fromkeys(row.table.footnote() for row in self.published)]
 
 
 def unique_runs(runs: Iterable[Run]) -> list[Run]:
@@ -159,15 +164,22 @@ def unique_runs(runs: Iterable[Run]) -> list[Run]:
         if key in seen:
             first = seen[key]
             differ = method_difference(first.meta, run.meta)
+            if not differ and run.method == first.method and _seeds(out, key).isdisjoint({run.meta.get("seed", 0)}):
+                out.append(run)  # another seed of the same row: one row, mean and spread over the seeds
+                continue
             what = f"label {run.label!r}" if run.label else f"method {run.method!r}"
             raise RegbenchError(
                 f"runs {first.run_id!r} and {run.run_id!r} are both {what} on split {run.split_group!r}"
                 + (f" (the second with {differ})" if differ else "")
-                + "; a table row holds one run per split: label them, e.g. `regbench label RUN_DIR NAME` "
+                + "; a table row holds one run per split and seed: label them, e.g. `regbench label RUN_DIR NAME` "
                   "(or `regbench run ... --label NAME`)")
         seen[key] = run
         out.append(run)
     return out
+
+
+def _seeds(runs: list[Run], key: tuple[str, str]) -> set:
+    return {run.meta.get("seed", 0) for run in runs if (run.row, run.split_group) == key}
 
 
 def run_summary(run: Run, thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
@@ -194,39 +206,49 @@ def summary_frame(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESET
 
 
 def _marks(values: pd.Series, column: Column, decimals: int | None = None) -> tuple[pd.Series, pd.Series]:
-    """Competition ranks (1, 1, 3, ...) of the printed values of one split and column, and the marks they earn.
+    """Competition ranks (1, 1, 3, ...) of the printed values of one split and column, and the best mark.
 
-    Ranking the rounded values makes equal-looking numbers share a mark; with competition ranks a value is
-    "second" only when exactly one value beats it. Best is marked only when the values differ; second only when
-    at least three methods have a value (with two, "second" is merely "last"). NaN is never ranked.
+    Ranking the rounded values makes equal-looking numbers share the mark; best is marked only when the values
+    differ. NaN is never ranked. Which other rows are not significantly worse than the best is the paired
+    tests' to say (:func:`build_tables`), not the order of the printed values.
     """
     if column.better is None:
         return pd.Series(np.nan, index=values.index), pd.Series("", index=values.index)
     shown = values.astype(np.float64).round(column.decimals if decimals is None else decimals)
     rank = shown.rank(method="min", ascending=column.better == "lower")
-    valid = int(shown.notna().sum())
     distinct = int(shown.nunique(dropna=True))
     mark = pd.Series("", index=values.index)
     if distinct >= 2:
         mark[rank == 1] = "best"
-        if valid >= 3:
-            mark[rank == 2] = "second"
     return rank, mark
 
 
-def build_table(summary: pd.DataFrame, spec: TableSpec) -> Table:
-    """Lay one table out from a :func:`summary_frame`."""
+_EXTRA = ("lo", "hi", "std", "seeds")
+
+
+def build_table(summary: pd.DataFrame, spec: TableSpec, unranked: Iterable[str] = ()) -> Table:
+    """Lay one table out from a :func:`summary_frame` (or :func:`row_frame`, whose ``KEY_lo`` / ``KEY_hi`` /
+    ``KEY_std`` and ``seeds`` columns are carried along); the column groups in ``unranked`` get no marks."""
     if "row" not in summary:
         summary = summary.assign(row=summary["method"])
-    long = summary.melt(id_vars=["row", "split", "run_id"], value_vars=[c.key for c in spec.columns],
-                        var_name="column", value_name="value")
+    keys = [c.key for c in spec.columns]
+    long = summary.melt(id_vars=["row", "split", "run_id"], value_vars=keys, var_name="column", value_name="value")
     long["value"] = long["value"].astype(np.float64)
+    for extra in ("lo", "hi", "std"):
+        parts = [summary[f"{k}_{extra}"] if f"{k}_{extra}" in summary else pd.Series(np.nan, index=summary.index)
+                 for k in keys]
+        long[extra] = pd.concat(parts, ignore_index=True).astype(np.float64).to_numpy()
+    long["seeds"] = np.tile(summary["seeds"].to_numpy() if "seeds" in summary else np.ones(len(summary), int),
+                            len(keys))
     long["rank"] = np.nan
     long["mark"] = ""
     provenance = summary.get("gt_provenance", pd.Series("", index=summary.index)).astype(str)
     synthetic = frozenset(summary.loc[provenance.str.contains("synthetic"), "split"])
+    unranked = set(unranked)
     for column in spec.columns:
         for split, index in long[long["column"] == column.key].groupby("split").groups.items():
+            if split in unranked:
+                continue
             rank, mark = _marks(long.loc[index, "value"], column, column.shown_decimals(split in synthetic))
             long.loc[index, "rank"] = rank
             long.loc[index, "mark"] = mark
@@ -234,28 +256,178 @@ def build_table(summary: pd.DataFrame, spec: TableSpec) -> Table:
                  synthetic)
 
 
+def row_frame(runs: list[Run], thresholds: Thresholds, metrics: list[Metric] | None = None,
+              options=None, intervals: dict | None = None) -> pd.DataFrame:
+    """One row per (table row, column group): the :func:`summary_frame` numbers, averaged over a row's seeds
+    (``KEY_std``: their standard deviation, ``seeds``: how many), with the intervals (``KEY_lo`` / ``KEY_hi``)
+    where given. ``run_id`` joins the ids of a row's runs."""
+    summary = summary_frame(runs, thresholds, metrics)
+    keys = [k for k in summary.columns if k not in ("row", "method", "label", "split", "run_id", "gt_provenance",
+                                                     "rr_thresholds")]
+    grouped = summary.groupby(["row", "split"], sort=False)
+    first = grouped[["method", "label", "gt_provenance", "rr_thresholds"]].first()
+    out = first.assign(run_id=grouped["run_id"].agg(",".join), seeds=grouped.size())
+    numbers = summary[["row", "split", *keys]].assign(**{k: summary[k].astype(np.float64) for k in keys})
+    means = numbers.groupby(["row", "split"], sort=False)[keys].mean()
+    stds = numbers.groupby(["row", "split"], sort=False)[keys].std(ddof=1).add_suffix("_std")
+    out = pd.concat([out, means, stds], axis=1).reset_index()
+    if intervals:
+        for suffix, i in (("lo", 0), ("hi", 1)):
+            for key in {k for (_, _, k) in intervals}:
+                out[f"{key}_{suffix}"] = [intervals.get((r, g, key), (np.nan, np.nan))[i]
+                                          for r, g in zip(out["row"], out["split"])]
+    return out
+
+
 def build_tables(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
-                 published: list | None = None) -> list[Table]:
+                 published: list | None = None, options=None, compared: Comparison | None = None) -> list[Table]:
     """The report tables of the given runs: every metric's (paper accuracy, isotropic accuracy, recall, compute,
     then the 3DMatch recall and plugin metrics' tables where some run has a number for them); ``published``
     values (:func:`regbench.reports.published.published_values`) add rows where their split and convention
-    match."""
+    match. ``options`` (:class:`~regbench.reports.paired.ReportOptions`) say on which pairs the rows are
+    compared and how the intervals are made; the marks come from paired tests against each column's best."""
+    from .paired import ReportOptions
     from .published import rows_for
 
+    options = options or ReportOptions()
+    compared = compared or comparison(runs, thresholds, options)
     metrics = active_metrics()
-    summary = summary_frame(runs, thresholds, metrics)
+    summary = row_frame(compared.runs, thresholds, metrics, options, compared.intervals)
     tables = []
     for metric in metrics:
         for spec in metric.tables:
             # e.g. the indoor recall exists only for 3DMatch-style runs: an outdoor report prints no empty table
             if not (metric.always_reported or summary[[c.key for c in spec.columns]].notna().to_numpy().any()):
                 continue
-            table = build_table(summary, spec)
+            table = build_table(summary, spec, compared.unranked)
+            table = significance(table, compared, options)
+            if spec.name == "recall":
+                table = replace(table, reference=identity_floor(compared, thresholds, table))
             if published:
-                rows = rows_for(spec.name, [c.key for c in spec.columns], table.splits, published, thresholds)
+                rows = rows_for(spec.name, [c.key for c in spec.columns], table.splits, published, thresholds,
+                                compared.protocol_ok)
                 table = replace(table, published=tuple(rows))
             tables.append(table)
     return tables
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """What a report compares: the runs cut to their compared pairs, the rows as units, the pair counts, the
+    intervals, the groups not ranked (rows over different pairs) and notes."""
+
+    runs: list[Run]
+    units: dict
+    counts: list
+    intervals: dict
+    unranked: frozenset[str]
+    notes: list[str]
+    bootstrap: str
+    protocol_ok: dict  # column group -> "" where a run of it follows its split's published protocol, else why not
+
+
+def comparison(runs: Iterable[Run], thresholds: Thresholds, options) -> Comparison:
+    from .paired import intervals, restrict_to_common, units
+    from .published import protocol_problems
+
+    grouped = unique_runs(runs)
+    restricted, counts, notes = restrict_to_common(grouped, options.pairs)
+    rows = units(restricted, thresholds)
+    unranked = set()
+    for group in dict.fromkeys(r.split_group for r in restricted):
+        keysets = {frozenset(np.concatenate(u.keys).tolist()) for u in rows.values() if u.group == group}
+        if len(keysets) > 1:
+            unranked.add(group)
+            if options.pairs == "all":
+                notes.append(f"`{group}`: with --pairs all its rows are over different pairs, so they are not ranked")
+    spans = [k for u in rows.values() for k in u.keys]
+    from .paired import bootstrap_kind
+
+    kind = bootstrap_kind(spans)
+    problems = {}
+    for run in grouped:
+        problems.setdefault(run.split_group, []).append(protocol_problems(run))
+    protocol_ok = {g: "" if any(p == "" for p in ps) else ps[0] for g, ps in problems.items()}
+    return Comparison(restricted, rows, counts, intervals(rows, options), frozenset(unranked), notes, kind,
+                      protocol_ok)
+
+
+def significance(table: Table, compared: Comparison, options) -> Table:
+    """Mark every row not significantly worse than its column's best (``"tie"``), from paired tests against
+    the best row, Holm-corrected over every test of the table; the table's footnotes say how."""
+    from . import stats
+    from .paired import TESTS, paired_test
+
+    values = table.values
+    tests, keys = [], []
+    cache = {}
+    too_few = []
+    for column in table.spec.columns:
+        if column.better is None or column.key not in TESTS:
+            continue
+        for split, index in values[values["column"] == column.key].groupby("split").groups.items():
+            if split in compared.unranked:
+                continue
+            block = values.loc[index]
+            best = block[block["rank"] == 1]
+            if best.empty or len(block.dropna(subset=["value"])) < 2:
+                continue
+            best_row = best["row"].iloc[0]
+            for i, record in block.iterrows():
+                if record["rank"] == 1 or np.isnan(record["value"]):
+                    continue
+                quantity = TESTS[column.key]
+                cache_key = (split, best_row, record["row"], quantity)
+                if cache_key not in cache:
+                    cache[cache_key] = paired_test(compared.units[(best_row, split)],
+                                                   compared.units[(record["row"], split)], column.key)
+                result = cache[cache_key]
+                if not result.done:
+                    too_few.append(f"`{split}` {record['row']} against {best_row}, {column.family} {column.stat}"
+                                   .rstrip() + f": {result.note}")
+                    continue
+                tests.append(cache_key)
+                keys.append(i)
+    distinct = list(dict.fromkeys(tests))
+    adjusted = dict(zip(distinct, stats.holm([cache[k].p for k in distinct]))) if distinct else {}
+    marks = values["mark"].copy()
+    p_adj = pd.Series(np.nan, index=values.index)
+    for i, cache_key in zip(keys, tests):
+        p_adj[i] = adjusted[cache_key]
+        if adjusted[cache_key] >= options.alpha:
+            marks[i] = "tie"
+    values = values.assign(mark=marks, p_holm=p_adj)
+    notes = []
+    if distinct or too_few:
+        tested = {TESTS[k][1] for k in (c.key for c in table.spec.columns) if k in TESTS}
+        how = " and ".join(["Wilcoxon signed-rank tests on the per-pair errors" if "wilcoxon" in tested else "",
+                            "exact McNemar tests on success" if "mcnemar" in tested else ""]).strip(" and")
+        notes.append(f"Bold: the best value of its column group, as printed; bold with {TIE_MARK}: not significantly "
+                     f"worse than it ({how}, two-sided, paired on the pairs both rows have, Holm-corrected over the "
+                     f"{len(distinct)} tests of this table, alpha = {options.alpha:g}); plain: significantly worse.")
+    notes += too_few
+    return replace(table, values=values, notes=tuple(notes))
+
+
+def identity_floor(compared: Comparison, thresholds: Thresholds, table: Table) -> tuple:
+    """The recall of the identity transform (no motion estimated) on each group's compared pairs: the floor a
+    method must beat, shown where no row is the ``identity`` method."""
+    from ..metrics import pair_errors
+    from .paired import success
+
+    cells = {}
+    for group in table.splits:
+        members = [r for r in compared.runs if r.split_group == group]
+        if not members or any(r.method == "identity" for r in members):
+            continue
+        first = members[0].row
+        pairs = pd.concat([r.pairs for r in members if r.row == first], ignore_index=True)
+        T_gt = np.tile(np.eye(4), (len(pairs), 1, 1))
+        T_gt[:, :3, :4] = pairs[[f"gt_{k}" for k in range(12)]].to_numpy(np.float64).reshape(-1, 3, 4)
+        errors = pair_errors(np.tile(np.eye(4), (len(pairs), 1, 1)), T_gt)
+        frame = pd.DataFrame({"status": "ok", "rte_m": errors["rte_m"], "rre_deg": errors["rre_deg"]})
+        cells[(group, "rr_pct")] = f"{100 * success(frame, thresholds).mean():.1f}"
+    return (("identity (floor)", cells),) if cells else ()
 
 
 def provenance_by_split(runs: Iterable[Run]) -> dict[str, str]:
@@ -272,3 +444,13 @@ def provenance_by_split(runs: Iterable[Run]) -> dict[str, str]:
             listed = "; ".join(f"{kind} ({', '.join(ids)})" for kind, ids in kinds.items())
             out[split] = f"runs disagree: {listed}"
     return out
+
+
+def critical_differences(compared: Comparison, thresholds: Thresholds) -> list:
+    """The critical-difference analyses (:mod:`regbench.reports.cd`) of the compared rows, by recall and by
+    median RTE, where at least 3 rows ran 3 column groups."""
+    from .cd import MEASURES, critical_difference
+
+    summary = row_frame(compared.runs, thresholds)
+    out = [critical_difference(summary, measure) for measure in MEASURES]
+    return [result for result in out if result is not None]

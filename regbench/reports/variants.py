@@ -88,6 +88,24 @@ def describe(params: Mapping[str, Any], keys: Iterable[str]) -> str:
     return " ".join(parts)
 
 
+def split_overrides(meta: Mapping[str, Any]) -> dict[str, str]:
+    """The ``-s KEY=VALUE`` overrides a run was made with (``sequences=00``), as its metadata records them
+    (``split_overrides``) or, in older runs, as its recorded command line names them."""
+    recorded = meta.get("split_overrides")
+    if isinstance(recorded, Mapping):
+        return {str(k): _value_text(v) for k, v in recorded.items()}
+    command = [str(w) for w in meta.get("command") or []]
+    out = {}
+    for i, word in enumerate(command):
+        value = command[i + 1] if word in ("-s", "--set-split") and i + 1 < len(command) else None
+        if value is None and word.startswith("-s") and len(word) > 2 and "=" in word:
+            value = word[2:]
+        if value and "=" in value:
+            key, _, text = value.partition("=")
+            out[key.strip()] = text.strip()
+    return out
+
+
 def split_groups(runs: Iterable[Any]) -> dict[str, str]:
     """run id -> the column group of its numbers: the split name, with the differing parameters in brackets
     where runs of one split name ran it differently. Runs that recorded no split parameters keep the name."""
@@ -116,6 +134,10 @@ def _variants(runs: Iterable[Any]) -> dict[str, tuple[str, tuple]]:
                 continue
             flat = flats[run.run_id]
             text = describe(flat, keys)
+            # an override every run of the split shares still names the column: `kitti [sequences=00]`
+            named = {k.rsplit(".", 1)[-1] for k in keys}
+            shared = " ".join(f"{k}={v}" for k, v in split_overrides(run.meta).items() if k not in named)
+            text = " ".join(t for t in (text, shared) if t)
             out[run.run_id] = (f"{name} [{text}]" if text else name, (True, tuple(_order_key(flat, k) for k in keys)))
     return out
 
