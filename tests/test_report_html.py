@@ -127,3 +127,23 @@ def test_the_latex_report_compiles_with_booktabs(report_runs, tmp_path):
     log = (tmp_path / "main.log").read_text(errors="replace")
     assert "Undefined control sequence" not in log and "Missing $ inserted" not in log
     assert text.count("\\begin{table}") == 4 + 1 + 1 + 3  # results; robustness; distance; a sequence table per kitti group
+
+
+def test_the_critical_difference_diagram_renders_in_chromium(tmp_path):
+    runs = [synthetic_run(f"{m}-{s}", m, split_config(s), synthetic_pairs(20, 3 * i + j, 0.05 * 4**i, 0.1 * 4**i))
+            for j, s in enumerate(("sim", "sim-noise", "sim-10m")) for i, m in enumerate(("icp", "gicp", "dcp"))]
+    for run in runs:
+        write_run(tmp_path / "runs" / run.run_id, run)
+    out = tmp_path / "report.html"
+    result = CliRunner().invoke(main, ["report", str(tmp_path / "runs"), "--format", "html", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    page = out.read_text()
+    assert page.count('aria-label="Critical difference') == 2  # by recall and by median RTE
+    assert "Holm-corrected" in page and "percentile bootstrap" in page
+    facts = render(out)
+    assert facts.console_errors == [] and facts.requests == [out.resolve().as_uri()]
+    assert len(facts.figures) == 2 + 2 * 3 and all(w > 200 and h > 80 for w, h in facts.figures)
+    ranks = {row[0]: row[1] for row in facts.tables["cd_iso_rte_median_cm"]}
+    assert ranks == {"icp": "1.00", "gicp": "2.00", "dcp": "3.00"}
+    assert sorted((r[0], r[3]) for r in facts.tables["pairs"]) == sorted(
+        (s, "20") for s in ("sim", "sim-noise", "sim-10m") for _ in range(3))  # every row compared on its 20 pairs

@@ -61,6 +61,7 @@ def _exit_now(code) -> None:
 # Every command lives in a module of its own, imported only when invoked (or listed by --help).
 _LAZY_COMMANDS = {
     "analyze": "regbench.cli.analyze:analyze",
+    "compare": "regbench.cli.compare:compare",
     "data": "regbench.cli.data:data",
     "label": "regbench.cli.label:label",
     "list": "regbench.cli.listing:list_",

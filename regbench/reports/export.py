@@ -358,7 +358,7 @@ def build_report(runs: Iterable[Run], fmt: str = "md",
 
         return build_html(runs, thresholds, values, options, compared)
     tables = build_tables(runs, thresholds, values, options, compared)
-    extra = extra_sections(runs, thresholds, figures=False)[0]
+    extra = extra_sections(runs, thresholds, figures=False, compared=compared)[0]
     notes = published_notes(runs, thresholds, values, compared.protocol_ok)
     style = options.ci_style
     if fmt == "md":

@@ -119,17 +119,32 @@ def svg_markup(fig) -> str:
 
 
 def write_plots(runs: Iterable[Run], out_dir: Path | str,
-                thresholds: Thresholds | None = THRESHOLD_PRESETS["geotransformer"]) -> list[Path]:
+                thresholds: Thresholds | None = THRESHOLD_PRESETS["geotransformer"], options=None) -> list[Path]:
     """Write the report's figures under ``out_dir`` as PNG and SVG: ``ecdf_<split>_rte`` and ``ecdf_<split>_rre``
-    per column group, and the robustness and distance curves where the runs make them
-    (:func:`regbench.reports.curves.extra_sections`). Returns the paths written, PNG before SVG.
+    per column group, the robustness and distance curves where the runs make them
+    (:func:`regbench.reports.curves.extra_sections`), and the critical-difference diagrams (``cd_rr_pct``,
+    ``cd_iso_rte_median_cm``) where at least 3 rows ran 3 column groups. Returns the paths written, PNG before
+    SVG.
 
     Raises:
         RegbenchError: two different runs that would share a row, or a folder that cannot be written.
     """
+    from .cd import cd_figure
     from .curves import extra_sections
+    from .paired import ReportOptions
+    from .tables import comparison, critical_differences
 
     runs = unique_runs(runs)
+    limits = thresholds or THRESHOLD_PRESETS["geotransformer"]
     figures = ecdf_figures(runs, thresholds)
-    figures += extra_sections(runs, thresholds or THRESHOLD_PRESETS["geotransformer"])[1]
+    figures += extra_sections(runs, limits)[1]
+    compared = comparison(runs, limits, replace_ci(options or ReportOptions()))
+    figures += [(f"cd_{r.measure}", cd_figure(r)) for r in critical_differences(compared, limits)]
     return save_figures(figures, out_dir)
+
+
+def replace_ci(options):
+    """The options without intervals: a figure of average ranks needs none."""
+    from dataclasses import replace
+
+    return replace(options, ci=None)
