@@ -112,3 +112,20 @@ def test_per_sequence_numbers_where_a_split_spans_sequences():
         assert record["iso_rre_median_deg"] == pytest.approx(np.median(rre[mask]), rel=1e-6)
     single = synthetic_run("icp-one", "icp", split_config("sim"), synthetic_pairs(10, 5, 0.1, 0.2))
     assert sequence_frame(unique_runs([single])).empty
+
+
+def test_curve_numbers_are_the_metrics_own():
+    import numpy as np
+
+    from regbench.metrics import THRESHOLD_PRESETS
+    from regbench.reports.curves import curve_numbers
+    from regbench.reports.tables import Run, run_summary
+
+    from .report_data import split_config, synthetic_pairs, synthetic_run
+
+    run = synthetic_run("r", "icp", split_config("sim"), synthetic_pairs(40, 3, 0.8, 3.0, failed=4))
+    mask = np.arange(40) % 3 != 0
+    for limits in THRESHOLD_PRESETS.values():
+        ours = curve_numbers(run.pairs, limits, mask)
+        theirs = run_summary(Run(run.meta, run.pairs[mask]), limits)
+        assert ours == {k: theirs[k] for k in ours}

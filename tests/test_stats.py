@@ -115,6 +115,25 @@ def test_wilcoxon_against_its_definition():
     assert result.n == 9
 
 
+@pytest.mark.parametrize("n", [51, 120, 700])
+def test_the_large_sample_signed_rank_test_is_scipys(n):
+    rng = np.random.default_rng(n)
+    a = np.round(rng.exponential(1.0, n), 1)  # rounded: tied ranks and zero differences, as real errors have
+    b = np.round(a * rng.uniform(0.7, 1.4, n), 1)
+    ours = stats.wilcoxon(a, b)
+    d = (a - b)[a != b]
+    theirs = sps.wilcoxon(d, method="asymptotic")
+    assert ours.n == d.size and ours.statistic == pytest.approx(theirs.statistic)
+    assert ours.p == pytest.approx(theirs.pvalue, rel=1e-9)
+
+
+def test_average_ranks_are_scipys():
+    values = np.array([3.0, 1.0, 2.0, 2.0, 5.0, 1.0, 2.0])
+    ranks, ties = stats.average_ranks_1d(values)
+    np.testing.assert_array_equal(ranks, sps.rankdata(values))
+    assert sorted(ties.tolist()) == [1, 1, 2, 3]
+
+
 def test_too_few_pairs_is_said_not_tested():
     result = stats.wilcoxon(np.array([1.0, 2, 3, 4]), np.array([2.0, 3, 4, 5]))
     assert not result.done and result.note == "n = 4: too few pairs for a test"

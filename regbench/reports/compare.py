@@ -66,15 +66,16 @@ def compare_runs(a: Run, b: Run, thresholds: Thresholds, options: ReportOptions 
     counts = None
     if options.ci is not None:
         rng = stats.rng_for(options.seed, "compare", str(common.size))
-        counts = stats.resample_counts(common.size, options.resamples, rng,
-                                       clusters if len(set(clusters)) > 1 else None)
+        counts = stats.Draws(stats.resample_counts(common.size, options.resamples, rng,
+                                                   clusters if len(set(clusters)) > 1 else None))
+        rep_a, rep_b = stats.replicates(sa, counts), stats.replicates(sb, counts)
     labels = _labels()
     numbers = []
     for key in sa:
         va, vb = sa[key].value(), sb[key].value()
         lo = hi = float("nan")
         if counts is not None:
-            lo, hi = stats.interval(sa[key].replicates(counts) - sb[key].replicates(counts), options.ci)
+            lo, hi = stats.interval(rep_a[key] - rep_b[key], options.ci)
         numbers.append((labels.get(key, key), key, va, vb, va - vb, lo, hi))
     results = [stats.mcnemar(qa[q] > 0, qb[q] > 0) if test == "mcnemar" else stats.wilcoxon(qa[q], qb[q])
                for _, q, test in FAMILY]

@@ -8,7 +8,8 @@
   the length of their ground-truth translation and gives the same three numbers per bin.
 - A **sequence breakdown** gives them per sequence where a split's pairs span several.
 
-Every number is :func:`regbench.reports.tables.run_summary` over the run's stored pairs (or a subset of them).
+Every number is the metrics' own over the run's stored pairs (or a subset of them): :func:`curve_numbers`, equal to
+:func:`regbench.reports.tables.run_summary`'s (tested).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from ..metrics import THRESHOLD_PRESETS, Thresholds
-from .tables import Run, run_summary, unique_runs
+from .tables import Run, unique_runs
 from .variants import differing_keys, flat_split_parameters
 
 # (summary key, axis label): the numbers of every curve and breakdown
@@ -95,13 +96,31 @@ def robustness_frame(series: Series, thresholds: Thresholds = THRESHOLD_PRESETS[
     """One row per (row label, x): ``row, x, clean, run_id, split`` and the numbers of :data:`CURVE_NUMBERS`."""
     rows = []
     for x, run in series.points:
-        summary = run_summary(run, thresholds)
-        rows.append({"row": run.row, "x": x, "clean": run.run_id in series.clean, "run_id": run.run_id, "split": run.split_group, "pairs": summary["pairs"],
-                     **{key: summary[key] for key, _ in CURVE_NUMBERS}})
+        summary = curve_numbers(run.pairs, thresholds)
+        rows.append({"row": run.row, "x": x, "clean": run.run_id in series.clean, "run_id": run.run_id,
+                     "split": run.split_group, **summary})
     frame = pd.DataFrame(rows)
     order = {row: i for i, row in enumerate(dict.fromkeys(frame["row"]))}
     return frame.sort_values(["row", "x"], key=lambda c: c.map(order) if c.name == "row" else c,
                              kind="stable").reset_index(drop=True)
+
+
+def curve_numbers(pairs: pd.DataFrame, thresholds: Thresholds, mask: np.ndarray | None = None) -> dict:
+    """``pairs`` and the numbers of :data:`CURVE_NUMBERS` of some pairs, as the metrics define them (RR over
+    all pairs, failed ones never a success; medians over all pairs, failures at their initial guess), straight
+    from the error columns (equal to :func:`~regbench.reports.tables.run_summary`'s: tested)."""
+    from .paired import success
+
+    rte = pairs["rte_m"].to_numpy(np.float64)
+    rre = pairs["rre_deg"].to_numpy(np.float64)
+    ok = success(pairs, thresholds)
+    if mask is not None:
+        rte, rre, ok = rte[mask], rre[mask], ok[mask]
+    n = rte.size
+    nan = float("nan")
+    return {"pairs": n, "rr_pct": 100.0 * ok.mean() if n else nan,
+            "iso_rte_median_cm": 100.0 * float(np.median(rte)) if n else nan,
+            "iso_rre_median_deg": float(np.median(rre)) if n else nan}
 
 
 def _subset_rows(run: Run, masks: Iterable[tuple[object, np.ndarray]], thresholds: Thresholds) -> list[dict]:
@@ -109,9 +128,7 @@ def _subset_rows(run: Run, masks: Iterable[tuple[object, np.ndarray]], threshold
     for key, mask in masks:
         if not mask.any():
             continue
-        summary = run_summary(Run(run.meta, run.pairs[mask], run.group), thresholds)
-        rows.append({"row": run.row, "key": key, "pairs": summary["pairs"],
-                     **{k: summary[k] for k, _ in CURVE_NUMBERS}})
+        rows.append({"row": run.row, "key": key, **curve_numbers(run.pairs, thresholds, mask)})
     return rows
 
 

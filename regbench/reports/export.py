@@ -9,7 +9,7 @@ from collections.abc import Iterable
 from ..errors import RegbenchError, UnknownNameError
 from ..metrics import PAIR_COLUMNS, THRESHOLD_PRESETS, Thresholds
 from .paired import TIE_MARK, ReportOptions
-from .tables import Run, Table, build_tables, comparison, provenance_by_split, row_frame, unique_runs
+from .tables import Run, Table, build_tables, comparison, provenance_by_split, unique_runs
 
 FORMATS = ("md", "csv", "latex", "html")
 
@@ -311,7 +311,7 @@ def _latex_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
 def csv_frame(compared, thresholds: Thresholds):
     """One row per (row, column group): every number in report units, with ``KEY_lo`` / ``KEY_hi`` (the
     interval), ``KEY_std`` (over seeds), ``seeds`` and ``pairs_compared``."""
-    frame = row_frame(compared.runs, thresholds, intervals=compared.intervals)
+    frame = compared.frame(thresholds).copy()
     used = {(c.row, c.group): c.used for c in compared.counts}
     frame["pairs_compared"] = [used.get((r, g), 0) for r, g in zip(frame["row"], frame["split"])]
     return frame

@@ -96,7 +96,7 @@ def restrict_to_common(runs: list, mode: str = "common") -> tuple[list, list[Pai
             used = 0
             for run in members:
                 keys = pair_keys(run)
-                mask = np.ones(keys.size, bool) if common is None else np.isin(keys, list(common))
+                mask = np.ones(keys.size, bool) if common is None else pd.Index(keys).isin(list(common))
                 keep[run.run_id] = mask
                 used += int(mask.sum())
             counts.append(PairCount(row, group, len(keysets[row]), used))
@@ -190,8 +190,15 @@ class Unit:
         return [run.meta.get("seed", 0) for run in self.runs]
 
     def pooled(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        """(keys, values) of a quantity over every seed's pairs."""
-        return np.concatenate(self.keys), np.concatenate([q[name] for q in self.q])
+        """(keys, values) of a quantity over every seed's pairs, sorted by key (computed once)."""
+        cache = self.__dict__.setdefault("_pooled", {})
+        if "keys" not in cache:
+            keys = np.concatenate(self.keys)
+            cache["order"] = np.argsort(keys, kind="stable")
+            cache["keys"] = keys[cache["order"]]
+        if name not in cache:
+            cache[name] = np.concatenate([q[name] for q in self.q])[cache["order"]]
+        return cache["keys"], cache[name]
 
 
 def units(runs: list, thresholds: Thresholds) -> dict[tuple[str, str], Unit]:
@@ -221,11 +228,10 @@ def intervals(units_: dict[tuple[str, str], Unit], options: ReportOptions) -> di
             if signature not in draws:
                 clusters = sequences_of(keys[order])
                 rng = stats.rng_for(options.seed, group, str(keys.size))
-                draws[signature] = stats.resample_counts(keys.size, options.resamples, rng,
-                                                         clusters if len(set(clusters)) > 1 else None)
-            weights = draws[signature]
+                draws[signature] = stats.Draws(stats.resample_counts(keys.size, options.resamples, rng,
+                                                                     clusters if len(set(clusters)) > 1 else None))
             ordered = {name: values[order] for name, values in q.items()}
-            replicate_sets.append({k: s.replicates(weights) for k, s in pair_stats(ordered).items()})
+            replicate_sets.append(stats.replicates(pair_stats(ordered), draws[signature]))
         for key in TESTED_KEYS:
             replicates = np.mean([r[key] for r in replicate_sets], axis=0)
             out[(row, group, key)] = stats.interval(replicates, options.ci)
@@ -244,7 +250,10 @@ def paired_test(a: Unit, b: Unit, key: str) -> stats.TestResult:
     quantity, test, successes = TESTS[key]
     keys_a, values_a = a.pooled(quantity)
     keys_b, values_b = b.pooled(quantity)
-    common, ia, ib = np.intersect1d(keys_a, keys_b, assume_unique=True, return_indices=True)
+    if keys_a.size == keys_b.size and (keys_a == keys_b).all():  # the common pairs: no intersection to make
+        ia = ib = slice(None)
+    else:
+        _, ia, ib = np.intersect1d(keys_a, keys_b, assume_unique=True, return_indices=True)
     va, vb = values_a[ia], values_b[ib]
     if test == "mcnemar":
         return stats.mcnemar(va > 0, vb > 0)

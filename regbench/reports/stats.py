@@ -50,31 +50,87 @@ class PairStat:
 
     def replicates(self, weights: np.ndarray) -> np.ndarray:
         """The statistic under each row of ``weights`` (B, n): (B,)."""
-        weights = np.asarray(weights)
-        if self.num.size == 0 or not np.isfinite(self.num).all():
-            return np.full(weights.shape[0], np.nan)
-        if self.kind == "median":
-            return self.scale * weighted_median(self.num, weights)
-        top = weights @ self.num
-        bottom = weights.sum(axis=1) if self.den is None else weights @ self.den
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out = np.where(bottom > 0, top / np.where(bottom > 0, bottom, 1), np.nan)
-        return self.scale * (np.sqrt(out) if self.root else out)
+        return replicates({"s": self}, Draws(weights))["s"]
 
 
-def weighted_median(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
+class Draws:
+    """Bootstrap counts (B, n) kept in the two layouts the statistics need: float rows for the weighted sums
+    (one matrix product for every ratio of a run), and an (n, B) integer copy whose rows, gathered in the order
+    of sorted values and summed down the pairs, give every resample's cumulative weights for the medians."""
+
+    def __init__(self, counts: np.ndarray):
+        counts = np.asarray(counts)
+        self.counts = counts
+        self.rows = counts.astype(np.float64)
+        self.columns = np.ascontiguousarray(counts.T.astype(np.int32))
+        self.totals = counts.sum(axis=1)
+
+    @property
+    def n_resamples(self) -> int:
+        return self.counts.shape[0]
+
+
+def replicates(statistics: dict[str, PairStat], draws: Draws) -> dict[str, np.ndarray]:
+    """Every statistic under every resample, computed together: the ratios' numerators and denominators as one
+    matrix product, the medians by cumulative weights."""
+    out: dict[str, np.ndarray] = {}
+    ratios = {k: s for k, s in statistics.items() if s.kind == "ratio"}
+    vectors, where = [], {}
+    for key, stat in ratios.items():
+        if stat.num.size == 0 or not np.isfinite(stat.num).all():
+            out[key] = np.full(draws.n_resamples, np.nan)
+            continue
+        where[key] = (len(vectors), None if stat.den is None else len(vectors) + 1)
+        vectors += [stat.num] if stat.den is None else [stat.num, stat.den]
+    if vectors:
+        sums = draws.rows @ np.stack(vectors, axis=1)
+        for key, (i, j) in where.items():
+            stat = ratios[key]
+            top, bottom = sums[:, i], (draws.totals if j is None else sums[:, j])
+            with np.errstate(invalid="ignore", divide="ignore"):
+                value = np.where(bottom > 0, top / np.where(bottom > 0, bottom, 1), np.nan)
+            out[key] = stat.scale * (np.sqrt(value) if stat.root else value)
+    for key, stat in statistics.items():
+        if stat.kind == "median":
+            out[key] = (np.full(draws.n_resamples, np.nan) if stat.num.size == 0 or not np.isfinite(stat.num).all()
+                        else stat.scale * weighted_median(stat.num, draws))
+    return out
+
+
+def weighted_median(values: np.ndarray, weights) -> np.ndarray:
     """numpy's median of ``values`` with each repeated ``weights[b]`` times, for every row b: (B,).
 
     The values are sorted once; in the expanded sorted array of N_b items the middle positions (N_b - 1) // 2
     and N_b // 2 are found on the cumulative weights."""
+    draws = weights if isinstance(weights, Draws) else Draws(weights)
     order = np.argsort(values, kind="stable")
     x = values[order]
-    cum = np.cumsum(weights[:, order], axis=1)
-    total = cum[:, -1]
-    lo = np.argmax(cum > ((total - 1) // 2)[:, None], axis=1)
-    hi = np.argmax(cum > (total // 2)[:, None], axis=1)
+    counts = draws.columns[order]  # (n, B): resample b's counts of the pairs in value order
+    total = draws.totals
+    lo, hi = _position(counts, (total - 1) // 2), _position(counts, total // 2)
     out = (x[lo] + x[hi]) / 2.0
     return np.where(total > 0, out, np.nan)
+
+
+_BLOCK = 32
+
+
+def _position(counts: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """For each column b of ``counts`` (n, B), the first row j whose cumulative count exceeds ``k[b]``.
+
+    A cumulative sum down all n rows is numpy's slow accumulate; instead the rows are summed in blocks of 32
+    (a fast reduction), the block holding position k is found on the blocks' cumulative sums, and only that
+    block's 32 counts are accumulated."""
+    n, b = counts.shape
+    pad = (-n) % _BLOCK
+    if pad:
+        counts = np.concatenate([counts, np.zeros((pad, b), counts.dtype)])
+    blocks = counts.reshape(-1, _BLOCK, b)
+    ends = np.cumsum(blocks.sum(axis=1), axis=0)  # (n / 32, B)
+    block = np.argmax(ends > k[None, :], axis=0)  # (B,)
+    before = np.where(block > 0, ends[np.maximum(block - 1, 0), np.arange(b)], 0)
+    inside = np.cumsum(blocks[block, :, np.arange(b)], axis=1) + before[:, None]  # (B, 32)
+    return block * _BLOCK + np.argmax(inside > k[:, None], axis=1)
 
 
 def resample_counts(n: int, n_resamples: int, rng: np.random.Generator,
@@ -155,8 +211,39 @@ def wilcoxon(a: np.ndarray, b: np.ndarray) -> TestResult:
     n = int(np.count_nonzero(d))
     if n < MIN_PAIRS:
         return too_few("wilcoxon", n)
-    result = stats.wilcoxon(d, zero_method="wilcox", alternative="two-sided")
-    return TestResult("wilcoxon", n, float(result.statistic), float(result.pvalue))
+    d = d[d != 0]
+    if n <= EXACT_LIMIT:
+        result = stats.wilcoxon(d, zero_method="wilcox", alternative="two-sided")
+        return TestResult("wilcoxon", n, float(result.statistic), float(result.pvalue))
+    return _signed_rank_normal(d)
+
+
+EXACT_LIMIT = 50  # scipy's own: exact null distribution up to 50 pairs, the normal approximation above
+
+
+def _signed_rank_normal(d: np.ndarray) -> TestResult:
+    """The signed-rank test's normal approximation (what ``scipy.stats.wilcoxon`` does above 50 non-zero
+    differences: no continuity correction, the variance corrected for tied ranks), written out because a
+    report makes hundreds of them and scipy's call costs ten times the arithmetic (tested equal)."""
+    n = d.size
+    ranks, ties = average_ranks_1d(np.abs(d))
+    r_plus = float(ranks[d > 0].sum())
+    statistic = min(r_plus, n * (n + 1) / 2 - r_plus)
+    variance = n * (n + 1) * (2 * n + 1) / 24 - float((ties**3 - ties).sum()) / 48
+    z = (statistic - n * (n + 1) / 4) / math.sqrt(variance)
+    return TestResult("wilcoxon", n, statistic, min(1.0, math.erfc(abs(z) / math.sqrt(2))))
+
+
+def average_ranks_1d(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ranks 1..n of ``values``, ties sharing their mean rank (``scipy.stats.rankdata``'s default), and the
+    sizes of the groups of tied values."""
+    order = np.argsort(values, kind="stable")
+    _, inverse, counts = np.unique(values[order], return_inverse=True, return_counts=True)
+    ends = np.cumsum(counts)
+    mean_rank = ends - (counts - 1) / 2.0
+    ranks = np.empty(values.size)
+    ranks[order] = mean_rank[inverse]
+    return ranks, counts
 
 
 def mcnemar(success_a: np.ndarray, success_b: np.ndarray) -> TestResult:

@@ -8,7 +8,7 @@ Presentation (Markdown, CSV, LaTeX) lives in :mod:`regbench.reports.export`.
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -69,10 +69,12 @@ class Run:
     def gt_provenance(self) -> str:
         """What the stored pairs say (as ``summary.json`` does), so that a run stopped before its summary was
         written is not reported with the split's provenance where a perturbation replaced the ground truth."""
-        default = str(self.meta.get("gt_provenance", "unknown"))
-        if "gt_provenance" not in self.pairs:
-            return default
-        return pairs_provenance(self.pairs["gt_provenance"].dropna().unique(), default)
+        cache = self.__dict__.setdefault("_cache", {})  # asked for per table cell: read the pairs once
+        if "gt_provenance" not in cache:
+            default = str(self.meta.get("gt_provenance", "unknown"))
+            cache["gt_provenance"] = (default if "gt_provenance" not in self.pairs else
+                                      pairs_provenance(self.pairs["gt_provenance"].dropna().unique(), default))
+        return cache["gt_provenance"]
 
 
 def load_runs(run_dirs: Iterable[Path | str]) -> list[Run]:
@@ -185,11 +187,14 @@ def _seeds(runs: list[Run], key: tuple[str, str]) -> set:
 def run_summary(run: Run, thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
                 metrics: list[Metric] | None = None) -> dict[str, Any]:
     """One run's printed numbers, in report units, keyed by the metrics' table columns (plus its identity)."""
-    columns = frame_columns(run.pairs)
+    metrics = active_metrics() if metrics is None else metrics
+    # only the metrics' own columns: the 24 transform columns would triple the conversion's cost
+    needed = ["pair_id", "status", *dict.fromkeys(c for m in metrics for c in m.columns)]
+    columns = frame_columns(run.pairs[[c for c in needed if c in run.pairs]])
     out: dict[str, Any] = {"row": run.row, "method": run.method, "label": run.label or "",
                            "split": run.split_group, "run_id": run.run_id, "gt_provenance": run.gt_provenance,
                            "rr_thresholds": thresholds.label()}
-    for metric in active_metrics() if metrics is None else metrics:
+    for metric in metrics:
         out.update(metric.report(columns, thresholds))
     return out
 
@@ -292,7 +297,7 @@ def build_tables(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS
     options = options or ReportOptions()
     compared = compared or comparison(runs, thresholds, options)
     metrics = active_metrics()
-    summary = row_frame(compared.runs, thresholds, metrics, options, compared.intervals)
+    summary = compared.frame(thresholds)
     tables = []
     for metric in metrics:
         for spec in metric.tables:
@@ -324,6 +329,13 @@ class Comparison:
     notes: list[str]
     bootstrap: str
     protocol_ok: dict  # column group -> "" where a run of it follows its split's published protocol, else why not
+    cache: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def frame(self, thresholds: Thresholds) -> pd.DataFrame:
+        """:func:`row_frame` of the compared runs with their intervals (computed once per thresholds)."""
+        if thresholds not in self.cache:
+            self.cache[thresholds] = row_frame(self.runs, thresholds, intervals=self.intervals)
+        return self.cache[thresholds]
 
 
 def comparison(runs: Iterable[Run], thresholds: Thresholds, options) -> Comparison:
@@ -451,6 +463,6 @@ def critical_differences(compared: Comparison, thresholds: Thresholds) -> list:
     median RTE, where at least 3 rows ran 3 column groups."""
     from .cd import MEASURES, critical_difference
 
-    summary = row_frame(compared.runs, thresholds)
+    summary = compared.frame(thresholds)
     out = [critical_difference(summary, measure) for measure in MEASURES]
     return [result for result in out if result is not None]
