@@ -151,6 +151,8 @@ def test_exact_mcnemar_against_the_textbook_table():
     assert result.statistic == 6 and result.p == pytest.approx(by_hand) and round(result.p, 4) == 0.0525
     assert stats.mcnemar(second, first).p == pytest.approx(by_hand)  # symmetric
     assert stats.mcnemar(first, first).p == 1.0  # no discordant pair: no difference
+    for k, n in ((0, 7), (3, 10), (5, 10), (40, 100), (300, 700)):
+        assert stats.binomial_half_two_sided(k, n) == pytest.approx(sps.binomtest(k, n, 0.5).pvalue, rel=1e-12)
 
 
 def test_holm_by_hand():
@@ -173,7 +175,11 @@ def test_friedman_and_nemenyi_against_demsar():
     # Demšar 2006, Table 5(a): q_0.05 for 2..10 classifiers
     for classifiers, q in zip(range(2, 11), (1.960, 2.343, 2.569, 2.728, 2.850, 2.949, 3.031, 3.102, 3.164)):
         assert stats.nemenyi_q(classifiers) == pytest.approx(q, abs=1e-3)  # the table has 3 decimals
+        assert stats.nemenyi_q(classifiers, table=True) == q
     assert stats.nemenyi_cd(4, 5) == pytest.approx(2.569 * math.sqrt(4 * 5 / 30), abs=1e-3)
+    tied = np.array([[1, 1, 2, 3], [2, 2, 2, 1], [0.5, 0.7, 0.7, 0.9], [3, 1, 2, 2]], dtype=float)
+    ours, theirs = stats.friedman(tied), sps.friedmanchisquare(*tied.T)
+    assert ours[0] == pytest.approx(theirs.statistic) and ours[1] == pytest.approx(theirs.pvalue)
 
 
 def test_options_refuse_nonsense():

@@ -21,10 +21,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from fractions import Fraction
 
 import numpy as np
 
-N_RESAMPLES = 2000
+N_RESAMPLES = 1000
 CONFIDENCE = 0.95
 ALPHA = 0.05
 MIN_PAIRS = 6  # below this a two-sided signed-rank or sign test cannot reach p < 0.05 (exact p >= 0.0625 at n = 5)
@@ -203,8 +204,6 @@ def too_few(test: str, n: int) -> TestResult:
 def wilcoxon(a: np.ndarray, b: np.ndarray) -> TestResult:
     """Two-sided Wilcoxon signed-rank test of paired values (``scipy.stats.wilcoxon``, zero differences
     dropped: Wilcoxon's own rule; exact p-values for small samples without ties, as scipy chooses)."""
-    from scipy import stats
-
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     keep = np.isfinite(a) & np.isfinite(b)
     d = a[keep] - b[keep]
@@ -213,6 +212,8 @@ def wilcoxon(a: np.ndarray, b: np.ndarray) -> TestResult:
         return too_few("wilcoxon", n)
     d = d[d != 0]
     if n <= EXACT_LIMIT:
+        from scipy import stats  # scipy.stats costs a second to import: only for the exact small-sample test
+
         result = stats.wilcoxon(d, zero_method="wilcox", alternative="two-sided")
         return TestResult("wilcoxon", n, float(result.statistic), float(result.pvalue))
     return _signed_rank_normal(d)
@@ -250,16 +251,20 @@ def mcnemar(success_a: np.ndarray, success_b: np.ndarray) -> TestResult:
     """Exact McNemar test: a two-sided binomial test (p = 1/2) on the discordant pairs. ``statistic`` is the
     count of pairs only ``a`` got right (b in the usual 2x2 table); a test needs at least :data:`MIN_PAIRS`
     pairs in all."""
-    from scipy import stats
-
     a, b = np.asarray(success_a, dtype=bool), np.asarray(success_b, dtype=bool)
     if a.size < MIN_PAIRS:
         return too_few("mcnemar", int(a.size))
     only_a, only_b = int((a & ~b).sum()), int((~a & b).sum())
     if only_a + only_b == 0:
         return TestResult("mcnemar", int(a.size), 0.0, 1.0)
-    p = stats.binomtest(only_a, only_a + only_b, 0.5, alternative="two-sided").pvalue
-    return TestResult("mcnemar", int(a.size), float(only_a), float(p))
+    return TestResult("mcnemar", int(a.size), float(only_a), binomial_half_two_sided(only_a, only_a + only_b))
+
+
+def binomial_half_two_sided(k: int, n: int) -> float:
+    """The exact two-sided binomial test of k successes in n trials at p = 1/2 (``scipy.stats.binomtest``'s
+    p-value; tested equal): 2 P(X <= min(k, n - k)), at most 1, in exact integer arithmetic."""
+    tail = sum(math.comb(n, i) for i in range(min(k, n - k) + 1))
+    return min(1.0, float(Fraction(2 * tail, 2**n)))
 
 
 def holm(p_values: list[float] | np.ndarray) -> np.ndarray:
@@ -278,28 +283,42 @@ def holm(p_values: list[float] | np.ndarray) -> np.ndarray:
 
 # --- across splits: Friedman, then Nemenyi (Demšar 2006) -------------------------------------------------------
 
+def block_ranks(scores: np.ndarray, higher_is_better: bool) -> np.ndarray:
+    """(N blocks, k methods) scores -> (N, k) ranks within each block, 1 = best, ties sharing the mean rank."""
+    scores = np.asarray(scores, dtype=np.float64)
+    return np.stack([average_ranks_1d(-row if higher_is_better else row)[0] for row in scores])
+
+
 def average_ranks(scores: np.ndarray, higher_is_better: bool) -> np.ndarray:
     """(N blocks, k methods) scores -> (k,) average ranks, 1 = best, ties sharing the mean rank."""
-    from scipy.stats import rankdata
-
-    scores = np.asarray(scores, dtype=np.float64)
-    ranks = rankdata(-scores if higher_is_better else scores, axis=1)
-    return ranks.mean(axis=0)
+    return block_ranks(scores, higher_is_better).mean(axis=0)
 
 
 def friedman(scores: np.ndarray) -> tuple[float, float]:
-    """Friedman's chi-square and its p-value over (N blocks, k methods) scores (``scipy.stats.
-    friedmanchisquare``, with its tie correction)."""
-    from scipy import stats
+    """Friedman's chi-square and its p-value over (N blocks, k methods) scores, with the tie correction
+    (``scipy.stats.friedmanchisquare``'s; tested equal): 12 N / (k (k + 1)) * sum_j (R_j - (k + 1) / 2)^2,
+    divided by 1 - sum(t^3 - t) / (N k (k^2 - 1)) over the groups of tied scores of every block."""
+    from scipy.special import chdtrc
 
     scores = np.asarray(scores, dtype=np.float64)
-    result = stats.friedmanchisquare(*scores.T)
-    return float(result.statistic), float(result.pvalue)
+    n, k = scores.shape
+    ranks = block_ranks(scores, higher_is_better=False)
+    ties = sum(float((t**3 - t).sum()) for t in (np.unique(row, return_counts=True)[1] for row in scores))
+    statistic = 12.0 * n / (k * (k + 1)) * float(((ranks.mean(axis=0) - (k + 1) / 2.0) ** 2).sum())
+    statistic /= 1.0 - ties / (n * k * (k * k - 1))
+    return statistic, float(chdtrc(k - 1, statistic))
 
 
-def nemenyi_q(k: int, alpha: float = ALPHA) -> float:
-    """The Nemenyi critical value q_alpha for k methods: the studentized range's quantile over sqrt(2)
-    (Demšar 2006, Table 5: 1.960, 2.343, 2.569, ... at alpha 0.05)."""
+# Demšar 2006, Table 5(a): q_0.05 for k = 2..10 (the studentized range's quantile over sqrt(2))
+_NEMENYI_Q05 = {2: 1.960, 3: 2.343, 4: 2.569, 5: 2.728, 6: 2.850, 7: 2.949, 8: 3.031, 9: 3.102, 10: 3.164}
+
+
+def nemenyi_q(k: int, alpha: float = ALPHA, table: bool = False) -> float:
+    """The Nemenyi critical value q_alpha for k methods: the studentized range's quantile (infinite degrees of
+    freedom) over sqrt(2) (Demšar 2006, Table 5: 1.960, 2.343, 2.569, ... at alpha 0.05). ``table``: Demšar's
+    three-decimal value where it has one, without scipy."""
+    if table and alpha == 0.05 and k in _NEMENYI_Q05:
+        return _NEMENYI_Q05[k]
     from scipy.stats import studentized_range
 
     return float(studentized_range.ppf(1 - alpha, k, np.inf) / math.sqrt(2))
@@ -307,4 +326,4 @@ def nemenyi_q(k: int, alpha: float = ALPHA) -> float:
 
 def nemenyi_cd(k: int, n_blocks: int, alpha: float = ALPHA) -> float:
     """Critical difference of average ranks: q_alpha * sqrt(k (k + 1) / (6 N))."""
-    return nemenyi_q(k, alpha) * math.sqrt(k * (k + 1) / (6.0 * n_blocks))
+    return nemenyi_q(k, alpha, table=True) * math.sqrt(k * (k + 1) / (6.0 * n_blocks))
