@@ -62,6 +62,7 @@ def _exit_now(code) -> None:
 _LAZY_COMMANDS = {
     "analyze": "regbench.cli.analyze:analyze",
     "compare": "regbench.cli.compare:compare",
+    "robustness": "regbench.cli.robustness:robustness",
     "data": "regbench.cli.data:data",
     "label": "regbench.cli.label:label",
     "list": "regbench.cli.listing:list_",
