@@ -34,8 +34,25 @@ def test_pair_bootstrap_equals_a_plain_resampling_loop(kind):
                    "rmse": (PairStat("ratio", x**2, root=True), lambda v: np.sqrt(np.mean(v**2)))}[kind]
     counts = stats.resample_counts(x.size, 500, np.random.default_rng(11))
     assert counts.shape == (500, 41) and (counts.sum(axis=1) == 41).all()
-    np.testing.assert_allclose(stat.replicates(counts), _loop_replicates(x, plain, 500, 11), rtol=1e-12)
+    # the resamples' sums are float32 matrix products (1e-6 relative), the medians exact
+    np.testing.assert_allclose(stat.replicates(counts), _loop_replicates(x, plain, 500, 11), rtol=2e-6)
     assert stat.value() == pytest.approx(plain(x), rel=1e-12)
+
+
+@pytest.mark.parametrize("clusters", [None, "lopsided"])
+def test_the_windowed_median_equals_numpys_on_every_resample(clusters):
+    """Above 512 pairs a resample's median is looked for in the middle 256 sorted values first; lopsided
+    clusters (one of 20 pairs, one of 880) push many resamples' medians out of it, onto the full search."""
+    rng = np.random.default_rng(8)
+    n = 900
+    x = np.round(rng.exponential(1.0, n), 2)  # ties
+    labels = None if clusters is None else np.array(["a"] * 20 + ["b"] * 880)
+    if labels is not None:
+        x[:20] += 50.0  # the small cluster holds the large values: drawing it twice moves the median far
+    counts = stats.resample_counts(n, 400, np.random.default_rng(3), labels)
+    expected = [np.median(np.repeat(x, counts[b])) for b in range(400)]
+    np.testing.assert_array_equal(PairStat("median", x).replicates(counts), expected)
+    np.testing.assert_array_equal(stats.weighted_median(x, counts), expected)
 
 
 def test_ratio_over_successes_and_the_weighted_median_of_an_even_count():

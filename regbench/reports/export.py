@@ -149,8 +149,8 @@ def comparison_notes(compared, options: ReportOptions) -> list[str]:
     else:
         shown = "± half the interval's width" if options.ci_style == "pm" else "[low, high]"
         lines.append(f"Intervals: {100 * options.ci:g} % percentile bootstrap over {compared.bootstrap}, "
-                     f"{options.resamples} resamples, seed {options.seed}, printed as {shown}; rows of one column "
-                     f"group over the same pairs share the draws. Rows of several seeds print the mean ± the "
+                     f"{options.resamples} resamples, seed {options.seed}, printed as {shown}; rows over the same "
+                     f"pairs share the draws. Rows of several seeds print the mean ± the "
                      f"standard deviation over the seeds.")
     return lines + compared.notes
 

@@ -214,8 +214,8 @@ def units(runs: list, thresholds: Thresholds) -> dict[tuple[str, str], Unit]:
 def intervals(units_: dict[tuple[str, str], Unit], options: ReportOptions) -> dict[tuple[str, str, str], tuple]:
     """(row, group, key) -> (lo, hi) of every tested number: a percentile bootstrap over pairs, or a cluster
     bootstrap over sequences and their pairs where the pairs come from several (:func:`stats.resample_counts`).
-    Runs of one group over the same pairs share the draws (a paired bootstrap); a row of several seeds averages
-    its seeds' replicates."""
+    Runs over the same pairs share the draws (a paired bootstrap), in whatever column group; a row of several
+    seeds averages its seeds' replicates."""
     out = {}
     if options.ci is None:
         return out
@@ -224,10 +224,10 @@ def intervals(units_: dict[tuple[str, str], Unit], options: ReportOptions) -> di
         replicate_sets = []
         for keys, q in zip(unit.keys, unit.q):
             order = np.argsort(keys, kind="stable")  # the draws index pairs by key, whatever the stored order
-            signature = (group, tuple(keys[order]))
+            signature = tuple(keys[order])  # the same pairs get the same draws, in every column group
             if signature not in draws:
                 clusters = sequences_of(keys[order])
-                rng = stats.rng_for(options.seed, group, str(keys.size))
+                rng = stats.rng_for(options.seed, str(keys.size), str(signature[0]), str(signature[-1]))
                 draws[signature] = stats.Draws(stats.resample_counts(keys.size, options.resamples, rng,
                                                                      clusters if len(set(clusters)) > 1 else None))
             ordered = {name: values[order] for name, values in q.items()}

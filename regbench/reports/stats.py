@@ -47,7 +47,16 @@ class PairStat:
     root: bool = False
 
     def value(self) -> float:
-        return float(self.replicates(np.ones((1, self.num.size), dtype=np.int64))[0])
+        """The statistic itself (every weight 1), in float64."""
+        if self.num.size == 0 or not np.isfinite(self.num).all():
+            return float("nan")
+        if self.kind == "median":
+            return float(self.scale * np.median(self.num))
+        bottom = float(self.num.size if self.den is None else self.den.sum())
+        if bottom <= 0:
+            return float("nan")
+        value = float(self.num.sum()) / bottom
+        return float(self.scale * (math.sqrt(value) if self.root else value))
 
     def replicates(self, weights: np.ndarray) -> np.ndarray:
         """The statistic under each row of ``weights`` (B, n): (B,)."""
@@ -55,14 +64,14 @@ class PairStat:
 
 
 class Draws:
-    """Bootstrap counts (B, n) kept in the two layouts the statistics need: float rows for the weighted sums
+    """Bootstrap counts (B, n) kept in the two layouts the statistics need: float32 rows for the weighted sums
     (one matrix product for every ratio of a run), and an (n, B) integer copy whose rows, gathered in the order
     of sorted values and summed down the pairs, give every resample's cumulative weights for the medians."""
 
     def __init__(self, counts: np.ndarray):
         counts = np.asarray(counts)
         self.counts = counts
-        self.rows = counts.astype(np.float64)
+        self.rows = counts.astype(np.float32)  # counts are exact in float32; half the memory traffic of float64
         self.columns = np.ascontiguousarray(counts.T.astype(np.int32))
         self.totals = counts.sum(axis=1)
 
@@ -72,44 +81,78 @@ class Draws:
 
 
 def replicates(statistics: dict[str, PairStat], draws: Draws) -> dict[str, np.ndarray]:
-    """Every statistic under every resample, computed together: the ratios' numerators and denominators as one
-    matrix product, the medians by cumulative weights."""
+    """Every statistic under every resample, computed together: one matrix product gives the ratios'
+    numerators and denominators and, for each median, the count of draws below its window (:func:`
+    weighted_median`); the medians then search their windows."""
     out: dict[str, np.ndarray] = {}
-    ratios = {k: s for k, s in statistics.items() if s.kind == "ratio"}
-    vectors, where = [], {}
-    for key, stat in ratios.items():
+    vectors: list[np.ndarray] = []
+    ratios, medians = {}, {}
+    for key, stat in statistics.items():
         if stat.num.size == 0 or not np.isfinite(stat.num).all():
             out[key] = np.full(draws.n_resamples, np.nan)
-            continue
-        where[key] = (len(vectors), None if stat.den is None else len(vectors) + 1)
-        vectors += [stat.num] if stat.den is None else [stat.num, stat.den]
-    if vectors:
-        sums = draws.rows @ np.stack(vectors, axis=1)
-        for key, (i, j) in where.items():
-            stat = ratios[key]
-            top, bottom = sums[:, i], (draws.totals if j is None else sums[:, j])
-            with np.errstate(invalid="ignore", divide="ignore"):
-                value = np.where(bottom > 0, top / np.where(bottom > 0, bottom, 1), np.nan)
-            out[key] = stat.scale * (np.sqrt(value) if stat.root else value)
-    for key, stat in statistics.items():
-        if stat.kind == "median":
-            out[key] = (np.full(draws.n_resamples, np.nan) if stat.num.size == 0 or not np.isfinite(stat.num).all()
-                        else stat.scale * weighted_median(stat.num, draws))
+        elif stat.kind == "ratio":
+            ratios[key] = (len(vectors), None if stat.den is None else len(vectors) + 1)
+            vectors += [stat.num] if stat.den is None else [stat.num, stat.den]
+        else:
+            order = np.argsort(stat.num, kind="stable")
+            start = _window_start(stat.num.size)
+            below = np.zeros(stat.num.size)
+            below[order[:start]] = 1.0
+            medians[key] = (order, start, len(vectors))
+            vectors.append(below)
+    # float32 products, summed in float32 by BLAS: a relative error ~1e-6 of an interval's ends, far below the
+    # printed precision, for half the time of float64 (counts below a window are whole numbers, exact to 2^24)
+    sums = (draws.rows @ np.stack(vectors, axis=1).astype(np.float32)).astype(np.float64) if vectors else None
+    for key, (i, j) in ratios.items():
+        stat = statistics[key]
+        top, bottom = sums[:, i], (draws.totals if j is None else sums[:, j])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            value = np.where(bottom > 0, top / np.where(bottom > 0, bottom, 1), np.nan)
+        out[key] = stat.scale * (np.sqrt(value) if stat.root else value)
+    for key, (order, start, i) in medians.items():
+        below = np.rint(sums[:, i]).astype(np.int64)  # sums of whole counts
+        out[key] = statistics[key].scale * _median(statistics[key].num, order, draws, start, below)
     return out
 
 
-def weighted_median(values: np.ndarray, weights) -> np.ndarray:
-    """numpy's median of ``values`` with each repeated ``weights[b]`` times, for every row b: (B,).
+WINDOW = 256  # sorted values searched around the middle for a resample's median
 
-    The values are sorted once; in the expanded sorted array of N_b items the middle positions (N_b - 1) // 2
-    and N_b // 2 are found on the cumulative weights."""
+
+def _window_start(n: int) -> int:
+    return n // 2 - WINDOW // 2 if n > 2 * WINDOW else 0
+
+
+def weighted_median(values: np.ndarray, weights) -> np.ndarray:
+    """numpy's median of ``values`` with each repeated ``weights[b]`` times, for every row b: (B,)."""
     draws = weights if isinstance(weights, Draws) else Draws(weights)
     order = np.argsort(values, kind="stable")
+    start = _window_start(values.size)
+    below = draws.columns[order[:start]].sum(axis=0, dtype=np.int64)
+    return _median(values, order, draws, start, below)
+
+
+def _median(values: np.ndarray, order: np.ndarray, draws: Draws, start: int, below: np.ndarray) -> np.ndarray:
+    """The weighted median from the values' sort ``order``: in the expanded sorted array of N_b items, the middle
+    positions (N_b - 1) // 2 and N_b // 2 are found on the cumulative weights. They are looked for first among
+    the :data:`WINDOW` sorted values from ``start`` (``below``: each resample's draws before it), where a
+    resample's median lies but for a few resamples in a million; the resamples the window misses search all
+    values. The same answer as a full search, a quarter of the work on a thousand pairs."""
     x = values[order]
-    counts = draws.columns[order]  # (n, B): resample b's counts of the pairs in value order
     total = draws.totals
-    lo, hi = _position(counts, (total - 1) // 2), _position(counts, total // 2)
-    out = (x[lo] + x[hi]) / 2.0
+    n = values.size
+    end = min(n, start + WINDOW) if start else n
+    counts = draws.columns[order[start:end]]
+    within = counts.sum(axis=0, dtype=np.int64)
+    positions = []
+    for k in ((total - 1) // 2, total // 2):
+        hit = (below <= k) & (k < below + within)
+        pos = np.empty(k.size, dtype=np.int64)
+        if hit.any():
+            pos[hit] = start + _position(counts[:, hit], (k - below)[hit])
+        if not hit.all():
+            pos[~hit] = _position(draws.columns[order][:, ~hit], k[~hit])
+        positions.append(pos)
+    out = (x[positions[0]] + x[positions[1]]) / 2.0
     return np.where(total > 0, out, np.nan)
 
 
