@@ -54,13 +54,13 @@ def critical_difference(summary: pd.DataFrame, measure: str = "rr_pct",
                         alpha: float = stats.ALPHA) -> CriticalDifference | None:
     """From a :func:`~regbench.reports.tables.row_frame`: the analysis over the groups every row has, or None
     where fewer than 3 rows or 3 groups are complete."""
-    table = summary.pivot_table(index="split", columns="row", values=measure, aggfunc="first", sort=False)
-    table = table.dropna(axis=1, how="all").dropna(axis=0, how="any")
-    rows = [r for r in dict.fromkeys(summary["row"]) if r in table.columns]
-    groups = [g for g in dict.fromkeys(summary["split"]) if g in table.index]
+    value = {(r, g): float(v) for r, g, v in zip(summary["row"], summary["split"], summary[measure])
+             if np.isfinite(v)}
+    rows = [r for r in dict.fromkeys(summary["row"]) if any(k[0] == r for k in value)]
+    groups = [g for g in dict.fromkeys(summary["split"]) if all((r, g) in value for r in rows)]
     if len(rows) < MIN_ROWS or len(groups) < MIN_GROUPS:
         return None
-    scores = table.loc[groups, rows].to_numpy(np.float64)
+    scores = np.array([[value[(r, g)] for r in rows] for g in groups])
     higher = MEASURES[measure][1]
     ranks = stats.average_ranks(scores, higher)
     if np.ptp(scores, axis=1).max() == 0:  # every split ties every row: Friedman's statistic is undefined

@@ -174,8 +174,7 @@ def distance_frame(runs: list[Run], thresholds: Thresholds = THRESHOLD_PRESETS["
 def sequences(pairs: pd.DataFrame) -> np.ndarray:
     """The sequence of each pair: the part of its id before ``/`` (ids are ``SEQ/TARGET-SOURCE``), "" for ids
     without one."""
-    ids = pairs["pair_id"].astype(str)
-    return np.where(ids.str.contains("/", regex=False), ids.str.rsplit("/", n=1).str[0], "")
+    return np.array([i.rsplit("/", 1)[0] if "/" in i else "" for i in map(str, pairs["pair_id"])], dtype=object)
 
 
 def sequence_frame(runs: list[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"]) -> pd.DataFrame:

@@ -58,8 +58,8 @@ def pair_keys(run) -> np.ndarray:
 
 def sequences_of(keys: np.ndarray) -> np.ndarray:
     """The sequence (or scene) of each pair key: its id's part before ``/``, "" where there is none."""
-    ids = pd.Series(keys).str.split(":", n=1).str[1]
-    return np.where(ids.str.contains("/", regex=False), ids.str.rsplit("/", n=1).str[0], "").astype(str)
+    ids = (str(k).split(":", 1)[1] for k in keys)
+    return np.array([i.rsplit("/", 1)[0] if "/" in i else "" for i in ids], dtype=str)
 
 
 @dataclass(frozen=True)

@@ -245,18 +245,21 @@ def build_table(summary: pd.DataFrame, spec: TableSpec, unranked: Iterable[str] 
         long[extra] = pd.concat(parts, ignore_index=True).astype(np.float64).to_numpy()
     long["seeds"] = np.tile(summary["seeds"].to_numpy() if "seeds" in summary else np.ones(len(summary), int),
                             len(keys))
-    long["rank"] = np.nan
-    long["mark"] = ""
     provenance = summary.get("gt_provenance", pd.Series("", index=summary.index)).astype(str)
     synthetic = frozenset(summary.loc[provenance.str.contains("synthetic"), "split"])
     unranked = set(unranked)
+    ranks = np.full(len(long), np.nan)
+    marks = np.full(len(long), "", dtype=object)
     for column in spec.columns:
-        for split, index in long[long["column"] == column.key].groupby("split").groups.items():
+        where = np.flatnonzero((long["column"] == column.key).to_numpy())
+        for split, inner in long.iloc[where].groupby("split").indices.items():
             if split in unranked:
                 continue
-            rank, mark = _marks(long.loc[index, "value"], column, column.shown_decimals(split in synthetic))
-            long.loc[index, "rank"] = rank
-            long.loc[index, "mark"] = mark
+            index = where[inner]
+            rank, mark = _marks(long["value"].iloc[index], column, column.shown_decimals(split in synthetic))
+            ranks[index], marks[index] = rank.to_numpy(), mark.to_numpy()
+    long["rank"] = ranks
+    long["mark"] = marks
     return Table(spec, long, list(dict.fromkeys(summary["row"])), list(dict.fromkeys(summary["split"])),
                  synthetic)
 
@@ -374,18 +377,21 @@ def significance(table: Table, compared: Comparison, options) -> Table:
     tests, keys = [], []
     cache = {}
     too_few = []
+    blocks: dict[tuple[str, str], list[tuple[int, dict]]] = {}
+    for i, record in zip(values.index, values.to_dict("records")):
+        blocks.setdefault((record["column"], record["split"]), []).append((i, record))
     for column in table.spec.columns:
         if column.better is None or column.key not in TESTS:
             continue
-        for split, index in values[values["column"] == column.key].groupby("split").groups.items():
+        for split in table.splits:
+            block = blocks.get((column.key, split), [])
             if split in compared.unranked:
                 continue
-            block = values.loc[index]
-            best = block[block["rank"] == 1]
-            if best.empty or len(block.dropna(subset=["value"])) < 2:
+            best = [r["row"] for _, r in block if r["rank"] == 1]
+            if not best or sum(not np.isnan(r["value"]) for _, r in block) < 2:
                 continue
-            best_row = best["row"].iloc[0]
-            for i, record in block.iterrows():
+            best_row = best[0]
+            for i, record in block:
                 if record["rank"] == 1 or np.isnan(record["value"]):
                     continue
                 quantity = TESTS[column.key]
@@ -402,18 +408,19 @@ def significance(table: Table, compared: Comparison, options) -> Table:
                 keys.append(i)
     distinct = list(dict.fromkeys(tests))
     adjusted = dict(zip(distinct, stats.holm([cache[k].p for k in distinct]))) if distinct else {}
-    marks = values["mark"].copy()
-    p_adj = pd.Series(np.nan, index=values.index)
+    marks = values["mark"].to_numpy(dtype=object).copy()
+    p_adj = np.full(len(values), np.nan)
+    position = {label: k for k, label in enumerate(values.index)}
     for i, cache_key in zip(keys, tests):
-        p_adj[i] = adjusted[cache_key]
+        p_adj[position[i]] = adjusted[cache_key]
         if adjusted[cache_key] >= options.alpha:
-            marks[i] = "tie"
+            marks[position[i]] = "tie"
     values = values.assign(mark=marks, p_holm=p_adj)
     notes = []
     if distinct or too_few:
         tested = {TESTS[k][1] for k in (c.key for c in table.spec.columns) if k in TESTS}
-        how = " and ".join(["Wilcoxon signed-rank tests on the per-pair errors" if "wilcoxon" in tested else "",
-                            "exact McNemar tests on success" if "mcnemar" in tested else ""]).strip(" and")
+        how = " and ".join(part for test, part in (("wilcoxon", "Wilcoxon signed-rank tests on the per-pair errors"),
+                                                   ("mcnemar", "exact McNemar tests on success")) if test in tested)
         notes.append(f"Bold: the best value of its column group, as printed; bold with {TIE_MARK}: not significantly "
                      f"worse than it ({how}, two-sided, paired on the pairs both rows have, Holm-corrected over the "
                      f"{len(distinct)} tests of this table, alpha = {options.alpha:g}); plain: significantly worse.")
