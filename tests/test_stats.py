@@ -199,6 +199,12 @@ def test_friedman_and_nemenyi_against_demsar():
     assert ours[0] == pytest.approx(theirs.statistic) and ours[1] == pytest.approx(theirs.pvalue)
 
 
+@pytest.mark.parametrize("dof", [1, 2, 3, 4, 7, 10])
+def test_the_chi_square_tail_is_scipys(dof):
+    for x in (0.01, 0.5, 2.0, 6.0, 15.0, 40.0):
+        assert stats.chi2_sf(x, dof) == pytest.approx(sps.chi2.sf(x, dof), rel=1e-10, abs=1e-300)
+
+
 def test_options_refuse_nonsense():
     from regbench.errors import RegbenchError
 

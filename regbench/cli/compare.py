@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from ..errors import RegbenchError
+from .options import single_threaded_blas
 
 
 @click.command()
@@ -25,6 +26,7 @@ def compare(run_a, run_b, thresholds, ci, no_ci, resamples, out) -> None:
     Pairs are matched by seed and pair id; pairs only one run has are dropped (and counted). Runs that share no
     pair are refused.
     """
+    single_threaded_blas()
     from ..reports.compare import compare_runs, render
     from ..reports.paired import ReportOptions
     from ..reports.tables import load_runs

@@ -40,3 +40,15 @@ def at_least(name: str, value: int | float | None, low: int) -> None:
 
     if value is not None and value < low:
         raise RegbenchError(f"{name} must be >= {low}, got {value}")
+
+
+def single_threaded_blas() -> None:
+    """One BLAS thread for a report's small matrix products (the bootstrap's): OpenBLAS's second thread spins
+    more than it helps at these sizes (measured: 12x the CPU time of one thread on a busy machine). Only where
+    numpy is not imported yet (the program itself, not a test's CliRunner); an explicit setting is kept."""
+    import os
+    import sys
+
+    if "numpy" not in sys.modules:
+        for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(name, "1")

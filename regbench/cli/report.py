@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from ..errors import RegbenchError
-from .options import plugin_option
+from .options import plugin_option, single_threaded_blas
 
 
 @click.command()
@@ -42,6 +42,7 @@ def report(run_dirs, fmt, out, thresholds, pair_mode, ci, no_ci, ci_style, resam
     RUN_DIRS are run folders, or folders of run folders (a sweep's output, in the sweep file's order). Rows are
     runs' labels (their methods where they have none); columns are splits.
     """
+    single_threaded_blas()
     from ..recipe import Recipe
     from ..reports import build_report, load_runs, write_plots
     from ..reports.paired import ReportOptions

@@ -341,15 +341,35 @@ def friedman(scores: np.ndarray) -> tuple[float, float]:
     """Friedman's chi-square and its p-value over (N blocks, k methods) scores, with the tie correction
     (``scipy.stats.friedmanchisquare``'s; tested equal): 12 N / (k (k + 1)) * sum_j (R_j - (k + 1) / 2)^2,
     divided by 1 - sum(t^3 - t) / (N k (k^2 - 1)) over the groups of tied scores of every block."""
-    from scipy.special import chdtrc
-
     scores = np.asarray(scores, dtype=np.float64)
     n, k = scores.shape
     ranks = block_ranks(scores, higher_is_better=False)
     ties = sum(float((t**3 - t).sum()) for t in (np.unique(row, return_counts=True)[1] for row in scores))
     statistic = 12.0 * n / (k * (k + 1)) * float(((ranks.mean(axis=0) - (k + 1) / 2.0) ** 2).sum())
     statistic /= 1.0 - ties / (n * k * (k * k - 1))
-    return statistic, float(chdtrc(k - 1, statistic))
+    return statistic, chi2_sf(statistic, k - 1)
+
+
+def chi2_sf(x: float, dof: int) -> float:
+    """The chi-square distribution's survival function for a whole number of degrees of freedom, in closed
+    form (no scipy.special, a second of imports): for even dof = 2m, exp(-x/2) sum_{i<m} (x/2)^i / i!; for odd
+    dof, erfc(sqrt(x/2)) plus exp(-x/2) sum_{i=1}^{(dof-1)/2} (x/2)^(i-1/2) / Gamma(i + 1/2)."""
+    if x <= 0:
+        return 1.0
+    half = x / 2.0
+    if dof % 2 == 0:
+        term, total = 1.0, 1.0
+        for i in range(1, dof // 2):
+            term *= half / i
+            total += term
+        return min(1.0, math.exp(-half) * total)
+    total = math.erfc(math.sqrt(half))
+    term = math.sqrt(half) / math.gamma(1.5)  # i = 1: (x/2)^(1/2) / Gamma(3/2)
+    for i in range(1, (dof - 1) // 2 + 1):
+        if i > 1:
+            term *= half / (i - 0.5)
+        total += math.exp(-half) * term
+    return min(1.0, total)
 
 
 # Demšar 2006, Table 5(a): q_0.05 for k = 2..10 (the studentized range's quantile over sqrt(2))
