@@ -10,12 +10,16 @@ per-sequence table per group). Then times, each as a fresh `regbench report` com
 2. Markdown alone (--no-plots),
 3. HTML (one self-contained page, figures inline), and reports the page's size.
 
+Every report carries its bootstrap intervals and paired tests (the defaults). Each time is printed as wall and
+CPU seconds: the report is single-threaded, so on a busy machine its CPU time is what a quiet one would take.
+
     python benchmarks/bench_reports.py [--runs 100] [--pairs 1200] [--keep DIR]
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import subprocess
 import sys
 import tempfile
@@ -47,12 +51,16 @@ def make_stores(folder: Path, runs: int, pairs: int) -> None:
         write_run(folder / run.run_id, run)
 
 
-def timed(args: list[str]) -> float:
-    start = time.perf_counter()
+def timed(args: list[str]) -> tuple[float, float]:
+    """(wall seconds, CPU seconds) of one command: on a shared machine the CPU time is the quiet machine's
+    wall time (the report is single-threaded), the wall time is not."""
+    start, before = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     done = subprocess.run(REGBENCH + args, capture_output=True, text=True, cwd=ROOT)
     if done.returncode != 0:
         raise SystemExit(f"regbench {' '.join(args)} failed:\n{done.stderr[-2000:]}")
-    return time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return time.perf_counter() - start, cpu
 
 
 def main() -> None:
@@ -72,9 +80,9 @@ def main() -> None:
         html = timed(["report", str(sweep), "--format", "html", "--out", str(base / "report.html")])
         size = (base / "report.html").stat().st_size
         plots = len(list((base / "report-plots").iterdir()))
-        print(f"report, Markdown + {plots} plot files: {md_plots:6.1f} s")
-        print(f"report, Markdown only:               {md:6.1f} s")
-        print(f"report, HTML:                        {html:6.1f} s, {size / 1e6:.2f} MB")
+        print(f"report, Markdown + {plots} plot files: {md_plots[0]:6.1f} s wall, {md_plots[1]:6.1f} s CPU")
+        print(f"report, Markdown only:               {md[0]:6.1f} s wall, {md[1]:6.1f} s CPU")
+        print(f"report, HTML:                        {html[0]:6.1f} s wall, {html[1]:6.1f} s CPU, {size / 1e6:.2f} MB")
 
 
 if __name__ == "__main__":
