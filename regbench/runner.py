@@ -231,7 +231,8 @@ def _meta(store: Store, plan: RunPlan, retried: int = 0) -> dict:
     # absent, not null, in unlabelled runs (a resume without --label keeps the stored one)
     label = {LABEL_KEY: check_label(opts.recipe.label)} if opts.recipe.label else {}
     return {"run_id": plan.run_dir.name, "fingerprint": plan.fingerprint, **plan.identity, "split": split.name,
-            **label, "split_config": split.resolved(), "split_description": split.description,
+            **label, "split_config": split.resolved(), "split_overrides": dict(opts.recipe.split_overrides),
+            "split_description": split.description,
             "gt_provenance": split.gt_provenance, "method_description": type(plan.method).description,
             **session, "sessions": sessions}
 
