@@ -129,3 +129,22 @@ def test_curve_numbers_are_the_metrics_own():
         ours = curve_numbers(run.pairs, limits, mask)
         theirs = run_summary(Run(run.meta, run.pairs[mask]), limits)
         assert ours == {k: theirs[k] for k in ours}
+
+
+def test_a_curve_joins_points_over_the_same_pairs_only():
+    """A 50-pair clean run and 10-pair noisy runs: every point of the series is over the 10 pairs they share."""
+    from regbench.reports.curves import curve_numbers, on_common_pairs
+    from regbench.reports.tables import Run
+    from regbench.metrics import THRESHOLD_PRESETS
+
+    clean = synthetic_run("clean", "icp", split_config("sim"), synthetic_pairs(50, 0, 0.05, 0.1))
+    noisy = [synthetic_run(f"n{s}", "icp", split_config("sim", [{"name": "gaussian", "sigma": s}]),
+                           synthetic_pairs(10, 1 + i, 0.05 * (1 + s), 0.1)) for i, s in enumerate((0.1, 0.5))]
+    series = on_common_pairs(robustness_series([clean, *noisy])[0])
+    frame = robustness_frame(series)
+    assert list(frame["pairs"]) == [10, 10, 10]
+    first10 = curve_numbers(clean.pairs.iloc[:10], THRESHOLD_PRESETS["geotransformer"])
+    assert frame.loc[frame["clean"], "iso_rte_median_cm"].iloc[0] == first10["iso_rte_median_cm"]
+    assert "| icp | 0 (clean) | sim | " in build_report([clean, *noisy], "md") and "| 10 |" in build_report(
+        [clean, *noisy], "md")
+    assert isinstance(series.points[0][1], Run)
