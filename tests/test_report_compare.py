@@ -153,3 +153,11 @@ def test_a_critical_difference_diagram_over_three_splits(tmp_path):
     names = {p.name for p in write_plots(runs, tmp_path)}
     assert {"cd_iso_rte_median_cm.png", "cd_iso_rte_median_cm.svg"} <= names
     assert not any(name.startswith("cd_") for name in (p.name for p in write_plots(runs[:6], tmp_path / "two")))
+
+
+def test_four_pairs_are_too_few_for_a_test_and_the_report_says_so():
+    runs = [_run("a", "icp", 4, 0, 1.0), _run("b", "gicp", 4, 1, 3.0)]
+    report = build_report(runs, "md", options=NO_CI)
+    assert "n = 4: too few pairs for a test" in report
+    table = md_table(report, PAPER)
+    assert sum(cell.startswith("**") for cell in table["sim<br>RTE (cm) MAE"]) == 1  # the best, nothing claimed
