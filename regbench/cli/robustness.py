@@ -36,6 +36,7 @@ def robustness(methods, suite_file, split, reference, limit, workers, engine, ad
     are reused), then write OUT/robustness.md (mCE / mRR per method, CE and RR_c per corruption, every level)
     and the heatmap OUT/robustness_heatmap.png / .svg."""
     from ..reports.curves import curve_numbers
+    from ..reports.paired import pair_keys
     from ..reports.plots import save_figures
     from ..reports.robustness import heatmap_figure, robustness_markdown
     from ..reports.tables import load_runs
@@ -83,10 +84,14 @@ def robustness(methods, suite_file, split, reference, limit, workers, engine, ad
         raise RegbenchError(f"{len(failed)} cell(s) failed (first: {failed[0].cell.name}: {failed[0].error}); "
                             f"rerun to retry them")
     levels, clean = [], []
-    for outcome in outcomes:
-        run = load_runs([outcome.run_dir])[0]
+    runs = [load_runs([o.run_dir])[0] for o in outcomes]
+    # every cell over the same pairs (a cell finished earlier with more pairs is cut to the common ones)
+    common = set.intersection(*(set(pair_keys(run)) for run in runs))
+    if not common:
+        raise RegbenchError("the suite's cells share no pair (different seeds?): no index can compare them")
+    for outcome, run in zip(outcomes, runs):
         axes = dict(outcome.cell.axes)
-        numbers = curve_numbers(run.pairs, limits)
+        numbers = curve_numbers(run.pairs, limits, pd.Index(pair_keys(run)).isin(list(common)))
         row = {"method": outcome.cell.method, "rr": numbers["rr_pct"] / 100,
                "rte_median": numbers["iso_rte_median_cm"] / 100, "rre_median": numbers["iso_rre_median_deg"],
                "pairs": numbers["pairs"]}
