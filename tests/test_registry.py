@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import pytest
 
+from regbench import registry as registry_module
 from regbench.errors import RegbenchError, UnknownNameError
 from regbench.registry import Registry, load_plugin_file, methods
 
@@ -21,10 +23,24 @@ def test_entry_points_register_third_party_methods(tmp_path, monkeypatch):
     (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: thirdparty-reg\nVersion: 1.0\n")
     (dist / "entry_points.txt").write_text("[regbench.methods]\nshift = thirdparty_reg:Shift\n")
     monkeypatch.syspath_prepend(str(tmp_path))
-    registry = Registry("method", "regbench.methods", {"identity": "regbench.methods.base:Identity"},
-                        "regbench.methods.base:Method")
+    registry = Registry("method", "regbench.methods", "regbench.methods:BUILTINS", "regbench.methods.base:Method")
     assert "shift" in registry.names()
+    assert registry.ordered_names()[-1] == "shift"  # after every built-in, which keep their declared order
     assert registry.get("shift").description == "third party"
+
+
+def test_the_core_registry_names_no_plugin():
+    """The built-ins are declared beside their packages' code, as plugin packages declare theirs."""
+    source = (Path(registry_module.__file__)).read_text()
+    assert "regbench.methods.open3d_icp" not in source and "PosDiffNet" not in source and "weather" not in source
+    assert methods.ordered_names()[:3] == ["identity", "icp", "icp-p2l"]
+    from regbench.methods.posdiffnet.config import VARIANTS
+
+    ablations = [n for n in methods.ordered_names() if n.startswith("posdiffnet")]
+    assert len(ablations) == len(VARIANTS) and ablations[0] == "posdiffnet"
+    for name in ablations:  # every row of the one table is a method whose class says what it changes
+        key = "full" if name == "posdiffnet" else name.removeprefix("posdiffnet-")
+        assert methods.get(name).description == (VARIANTS[key].description or methods.get("posdiffnet").description)
 
 
 def test_builtins_are_not_imported_until_used():
@@ -69,3 +85,25 @@ def test_every_registry_reads_the_installed_entry_points_once(monkeypatch):
         registry.names()
     assert len(registry_module._REGISTRIES) > 1 and calls == [1]
     registry_module._entry_points_on.cache_clear()
+
+
+def test_every_kind_names_its_options_config_and_a_params_plugin_still_reads(tmp_path):
+    """Methods, datasets and perturbations all declare their options as ``Config``; a perturbation plugin written
+    with the earlier name ``Params`` is read the same way."""
+    from regbench.registry import datasets, perturbations
+
+    for registry in (methods, datasets, perturbations):
+        for name in registry.names():
+            cls = registry.get(name)
+            assert "Config" in {k for c in cls.__mro__ for k in vars(c)}, name
+    plugin = tmp_path / "older.py"
+    plugin.write_text(
+        "from dataclasses import dataclass\nfrom regbench.plugin import Perturbation\n"
+        "@dataclass(frozen=True)\nclass ShiftParams:\n    dx: float = 1.0\n"
+        "class Shift(Perturbation):\n    name = 'shift-x'\n    Params = ShiftParams\n"
+        "    def apply(self, pair, rng):\n        return pair\n")
+    load_plugin_file(plugin)
+    from regbench.perturbations.base import build
+
+    shift = perturbations.get("shift-x")
+    assert shift.Config is shift.Params and build("shift-x", {"dx": "2.5"}).params.dx == 2.5

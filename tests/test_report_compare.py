@@ -9,8 +9,8 @@ from click.testing import CliRunner
 from scipy import stats as sps
 
 from regbench.cli import main
-from regbench.metrics import THRESHOLD_PRESETS
-from regbench.reports import build_report, load_runs
+from regbench.metrics.pose_error import THRESHOLD_PRESETS
+from regbench.reports import build_report
 from regbench.reports.paired import ReportOptions
 from regbench.reports.tables import TABLES, Run, run_summary
 
@@ -68,6 +68,8 @@ def test_split_overrides_name_the_column_and_keep_published_numbers_apart():
     table = md_table(report, PAPER)
     assert any(c.startswith("kitti [sequences=00]<br>") for c in table.columns)
     assert not any("†" in name for name in table.index)
+    recorded = Run({**run.meta, "recipe": {"split_overrides": [["frames", "20"]]}}, run.pairs)  # as runs record it
+    assert "kitti [frames=20]<br>" in build_report([recorded], "md", options=NO_CI)
     limited = Run({**run.meta, "command": run.meta["command"][:-2], "sessions": [{"limit": 10}]}, run.pairs)
     report = build_report([limited], "md", published=["posdiffnet_aaai24:kitti_training"])
     assert not any("†" in name for name in md_table(report, PAPER).index)
@@ -117,12 +119,12 @@ def test_compare_two_runs_on_their_common_pairs(tmp_path):
     diff = float(lines["iso RTE (cm) MAE"].split(" | ")[3])
     assert diff == pytest.approx(100 * np.mean(rte_a[:30] - rte_b[:30]), abs=1e-3)
     p = sps.wilcoxon(rte_a[:30] - rte_b[:30]).pvalue
-    assert f"| Wilcoxon signed-rank | RTE | 30 |" in text and f"{p:.2g}" in text
+    assert "| Wilcoxon signed-rank | RTE | 30 |" in text and f"{p:.2g}" in text
     wins = (rte_a[:30] < rte_b[:30]).sum()
     assert f"| RTE | {wins} | {30 - wins - (rte_b[:30] < rte_a[:30]).sum()} | {(rte_b[:30] < rte_a[:30]).sum()} |" in text
     mcnemar = sps.binomtest(6, 6, 0.5).pvalue  # 6 discordant pairs, all A's: p = 2 / 2^6
     assert f"| exact McNemar | success | 30 | 6.0 | {mcnemar:.4f} |" in text
-    assert "regbench show --split sim --pair 0" in text
+    assert f"regbench show {tmp_path / 'A'} 00/" in text and f"regbench show {tmp_path / 'B'} 00/" in text
     # no common pair: refused with one line
     c = synthetic_run("C", "dcp", split_config("sim"), _pairs_with(rte_b, rre_b, ids), seed=5)
     write_run(tmp_path / "C", c)

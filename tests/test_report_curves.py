@@ -8,7 +8,7 @@ import pytest
 from regbench.reports import build_report, write_plots
 from regbench.reports.curves import distance_frame, robustness_frame, robustness_series, sequence_frame
 from regbench.reports.tables import unique_runs
-from regbench.store import matrices
+from regbench.runs.store import matrices
 
 from .report_data import split_config, synthetic_pairs, synthetic_run
 from .test_reports import md_table
@@ -117,7 +117,7 @@ def test_per_sequence_numbers_where_a_split_spans_sequences():
 def test_curve_numbers_are_the_metrics_own():
     import numpy as np
 
-    from regbench.metrics import THRESHOLD_PRESETS
+    from regbench.metrics.pose_error import THRESHOLD_PRESETS
     from regbench.reports.curves import curve_numbers
     from regbench.reports.tables import Run, run_summary
 
@@ -133,9 +133,9 @@ def test_curve_numbers_are_the_metrics_own():
 
 def test_a_curve_joins_points_over_the_same_pairs_only():
     """A 50-pair clean run and 10-pair noisy runs: every point of the series is over the 10 pairs they share."""
+    from regbench.metrics.pose_error import THRESHOLD_PRESETS
     from regbench.reports.curves import curve_numbers, on_common_pairs
     from regbench.reports.tables import Run
-    from regbench.metrics import THRESHOLD_PRESETS
 
     clean = synthetic_run("clean", "icp", split_config("sim"), synthetic_pairs(50, 0, 0.05, 0.1))
     noisy = [synthetic_run(f"n{s}", "icp", split_config("sim", [{"name": "gaussian", "sigma": s}]),

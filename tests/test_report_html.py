@@ -11,10 +11,10 @@ import pytest
 from click.testing import CliRunner
 
 from regbench.cli import main
+from regbench.metrics.pose_error import DEFAULT_THRESHOLDS
 from regbench.reports import build_report, load_runs
 from regbench.reports.html import show_command, worst_pairs
 from regbench.reports.tables import TABLES, summary_frame, unique_runs
-from regbench.metrics import THRESHOLD_PRESETS
 
 from .browser import render
 from .conftest import missing
@@ -49,12 +49,22 @@ def test_the_page_is_self_contained(report_runs):
     assert len(set(re.findall(r'\bid="([^"]+)"', page))) == len(re.findall(r'\bid="([^"]+)"', page))
     # the worst pairs of a run, with the command that draws one
     run = report_runs[2]
-    worst = worst_pairs(run, THRESHOLD_PRESETS["geotransformer"])
+    worst = worst_pairs(run, DEFAULT_THRESHOLDS)
     score = np.fmax(run.pairs["rte_m"] / 2.0, run.pairs["rre_deg"] / 5.0)
     assert list(worst["idx"]) == list(run.pairs.loc[score.sort_values(ascending=False).index[:10], "idx"])
-    assert show_command(run, 3) == "regbench show --split kitti --pair 3 --seed 0 --out icp-kitti_pair3.png"
-    assert ("regbench show --split kitti --pair 0 --seed 0 --perturb gaussian:sigma=0.25,on=both --out "
+    assert show_command(run, 3) == "regbench show --split kitti --seed 0 --pair 3 --out icp-kitti_pair3.png"
+    assert ("regbench show --split kitti --perturb gaussian:sigma=0.25,on=both --seed 0 --pair 0 --out "
             "icp-kitti-0.25_pair0.png") == show_command(report_runs[3], 0)
+    # what a shell reads back is the recorded run's words, a data root with a space included
+    import dataclasses
+    import shlex
+
+    recorded = ["regbench", "run", "-m", "icp", "--split", "my kitti.toml", "-s", "frames=4", "--data-root",
+                "/data/KITTI odometry", "--gt-refine", "icp"]
+    run = dataclasses.replace(run, meta={**run.meta, "command": recorded})
+    assert shlex.split(show_command(run, 1)) == [
+        "regbench", "show", "--split", "my kitti.toml", "-s", "frames=4", "-s", "gt.refine=icp", "--seed", "0",
+        "--data-root", "/data/KITTI odometry", "--pair", "1", "--out", "icp-kitti_pair1.png"]
 
 
 def test_the_report_reads_right_in_chromium(report_runs, tmp_path):

@@ -102,7 +102,7 @@ def test_cluster_bootstrap_equals_its_two_stage_loop():
 
 
 def test_the_reported_numbers_equal_the_metrics_own_summary():
-    from regbench.metrics import THRESHOLD_PRESETS
+    from regbench.metrics.pose_error import THRESHOLD_PRESETS
     from regbench.reports.tables import run_summary
 
     run = synthetic_run("r", "icp", split_config("sim"), synthetic_pairs(40, 1, 0.5, 2.0, failed=3))

@@ -16,7 +16,7 @@ if sys.argv[:1] == ["-m"] or os.path.basename(sys.argv[0]) == "regbench":  # the
     # ... nor a worker: one started by multiprocessing runs the program's script again to rebuild its __main__
     # (the console script `regbench` imports this module), with the program's sys.argv
     if not getattr(multiprocessing.process.current_process(), "_inheriting", False):
-        from .. import prefork
+        from ..engine import prefork
 
         prefork.start_for_command_line(sys.argv[1:])  # before click: the fork server's imports gate the first pair
 
@@ -64,9 +64,13 @@ _LAZY_COMMANDS = {
     "compare": "regbench.cli.compare:compare",
     "robustness": "regbench.cli.robustness:robustness",
     "data": "regbench.cli.data:data",
+    "export": "regbench.cli.export:export",
+    "info": "regbench.cli.listing:info",
     "label": "regbench.cli.label:label",
     "list": "regbench.cli.listing:list_",
+    "plot": "regbench.cli.plot:plot",
     "report": "regbench.cli.report:report",
+    "rescore": "regbench.cli.rescore:rescore",
     "run": "regbench.cli.run:run",
     "show": "regbench.cli.show:show",
     "sweep": "regbench.cli.sweep:sweep",

@@ -7,16 +7,18 @@ from pathlib import Path
 import click
 
 from ..errors import RegbenchError
+from ..metrics.pose_error import DEFAULT_PRESET
+from ..reports import FORMATS
 from .options import plugin_option, single_threaded_blas
 
 
 @click.command()
 @click.argument("run_dirs", nargs=-1, required=True, type=click.Path(path_type=Path))
-@click.option("--format", "fmt", type=click.Choice(["md", "csv", "latex", "html"]), default="md", show_default=True,
+@click.option("--format", "fmt", type=click.Choice(FORMATS), default="md", show_default=True,
               help="html: one self-contained page with every table, the figures inline and the run provenance.")
 @click.option("--out", type=click.Path(path_type=Path), default=None,
               help="Write the report here (plots go beside it) [default: print; plots into ./report-plots].")
-@click.option("--thresholds", default="geotransformer", show_default=True, metavar="PRESET|rte=M,rre=DEG",
+@click.option("--thresholds", default=DEFAULT_PRESET, show_default=True, metavar="PRESET|rte=M,rre=DEG",
               help="Registration-recall thresholds: geotransformer (2 m / 5 deg), mac (0.6 m / 5 deg), consecutive "
                    "(0.3 m / 2 deg), or your own, e.g. rte=0.3,rre=2.")
 @click.option("--pairs", "pair_mode", type=click.Choice(["common", "all"]), default="common", show_default=True,

@@ -22,8 +22,9 @@ SHIPPED = Path(__file__).resolve().parents[2] / "sweeps" / "corruptions.toml"
 @click.option("--reference", default=None, help="The CE indices' reference method [default: the suite's, icp-p2l].")
 @click.option("--limit", type=int, default=None, help="Cap every cell at its first N pairs.")
 @click.option("--workers", type=int, default=None, help="Local processes (or the local Ray instance's CPUs).")
-@click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True,
-              help="Run the cells on a process pool or on Ray (as `regbench sweep`).")
+@click.option("--engine", default="local", show_default=True, metavar="NAME",
+              help="Run the cells on a process pool (local), on Ray (ray), or another sweep engine, as `regbench "
+                   "sweep`.")
 @click.option("--address", default=None, metavar="ADDR", help="A running Ray cluster (with --engine ray).")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("robustness-out"),
               show_default=True, help="Folder of the cells' run folders, the report and the heatmap.")
@@ -35,6 +36,8 @@ def robustness(methods, suite_file, split, reference, limit, workers, engine, ad
     """Run every method on the clean split and on each corruption of the suite at its 5 levels (finished cells
     are reused), then write OUT/robustness.md (mCE / mRR per method, CE and RR_c per corruption, every level)
     and the heatmap OUT/robustness_heatmap.png / .svg."""
+    import pandas as pd
+
     from ..reports.curves import curve_numbers
     from ..reports.paired import pair_keys
     from ..reports.plots import save_figures
@@ -44,8 +47,6 @@ def robustness(methods, suite_file, split, reference, limit, workers, engine, ad
     from ..sweep.driver import run_sweep
     from ..sweep.suite import CLEAN, read_suite, suite_sweep
     from .sweep_ui import SweepDisplay, print_sweep_summary
-
-    import pandas as pd
 
     at_least("--workers", workers, 1)
     at_least("--limit", limit, 1)
@@ -62,18 +63,9 @@ def robustness(methods, suite_file, split, reference, limit, workers, engine, ad
     spec = suite_sweep(suite, names, out, limit, data_root, split)
     if workers:
         spec.workers = workers
-    if engine == "ray":
-        from ..sweep.ray_engine import RayEngine
+    from ..engine.base import EngineOptions, engines
 
-        runner = RayEngine(address=address, num_cpus=None if address else workers, threads=spec.threads)
-    else:
-        from .. import prefork
-        from ..sweep.local import LocalEngine
-
-        if address:
-            raise RegbenchError("--address needs --engine ray")
-        prefork.start(spec.threads)
-        runner = LocalEngine(spec.workers)
+    runner = engines.get(engine).from_options(EngineOptions(workers, spec.threads, address), spec.workers)
     command = ("regbench", *sys.argv[1:])
     spec.cells = [replace(cell, opts=replace(cell.opts, command=command)) for cell in spec.cells]
     with SweepDisplay(spec) as display:

@@ -13,12 +13,19 @@ from typing import Any
 import click
 
 from ..errors import RegbenchError
-from .options import (data_root_option, method_overrides_option, plugin_option, split_option,
-                      split_overrides_option)
+from .options import (
+    complete_names,
+    data_root_option,
+    method_overrides_option,
+    plugin_option,
+    split_option,
+    split_overrides_option,
+)
 
 
 @click.command()
-@click.option("--method", "-m", required=True, help="A learned method (see `regbench list methods`).")
+@click.option("--method", "-m", required=True, help="A learned method (see `regbench list methods`).",
+              shell_complete=complete_names("methods"))
 @split_option("Training split name or .toml path (e.g. sim-train).")
 @click.option("--preset", default=None, help="The method's preset (posdiffnet: mini, reference, paper).")
 @click.option("--epochs", type=int, default=50, show_default=True, help="Epochs in all (a resumed run included).")
@@ -87,8 +94,14 @@ class RichTrainProgress:
     """Bars for epochs and for the pairs of the current epoch (mean loss so far), one printed line per epoch."""
 
     def __init__(self):
-        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
-                                   TimeRemainingColumn)
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
 
         from .ui import console
 

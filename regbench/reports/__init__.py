@@ -4,7 +4,7 @@
     print(build_report(runs, fmt="md"))
     write_plots(runs, Path("reports/plots"))
 
-Every number comes from :func:`regbench.metrics.summarize` over a run's stored pairs. The submodules import
+Every number comes from :func:`regbench.metrics.pose_error.summarize` over a run's stored pairs. The submodules import
 pandas and matplotlib; this package imports them only when a name is first used, so the CLI starts fast.
 """
 
@@ -13,9 +13,12 @@ from __future__ import annotations
 from importlib import import_module
 from typing import Any
 
-__all__ = ["Run", "load_runs", "build_report", "write_plots"]
+__all__ = ["FORMATS", "Run", "load_runs", "build_report", "write_plots"]
 
-_HOMES = {"Run": "tables", "load_runs": "tables", "build_report": "export", "write_plots": "plots"}
+#: The report formats (``regbench report --format``).
+FORMATS = ("md", "csv", "latex", "html")
+
+_HOMES = {"Run": "tables", "load_runs": "tables", "build_report": "render", "write_plots": "plots"}
 
 
 def __getattr__(name: str) -> Any:

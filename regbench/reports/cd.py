@@ -109,17 +109,9 @@ def cd_figure(result: CriticalDifference):
     return fig
 
 
-def cd_table(result: CriticalDifference):
-    """The analysis as a plain table: each row's average rank, best first."""
-    from .curves import PlainTable
-
-    order = np.argsort(result.ranks, kind="stable")
-    rows = tuple((result.rows[i], f"{result.ranks[i]:.2f}") for i in order)
-    note = (f"Average rank of each row by {MEASURES[result.measure][0]} over the splits {', '.join(result.groups)} "
-            f"(1 = best; ties share the mean rank). Friedman chi2 = {result.chi2:.2f}, p = {result.p:.3g}; rows "
-            f"whose average ranks differ by less than the Nemenyi critical difference {result.cd:.2f} (alpha = "
-            f"{result.alpha:g}, Demšar 2006) cannot be told apart"
-            + ("" if result.p < result.alpha else "; Friedman's test finds no difference, so neither can Nemenyi's")
-            + ".")
-    return PlainTable(f"cd_{result.measure}", f"Critical difference across splits: {MEASURES[result.measure][0]}",
-                      note, ("Row", "Average rank"), rows)
+def critical_differences(compared, thresholds) -> list[CriticalDifference]:
+    """The analyses of a report's compared rows (:func:`~regbench.reports.tables.comparison`), by recall and by
+    median RTE, where at least 3 rows ran 3 column groups."""
+    summary = compared.frame(thresholds)
+    out = [critical_difference(summary, measure) for measure in MEASURES]
+    return [result for result in out if result is not None]

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import RegbenchError
-from ..metrics import Thresholds
+from ..metrics.pose_error import Thresholds
 from . import stats
 from .paired import ReportOptions, bootstrap_kind, pair_keys, pair_stats, quantities, sequences_of
 from .tables import TABLES, Run

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from ..metrics import THRESHOLD_PRESETS, Thresholds
+from ..metrics.pose_error import DEFAULT_THRESHOLDS, Thresholds
 from .tables import Run, unique_runs
 from .variants import differing_keys, flat_split_parameters
 
@@ -63,7 +63,8 @@ def robustness_series(runs: Iterable[Run]) -> list[Series]:
     out = []
     for prefix in prefixes:
         def rest(run: Run) -> tuple:
-            items = [(k, v) for k, v in flats[run.run_id].items() if k != prefix and not k.startswith(prefix + ".")]
+            items = [(k, v) for k, v in flats[run.run_id].items()
+                     if k != prefix and not k.startswith(prefix + ".")]  # noqa: B023 - used in this iteration
             return tuple(sorted(items, key=lambda kv: kv[0]))
 
         groups: dict[tuple, list[Run]] = {}
@@ -92,7 +93,7 @@ def robustness_series(runs: Iterable[Run]) -> list[Series]:
     return out
 
 
-def robustness_frame(series: Series, thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"]) -> pd.DataFrame:
+def robustness_frame(series: Series, thresholds: Thresholds = DEFAULT_THRESHOLDS) -> pd.DataFrame:
     """One row per (row label, x): ``row, x, clean, run_id, split`` and the numbers of :data:`CURVE_NUMBERS`."""
     rows = []
     for x, run in series.points:
@@ -148,7 +149,7 @@ def distance_groups(runs: list[Run]) -> dict[str, list[Run]]:
     return out
 
 
-def distance_frame(runs: list[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+def distance_frame(runs: list[Run], thresholds: Thresholds = DEFAULT_THRESHOLDS,
                    bins: int = DISTANCE_BINS) -> pd.DataFrame:
     """Runs of one column group, binned by ground-truth distance with edges at the quantiles of all their pairs:
     ``row, lo_m, hi_m, pairs`` and :data:`CURVE_NUMBERS` per (row, bin)."""
@@ -177,7 +178,7 @@ def sequences(pairs: pd.DataFrame) -> np.ndarray:
     return np.array([i.rsplit("/", 1)[0] if "/" in i else "" for i in map(str, pairs["pair_id"])], dtype=object)
 
 
-def sequence_frame(runs: list[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"]) -> pd.DataFrame:
+def sequence_frame(runs: list[Run], thresholds: Thresholds = DEFAULT_THRESHOLDS) -> pd.DataFrame:
     """Per (row, sequence) numbers of one column group; empty when its pairs come from a single sequence."""
     seqs = {run.run_id: sequences(run.pairs) for run in runs}
     names = list(dict.fromkeys(s for values in seqs.values() for s in values))
@@ -210,30 +211,46 @@ def _three_panels(title: str):
     return fig, axes
 
 
-def robustness_figure(series: Series, frame: pd.DataFrame):
-    """RR, median RTE and median RRE against the parameter, one line per row label."""
+def robustness_figure(series: Series, frame: pd.DataFrame, colours: dict[str, str] | None = None):
+    """RR, median RTE and median RRE against the parameter, one line per row label (``n`` pairs in the legend)."""
     fig, axes = _three_panels(series.title)
     for ax, (key, label) in zip(axes, CURVE_NUMBERS):
         for row, points in frame.groupby("row", sort=False):
-            ax.plot(points["x"], points[key], marker="o", label=row)
+            ax.plot(points["x"], points[key], marker="o", label=_legend(row, points), color=(colours or {}).get(row))
         ax.set_xlabel(series.parameter + (" (0 = clean split)" if series.has_clean else ""))
-        ax.set_ylabel(label)
-        ax.grid(True, alpha=0.3)
+        _error_axis(ax, key, label, frame[key])
     axes[0].legend(fontsize="small")
     return fig
 
 
-def distance_figure(group: str, frame: pd.DataFrame):
+def distance_figure(group: str, frame: pd.DataFrame, colours: dict[str, str] | None = None):
     """The three numbers against the middle of each distance bin, one line per row label."""
     fig, axes = _three_panels(f"Error against pair distance, split {group}")
     for ax, (key, label) in zip(axes, CURVE_NUMBERS):
         for row, points in frame.groupby("row", sort=False):
-            ax.plot((points["lo_m"] + points["hi_m"]) / 2, points[key], marker="o", label=row)
+            ax.plot((points["lo_m"] + points["hi_m"]) / 2, points[key], marker="o", label=_legend(row, points),
+                    color=(colours or {}).get(row))
         ax.set_xlabel("distance between the scans (m)")
-        ax.set_ylabel(label)
-        ax.grid(True, alpha=0.3)
+        _error_axis(ax, key, label, frame[key])
     axes[0].legend(fontsize="small")
     return fig
+
+
+def _legend(row: str, points: pd.DataFrame) -> str:
+    """A curve's legend: its row and its pairs (one figure per point where they differ)."""
+    pairs = sorted({int(p) for p in points["pairs"]}) if "pairs" in points else []
+    return f"{row} (n={pairs[0]})" if len(pairs) == 1 else f"{row} (n={pairs[0]}-{pairs[-1]})" if pairs else row
+
+
+def _error_axis(ax, key: str, label: str, values) -> None:
+    """The y axis of an error: logarithmic where the errors span decades (max / median > 20)."""
+    from .style import spans_decades
+
+    log = key != "rr_pct" and spans_decades(values)
+    if log:
+        ax.set_yscale("log", nonpositive="clip")
+    ax.set_ylabel(label + (", log scale" if log else ""))
+    ax.grid(True, which="both" if log else "major", alpha=0.3)
 
 
 # --- the report sections --------------------------------------------------------------------------------------
@@ -291,17 +308,19 @@ def on_common_pairs(series: Series) -> Series:
     return replace(series, points=points)
 
 
-def extra_sections(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+def extra_sections(runs: Iterable[Run], thresholds: Thresholds = DEFAULT_THRESHOLDS,
                    figures: bool = True, compared=None) -> tuple[list[PlainTable], list[tuple[str, object]]]:
     """The robustness, distance and sequence tables of ``runs``, and (with ``figures``) their figures as
     (file stem, matplotlib Figure); with ``compared`` (:func:`~regbench.reports.tables.comparison`), the
     critical-difference tables across splits too (their figures are :mod:`regbench.reports.cd`'s)."""
+    from .style import row_colours
+
     runs = unique_runs(runs)
+    colours = row_colours(run.row for run in runs)  # the ECDF figures' colours, row for row
     tables: list[PlainTable] = []
     figs: list[tuple[str, object]] = []
     if compared is not None:
-        from .cd import cd_table
-        from .tables import critical_differences
+        from .cd import critical_differences
 
         tables += [cd_table(result) for result in critical_differences(compared, thresholds)]
     for series in robustness_series(runs):
@@ -315,7 +334,7 @@ def extra_sections(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESE
                                  f"Success: {thresholds.label()}; medians over all pairs, isotropic convention.",
                                  ("Row", series.parameter, "Split", *_NUMBER_HEADER, "Pairs"), rows))
         if figures:
-            figs.append((f"robustness_{series.parameter}_{series.base}", robustness_figure(series, frame)))
+            figs.append((f"robustness_{series.parameter}_{series.base}", robustness_figure(series, frame, colours)))
     groups = by_group(runs)
     for group, members in distance_groups(runs).items():
         frame = distance_frame(members, thresholds)
@@ -328,7 +347,7 @@ def extra_sections(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESE
                                  f"quantiles of all pairs). Success: {thresholds.label()}.",
                                  ("Row", "Distance (m)", "Pairs", *_NUMBER_HEADER), rows))
         if figures:
-            figs.append((f"distance_{group}", distance_figure(group, frame)))
+            figs.append((f"distance_{group}", distance_figure(group, frame, colours)))
     for group, members in groups.items():
         frame = sequence_frame(members, thresholds)
         if frame.empty:
@@ -338,4 +357,26 @@ def extra_sections(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESE
         tables.append(PlainTable(f"sequences_{group}", f"Per sequence, split {group}",
                                  f"Success: {thresholds.label()}; medians over each sequence's pairs.",
                                  ("Row", "Sequence", "Pairs", *_NUMBER_HEADER), rows))
+    from . import odometry
+
+    rows = odometry.odometry_rows(runs)
+    if rows:
+        tables.append(PlainTable("odometry", odometry.TITLE, odometry.NOTE, odometry.HEADER, rows))
     return tables, figs
+
+
+def cd_table(result) -> PlainTable:
+    """A critical-difference analysis (:class:`regbench.reports.cd.CriticalDifference`) as a plain table: each
+    row's average rank, best first."""
+    from .cd import MEASURES
+
+    order = np.argsort(result.ranks, kind="stable")
+    rows = tuple((result.rows[i], f"{result.ranks[i]:.2f}") for i in order)
+    note = (f"Average rank of each row by {MEASURES[result.measure][0]} over the splits {', '.join(result.groups)} "
+            f"(1 = best; ties share the mean rank). Friedman chi2 = {result.chi2:.2f}, p = {result.p:.3g}; rows "
+            f"whose average ranks differ by less than the Nemenyi critical difference {result.cd:.2f} (alpha = "
+            f"{result.alpha:g}, Demšar 2006) cannot be told apart"
+            + ("" if result.p < result.alpha else "; Friedman's test finds no difference, so neither can Nemenyi's")
+            + ".")
+    return PlainTable(f"cd_{result.measure}", f"Critical difference across splits: {MEASURES[result.measure][0]}",
+                      note, ("Row", "Average rank"), rows)

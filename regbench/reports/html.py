@@ -12,15 +12,16 @@ import html
 import json
 import re
 import shlex
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 import numpy as np
 
-from ..metrics import Thresholds
+from ..commandline import recipe_words, shell_line
+from ..metrics.pose_error import Thresholds
 from .curves import PlainTable, extra_sections
 from .export import conventions, input_by_split, published_notes
 from .plots import ecdf_figures, svg_markup
-from .tables import Run, Table, build_tables, critical_differences, provenance_by_split
+from .tables import Run, Table, build_tables, provenance_by_split
 
 WORST_PAIRS = 10
 MONO = ' class="mono"'
@@ -189,17 +190,21 @@ def _option_values(command: list[str], *names: str) -> list[tuple[str, str]]:
 
 
 def show_command(run: Run, idx: int) -> str:
-    """The ``regbench show`` command that draws pair ``idx`` of ``run`` as it was evaluated (same split,
-    overrides, perturbations, seed and data root)."""
+    """The ``regbench show`` command that draws pair ``idx`` of ``run``: with the run's folder, what the method did
+    (``regbench show RUN_DIR PAIR_ID``); else the pair as it was evaluated (same split, overrides, perturbations,
+    seed and data root)."""
+    if run.path is not None:
+        pair_id = run.pairs.loc[run.pairs["idx"] == idx, "pair_id"]
+        return shlex.join(["regbench", "show", str(run.path), str(pair_id.iloc[0]) if len(pair_id) else str(idx)])
     command = [str(w) for w in run.meta.get("command") or []]
     split = next((v for _, v in _option_values(command, "--split")), run.split)
-    words = ["regbench", "show", "--split", split, "--pair", str(idx), "--seed", str(run.meta.get("seed", 0))]
-    for option, value in _option_values(command, "-s", "--perturb", "--data-root"):
-        words += [option, value]
-    for _, value in _option_values(command, "--gt-refine"):
-        words += ["-s", f"gt.refine={value}"]
-    words += ["--out", f"{run.run_id}_pair{idx}.png"]
-    return shlex.join(words)
+    overrides = [tuple(v.split("=", 1)) for _, v in _option_values(command, "-s") if "=" in v]
+    overrides += [("gt.refine", v) for _, v in _option_values(command, "--gt-refine")]
+    data_root = next((v for _, v in _option_values(command, "--data-root")), None)
+    words = recipe_words(split=split, split_overrides=overrides,
+                         perturb=[v for _, v in _option_values(command, "--perturb")],
+                         seed=run.meta.get("seed", 0), data_root=data_root)
+    return shell_line(["regbench", "show", *words, "--pair", str(idx), "--out", f"{run.run_id}_pair{idx}.png"])
 
 
 def worst_pairs(run: Run, thresholds: Thresholds, n: int = WORST_PAIRS):
@@ -246,7 +251,7 @@ def _run_section(run: Run, thresholds: Thresholds) -> str:
              f'<th class="text">status</th><th>RTE (cm)</th><th>RRE (deg)</th><th class="text">error</th>'
              f'<th class="text">draw it</th></tr></thead><tbody>{"".join(rows)}</tbody></table>')
     return (f'<div class="run" id="run-{_e(run.run_id)}"><h3>{_e(run.row)} on {_e(run.split_group)}</h3>'
-            f'<dl class="prov">{dl}</dl><h4>{WORST_PAIRS} worst pairs</h4>'
+            f'<dl class="prov">{dl}</dl><h4>{min(WORST_PAIRS, len(run.pairs))} worst pairs of {len(run.pairs)}</h4>'
             f'<p class="note">Ranked by how far past the recall thresholds they are: max(RTE / '
             f'{thresholds.trans_m:g} m, RRE / {thresholds.rot_deg:g} deg).</p>'
             f'<div class="scroll">{worst}</div></div>')
@@ -255,7 +260,7 @@ def _run_section(run: Run, thresholds: Thresholds) -> str:
 def build_html(runs: list[Run], thresholds: Thresholds, published: list | None = None, options=None,
                compared=None) -> str:
     """The report page over ``runs`` (already through :func:`~regbench.reports.tables.unique_runs`)."""
-    from .cd import cd_figure
+    from .cd import cd_figure, critical_differences
     from .export import comparison_notes, pair_count_rows
     from .paired import ReportOptions
     from .tables import comparison
@@ -281,7 +286,7 @@ def build_html(runs: list[Run], thresholds: Thresholds, published: list | None =
              '<link rel="icon" href="data:,">', "<title>regbench report</title>", f"<style>{_CSS}</style></head><body>",
              "<header><h1>regbench report</h1>",
              f'<p class="muted">{len(runs)} runs on {len({r.split_group for r in runs})} splits, recall thresholds '
-             f'{_e(thresholds.label())}; written {datetime.now(timezone.utc).isoformat(timespec="seconds")}. '
+             f'{_e(thresholds.label())}; written {datetime.now(UTC).isoformat(timespec="seconds")}. '
              f'<span class="hint">Click a column header to sort.</span></p></header>',
              "<nav><ol>" + "".join(f'<li><a href="#{_e(a)}">{_e(t)}</a></li>' for a, t in toc) + "</ol></nav>"]
     parts += [f'<p class="footnote">{_e(note)}</p>' for note in notes]

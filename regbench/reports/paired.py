@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import RegbenchError
-from ..metrics import Thresholds
+from ..metrics.pose_error import Thresholds
 from . import stats
 from .stats import PairStat
 

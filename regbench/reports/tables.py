@@ -1,6 +1,6 @@
 """The numbers of the report tables: one tidy frame per table, built from a list of runs.
 
-Every number comes from a metric's :meth:`~regbench.metric.Metric.report` over a run's stored pairs (the
+Every number comes from a metric's :meth:`~regbench.metrics.contract.Metric.report` over a run's stored pairs (the
 tables are the metrics' ``tables``); this module lays the numbers out and ranks them.
 Presentation (Markdown, CSV, LaTeX) lives in :mod:`regbench.reports.export`.
 """
@@ -16,10 +16,11 @@ import numpy as np
 import pandas as pd
 
 from ..errors import RegbenchError
-from ..metric import Column, Metric, TableSpec, active_metrics
-from ..metrics import THRESHOLD_PRESETS, Thresholds
-from ..store import frame_columns, pairs_provenance, read_run
-from .labels import LABEL_KEY, expand_run_dirs, row_name
+from ..metrics.contract import Column, Metric, TableSpec, active_metrics
+from ..metrics.pose_error import DEFAULT_THRESHOLDS, Thresholds
+from ..runs.discovery import expand_run_dirs
+from ..runs.labels import LABEL_KEY, row_name
+from ..runs.store import frame_columns, pairs_provenance, read_run
 from .paired import TIE_MARK
 from .variants import method_difference, split_groups, variant_order
 
@@ -29,7 +30,7 @@ __all__ = ["Column", "TableSpec", "Table", "Run", "TABLES", "SUMMARY_KEYS", "bui
 
 @dataclass(frozen=True)
 class Run:
-    """One finished (or partial) run: its metadata and its pairs frame, as :func:`regbench.store.read_run` gives.
+    """One finished (or partial) run: its metadata and its pairs frame, as :func:`regbench.runs.store.read_run` gives.
 
     ``group`` is the column group the run's numbers go in (set by :func:`unique_runs`: the split name, with the
     differing parameters where runs of one split name ran it differently); None before that.
@@ -38,6 +39,7 @@ class Run:
     meta: dict[str, Any]
     pairs: pd.DataFrame
     group: str | None = None
+    path: Path | None = None  # the run folder, where the run was read from one
 
     @property
     def run_id(self) -> str:
@@ -83,7 +85,7 @@ def load_runs(run_dirs: Iterable[Path | str]) -> list[Run]:
     once. A run's id is its folder's name, or, where two folders share a name (``runs/sim/dcp`` and
     ``runs/sim-noise/dcp``), as many of its last path parts as tell them apart (``sim/dcp``, ``sim-noise/dcp``)."""
     dirs = list(dict.fromkeys(Path(d).resolve() for d in expand_run_dirs(run_dirs)))
-    runs = [Run(*read_run(run_dir)) for run_dir in dirs]
+    runs = [Run(*read_run(run_dir), path=run_dir) for run_dir in dirs]
     return [run if name == run.run_id else replace(run, meta={**run.meta, "run_id": name})
             for run, name in zip(runs, _distinct_names(dirs))]
 
@@ -184,7 +186,7 @@ def _seeds(runs: list[Run], key: tuple[str, str]) -> set:
     return {run.meta.get("seed", 0) for run in runs if (run.row, run.split_group) == key}
 
 
-def run_summary(run: Run, thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+def run_summary(run: Run, thresholds: Thresholds = DEFAULT_THRESHOLDS,
                 metrics: list[Metric] | None = None) -> dict[str, Any]:
     """One run's printed numbers, in report units, keyed by the metrics' table columns (plus its identity)."""
     metrics = active_metrics() if metrics is None else metrics
@@ -199,7 +201,7 @@ def run_summary(run: Run, thresholds: Thresholds = THRESHOLD_PRESETS["geotransfo
     return out
 
 
-def summary_frame(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+def summary_frame(runs: Iterable[Run], thresholds: Thresholds = DEFAULT_THRESHOLDS,
                   metrics: list[Metric] | None = None) -> pd.DataFrame:
     """One row per (table row, split group): identity, ground-truth provenance and every printed number, in
     report units. ``row`` is the label, or the method where a run has none; ``split`` the column group."""
@@ -287,7 +289,7 @@ def row_frame(runs: list[Run], thresholds: Thresholds, metrics: list[Metric] | N
     return out
 
 
-def build_tables(runs: Iterable[Run], thresholds: Thresholds = THRESHOLD_PRESETS["geotransformer"],
+def build_tables(runs: Iterable[Run], thresholds: Thresholds = DEFAULT_THRESHOLDS,
                  published: list | None = None, options=None, compared: Comparison | None = None) -> list[Table]:
     """The report tables of the given runs: every metric's (paper accuracy, isotropic accuracy, recall, compute,
     then the 3DMatch recall and plugin metrics' tables where some run has a number for them); ``published``
@@ -431,7 +433,7 @@ def significance(table: Table, compared: Comparison, options) -> Table:
 def identity_floor(compared: Comparison, thresholds: Thresholds, table: Table) -> tuple:
     """The recall of the identity transform (no motion estimated) on each group's compared pairs: the floor a
     method must beat, shown where no row is the ``identity`` method."""
-    from ..metrics import pair_errors
+    from ..metrics.pose_error import pair_errors
     from .paired import success
 
     cells = {}
@@ -463,13 +465,3 @@ def provenance_by_split(runs: Iterable[Run]) -> dict[str, str]:
             listed = "; ".join(f"{kind} ({', '.join(ids)})" for kind, ids in kinds.items())
             out[split] = f"runs disagree: {listed}"
     return out
-
-
-def critical_differences(compared: Comparison, thresholds: Thresholds) -> list:
-    """The critical-difference analyses (:mod:`regbench.reports.cd`) of the compared rows, by recall and by
-    median RTE, where at least 3 rows ran 3 column groups."""
-    from .cd import MEASURES, critical_difference
-
-    summary = compared.frame(thresholds)
-    out = [critical_difference(summary, measure) for measure in MEASURES]
-    return [result for result in out if result is not None]

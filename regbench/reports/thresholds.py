@@ -17,7 +17,7 @@ This module imports nothing heavy.
 from __future__ import annotations
 
 from ..errors import RegbenchError
-from ..metrics import THRESHOLD_PRESETS, Thresholds
+from ..metrics.pose_error import THRESHOLD_PRESETS, Thresholds
 
 PRESETS: dict[str, Thresholds] = {**THRESHOLD_PRESETS, "consecutive": Thresholds(2.0, 0.3, "consecutive")}
 

@@ -27,10 +27,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..engine.runner import RunOptions
 from ..errors import ConfigError
 from ..recipe import Recipe
-from ..runner import RunOptions
-from .spec import Cell, Sweep, _text
+from .grid import Cell, Sweep, _text
 
 SUITE_KEYS = {"description", "split", "reference", "limit", "workers", "threads", "timeout", "seed", "corruption",
               "data_root", "out"}
@@ -102,12 +102,13 @@ def read_suite(path: Path | str) -> Suite:
         else:
             raise ConfigError(f"{where} ({name}): levels are numbers for `parameter`, or one table per level")
         corruption = Corruption(name, perturbation, params)
+        from .. import config as cfg
         from ..errors import RegbenchError
-        from ..perturbations.base import build, parse_spec
 
-        for level in range(1, LEVELS + 1):  # the perturbation's own checks, now rather than in a worker
+        cls = perturbations.get(perturbation)
+        for level, params in enumerate(corruption.levels, 1):  # the options' own checks, now, not in a worker
             try:
-                build(*parse_spec(corruption.spec(level)))
+                cfg.build(cls.Config, {k: _text(v) for k, v in params.items()}, what=f"{perturbation} parameter")
             except RegbenchError as exc:
                 raise ConfigError(f"{where} ({name}) level {level}: {exc}") from None
         corruptions.append(corruption)
