@@ -106,15 +106,13 @@ def robustness_frame(series: Series, thresholds: Thresholds = DEFAULT_THRESHOLDS
                              kind="stable").reset_index(drop=True)
 
 
-def curve_numbers(pairs: pd.DataFrame, thresholds: Thresholds, mask: np.ndarray | None = None) -> dict:
+def curve_numbers(pairs: pd.DataFrame, thresholds: Thresholds, mask: np.ndarray | None = None,
+                  errors: tuple | None = None) -> dict:
     """``pairs`` and the numbers of :data:`CURVE_NUMBERS` of some pairs, as the metrics define them (RR over
     all pairs, failed ones never a success; medians over all pairs, failures at their initial guess), straight
-    from the error columns (equal to :func:`~regbench.reports.tables.run_summary`'s: tested)."""
-    from .paired import success
-
-    rte = pairs["rte_m"].to_numpy(np.float64)
-    rre = pairs["rre_deg"].to_numpy(np.float64)
-    ok = success(pairs, thresholds)
+    from the error columns (equal to :func:`~regbench.reports.tables.run_summary`'s: tested); ``errors``: the
+    frame's :func:`_errors`, where the caller has them."""
+    rte, rre, ok = errors or _errors(pairs, thresholds)
     if mask is not None:
         rte, rre, ok = rte[mask], rre[mask], ok[mask]
     n = rte.size
@@ -124,12 +122,20 @@ def curve_numbers(pairs: pd.DataFrame, thresholds: Thresholds, mask: np.ndarray 
             "iso_rre_median_deg": float(np.median(rre)) if n else nan}
 
 
+def _errors(pairs: pd.DataFrame, thresholds: Thresholds) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(RTE, RRE, success) of every pair."""
+    from .paired import success
+
+    return pairs["rte_m"].to_numpy(np.float64), pairs["rre_deg"].to_numpy(np.float64), success(pairs, thresholds)
+
+
 def _subset_rows(run: Run, masks: Iterable[tuple[object, np.ndarray]], thresholds: Thresholds) -> list[dict]:
+    errors = _errors(run.pairs, thresholds)  # read once: a run's sequences and distance bins are subsets of it
     rows = []
     for key, mask in masks:
         if not mask.any():
             continue
-        rows.append({"row": run.row, "key": key, **curve_numbers(run.pairs, thresholds, mask)})
+        rows.append({"row": run.row, "key": key, **curve_numbers(run.pairs, thresholds, mask, errors)})
     return rows
 
 
