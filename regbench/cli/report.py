@@ -56,6 +56,10 @@ def report(run_dirs, fmt, out, thresholds, pair_mode, ci, no_ci, ci_style, resam
 
     if fmt == "html" and out is None:
         raise RegbenchError("--format html writes a file: add --out report.html")
+    if out is not None:
+        from ..runs.places import check_report_target
+
+        check_report_target(out)
     for spec in published:  # a misspelt name is reported before any run is read
         published_values(spec)
     Recipe(plugins=tuple(plugins)).load_plugins()
@@ -65,9 +69,11 @@ def report(run_dirs, fmt, out, thresholds, pair_mode, ci, no_ci, ci_style, resam
         click.echo(text)
         plot_dir = Path("report-plots")
     else:
+        from ..files import write_atomically
+
         try:
             out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(text, encoding="utf-8")
+            write_atomically(out, text)
         except OSError as exc:
             raise RegbenchError(f"cannot write the report to {out}: {exc.strerror or exc}") from None
         click.echo(f"report written to {out}", err=True)

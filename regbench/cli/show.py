@@ -57,8 +57,9 @@ def show(targets, split, index, perturb, split_opts, seed, data_root, out, save_
     regbench show runs/icp-sim --worst 5
     regbench show --split sim-noise --pair 12 --out pair12.png
     """
-    if extent_m is not None and not extent_m > 0:
-        raise RegbenchError(f"--extent is a half-width in metres and must be > 0, got {extent_m}")
+    from ..limits import EXTENT_M
+
+    EXTENT_M.check(extent_m, "--extent")
     if targets:
         from .show_run import show_run
 

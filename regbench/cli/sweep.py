@@ -26,7 +26,9 @@ from .options import at_least, data_root_option
               help="Folder of the cells' run folders [default: the file's `out`, else FILE-out beside it].")
 @data_root_option("Root folder of a real dataset [default: the file's data_root, $REGBENCH_*_ROOT, the config].")
 @click.option("--resume", is_flag=True, help="Continue the cells a killed sweep left half done.")
-@click.option("--dry-run", is_flag=True, help="List the cells, their run folders and what is already done.")
+@click.option("--dry-run", is_flag=True, help="List the cells, their run folders and what is already done (a long "
+              "grid streams one line per cell).")
+@click.option("--yes", is_flag=True, help="Go on with a grid of more than 10,000 cells (it is counted first).")
 @click.option("--only", multiple=True, metavar="KEY=V1,V2",
               help="Run a subset of the grid: KEY is method, split, seed or an axis (gaussian.sigma); repeatable, "
                    "a cell is kept when it has one of the values of every KEY.")
@@ -34,7 +36,7 @@ from .options import at_least, data_root_option
               help="Ray: the driver reads each pair's scans and ships them to the workers (no shared data disk).")
 @click.option("--plugin", "plugins", multiple=True, type=click.Path(dir_okay=False, path_type=Path),
               help="A Python file defining a sweep engine (repeatable); the sweep file's own `plugins` hold methods.")
-def sweep(sweep_file, engine, address, workers, limit, out, data_root, resume, dry_run, only, ship_data,
+def sweep(sweep_file, engine, address, workers, limit, out, data_root, resume, dry_run, yes, only, ship_data,
           plugins) -> None:
     """Run the grid of SWEEP_FILE (methods x splits x perturbation axes x seeds); finished cells are reused."""
     from ..engine.base import EngineOptions, engines
@@ -48,11 +50,11 @@ def sweep(sweep_file, engine, address, workers, limit, out, data_root, resume, d
     engine_class = engines.get(engine)  # an unknown name is refused with the close ones, before any work
     at_least("--workers", workers, 1)
     only = parse_only(only)  # a malformed --only is reported before the file is read
-    grid = select(read_sweep(sweep_file, limit=limit, out=out, data_root_arg=data_root), only)
+    grid = select(read_sweep(sweep_file, limit=limit, out=out, data_root_arg=data_root, yes=yes), only)
     if dry_run:
-        from ..sweep.driver import dry_run as list_cells
+        from ..sweep.driver import iter_dry_run
 
-        print_dry_run(grid, list_cells(grid))
+        print_dry_run(grid, iter_dry_run(grid))
         return
     from ..sweep.driver import run_sweep
 

@@ -17,6 +17,7 @@ from ..limits import check_seed
 from ..recipe import Recipe
 from ..runs.folder import OwnerLock, Progress, RunFolder, RunResult, complete_result, stored_ids
 from ..runs.labels import check_label
+from ..runs.places import check_run_place
 
 DEFAULT_RUNS_DIR = Path("runs")
 
@@ -130,6 +131,7 @@ def _check_counts(opts: RunOptions) -> None:
 
 def _check_resume(plan: RunPlan) -> int:
     """How many pairs the run folder holds already (a folder in use is refused first, naming its owner)."""
+    check_run_place(plan.run_dir)
     if plan.run_dir.is_dir():
         OwnerLock(plan.run_dir).release()
     return len(stored_ids(plan.run_dir, plan.fingerprint))

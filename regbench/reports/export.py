@@ -9,7 +9,7 @@ from typing import Any
 
 from ..errors import RegbenchError, UnknownNameError
 from ..metrics.pose_error import DEFAULT_THRESHOLDS, PAIR_COLUMNS, Thresholds
-from . import FORMATS
+from . import FORMATS, escape
 from .paired import TIE_MARK, ReportOptions
 from .tables import Run, Table, build_tables, comparison, provenance_by_split, unique_runs
 
@@ -183,7 +183,7 @@ def pair_count_rows(compared) -> list[list[str]]:
 # --- Markdown -------------------------------------------------------------------------------------------------
 
 def _md_escape(text: str) -> str:
-    return str(text).replace("|", "\\|").replace("*", "\\*")
+    return escape.markdown(text)
 
 
 def _md_table(header: list[str], rows: list[list[str]], numeric: bool = True) -> list[str]:
@@ -208,7 +208,8 @@ def _md_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
     inputs = input_by_split(runs)
     for split, provenance in provenance_by_split(runs).items():
         description = f" — {descriptions[split]}" if descriptions.get(split) else ""
-        lines.append(f"- `{split}`: {provenance}; input: {inputs[split]}{description}")
+        lines.append(f"- `{_md_escape(split)}`: {_md_escape(provenance)}; input: {_md_escape(inputs[split])}"
+                     f"{_md_escape(description)}")
     lines += ["", f"## Runs ({len(runs)})", ""]
     rows = [[_md_escape(run.run_id), _md_escape(run.label or ""), _md_escape(run.method), _md_escape(run.split_group),
              str(run.meta.get("seed", "")), str(run.meta.get("created", "")), _md_escape(run.meta.get("device", "")),
@@ -239,15 +240,8 @@ def _md_plain(table) -> list[str]:
 
 # --- LaTeX ----------------------------------------------------------------------------------------------------
 
-_LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
-                  "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}", "|": r"\textbar{}",
-                  "<": r"$<$", ">": r"$>$", "†": r"$^\dagger$", "∼": r"$\sim$", "–": "--", "²": r"$^2$",
-                  "≤": r"$\le$"}
-
-
 def _tex(text: str) -> str:
-    escaped = re.sub(r"[\\&%$#_{}~^|<>†∼–²≤]", lambda m: _LATEX_SPECIAL[m.group()], str(text))
-    return escaped.replace("(deg)", "($^\\circ$)")
+    return escape.latex(text).replace("(deg)", "($^\\circ$)")
 
 
 def _spans(labels: list[str], start: int) -> list[tuple[str, int, int]]:
@@ -293,7 +287,8 @@ def _latex_render(table: Table, thresholds: Thresholds, style: str = "pm") -> li
     caption = f"{spec.title}. {spec.note.format(thresholds=thresholds.label())}"
     lines += ["\\bottomrule", "\\end{tabular}"]
     lines += [f"\\par\\footnotesize {_tex(note)}" for note in table.footnotes()]
-    lines += [f"\\caption{{{_tex(caption)}}}", f"\\label{{tab:regbench_{spec.name}}}", "\\end{table}"]
+    label = re.sub(r"[^A-Za-z0-9]+", "_", spec.name).strip("_")
+    lines += [f"\\caption{{{_tex(caption)}}}", f"\\label{{tab:regbench_{label}}}", "\\end{table}"]
     return lines
 
 
@@ -324,7 +319,8 @@ def _latex_header(runs: list[Run], thresholds: Thresholds) -> list[str]:
     lines += [f"% - {run.run_id}: {run.row} ({run.method}) on {run.split_group} (seed {run.meta.get('seed', '?')}, "
               f"device {run.meta.get('device', '?')}, created {run.meta.get('created', '?')})" for run in runs]
     lines += [f"% Note: {note}" for note in _run_notes(runs)]
-    return lines
+    # a comment ends at a newline: every line above must stay one line, or what follows it is LaTeX
+    return [escape.latex_comment(line) for line in lines]
 
 
 # --- the report -----------------------------------------------------------------------------------------------
@@ -349,7 +345,7 @@ def build_text_report(runs: Iterable[Run], fmt: str = "md",
     options = options or ReportOptions()
     compared = comparison(runs, thresholds, options)
     if fmt == "csv":
-        return csv_frame(compared, thresholds).to_csv(index=False)
+        return escape.csv_frame(csv_frame(compared, thresholds)).to_csv(index=False)
     tables = build_tables(runs, thresholds, values, options, compared)
     extra = extra_sections(runs, thresholds, figures=False, compared=compared)[0]
     notes = published_notes(runs, thresholds, values, compared.protocol_ok)
@@ -364,10 +360,10 @@ def build_text_report(runs: Iterable[Run], fmt: str = "md",
             lines += ["", *_md_plain(table)]
     else:
         lines = _latex_header(runs, thresholds)
-        lines += [f"% Published: {note}" for note in notes]
-        lines += [f"% Pairs: {note}" for note in comparison_notes(compared, options)]
+        lines += [escape.latex_comment(f"% Published: {note}") for note in notes]
+        lines += [escape.latex_comment(f"% Pairs: {note}") for note in comparison_notes(compared, options)]
         lines += ["% Pair counts (split, row, pairs, compared, left out):"]
-        lines += [f"% - {', '.join(row)}" for row in pair_count_rows(compared)]
+        lines += [escape.latex_comment(f"% - {', '.join(row)}") for row in pair_count_rows(compared)]
         for table in tables:
             lines += ["", *_latex_render(table, thresholds, style)]
         for table in extra:

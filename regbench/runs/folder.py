@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import DataWarning, RegbenchError
+from ..files import open_lock
 from .environment import describe_environment
 from .failures import to_rerun
 from .labels import LABEL_KEY, UNTRAINED_KEY, check_label
@@ -45,7 +46,7 @@ class OwnerLock:
         while self._fd is None:
             try:
                 self.run_dir.mkdir(parents=True, exist_ok=True)
-                fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+                fd = open_lock(path)
             except OSError as exc:
                 raise RegbenchError(f"cannot use {self.run_dir} as a run folder: {exc.strerror or exc}") from None
             try:
@@ -312,7 +313,7 @@ def stored_outcomes(run_dir: Path, fingerprint: str) -> list[tuple]:
     with Store(run_dir, read_only=True) as store:
         meta, outcomes = store.read_meta(), store.outcomes()
     if meta.get("fingerprint", fingerprint) != fingerprint:
-        raise RegbenchError(f"{run_dir} holds a run with another method, split, config or seed; "
+        raise RegbenchError(f"{run_dir} holds a run with another method, split, config, weights or seed; "
                             f"choose another --out")
     return outcomes
 
@@ -327,7 +328,7 @@ def _open_store(run_dir: Path, fingerprint: str, metric_columns: tuple[str, ...]
     store = Store(run_dir, metric_columns)
     if store.read_meta().get("fingerprint", fingerprint) != fingerprint:
         store.close()
-        raise RegbenchError(f"{run_dir} holds a run with another method, split, config or seed; choose another --out")
+        raise RegbenchError(f"{run_dir} holds a run with another method, split, config, weights or seed; choose another --out")
     return store
 
 

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,6 +42,7 @@ from typing import Any
 from ..commandline import shell_line
 from ..engine.runner import RunOptions
 from ..errors import ConfigError, UnknownNameError
+from ..limits import TIMEOUT_S
 from ..recipe import Recipe
 from ..toml_files import check_keys, read_toml
 
@@ -85,10 +87,16 @@ class Sweep:
     excluded: int  # cells dropped by the exclude rules
 
 
+#: cells a grid may have without --yes: each is planned (its method and split built) before the first one runs
+MAX_CELLS = 10_000
+
+
 def read_sweep(path: Path | str, limit: int | None = None, out: Path | None = None,
-               data_root_arg: str | None = None) -> Sweep:
+               data_root_arg: str | None = None, yes: bool = False) -> Sweep:
     """Parse and validate a sweep file; ``limit`` caps every cell's pairs, ``out`` and ``data_root_arg`` (the
-    command line's) replace the file's. Every mistake is one ConfigError line that names the file and the key."""
+    command line's) replace the file's. Every mistake is one ConfigError line that names the file and the key.
+    A grid of more than :data:`MAX_CELLS` cells is counted (from the axes' lengths, before any cell is made)
+    and refused unless ``yes``."""
     path = Path(path)
     raw = read_toml(path, "sweep file")
     where = str(path)
@@ -103,9 +111,7 @@ def read_sweep(path: Path | str, limit: int | None = None, out: Path | None = No
     cap = min((v for v in (file_limit, limit) if v is not None), default=None)
     workers = _optional_int(raw.get("workers", 1), f"{where}: workers")
     threads = _optional_int(raw.get("threads", 1), f"{where}: threads")
-    timeout = raw.get("timeout", 600.0)
-    if isinstance(timeout, bool) or not isinstance(timeout, (int, float)) or timeout <= 0:
-        raise ConfigError(f"{where}: timeout must be a number of seconds > 0, got {timeout!r}")
+    timeout = TIMEOUT_S.check(raw.get("timeout", 600.0), f"{where}: timeout")
     data_root = raw.get("data_root")
     if data_root is not None and not isinstance(data_root, str):
         raise ConfigError(f"{where}: data_root must be a folder name, got {data_root!r}")
@@ -122,6 +128,11 @@ def read_sweep(path: Path | str, limit: int | None = None, out: Path | None = No
     splits = _splits(raw["splits"], path)
     axes, fixed = _perturb(raw.get("perturb", {}), where)
     rules = _rules(raw.get("exclude", []), where, {name for name, _ in axes})
+    size = len(methods) * len(splits) * len(seeds) * math.prod(len(vals) for _, vals in axes)
+    if size > MAX_CELLS and not yes:
+        raise ConfigError(f"{where}: the grid has {size:,} cells (before exclusions), more than {MAX_CELLS:,}: "
+                          f"each is planned before the first runs (its method and split built), which takes "
+                          f"minutes and memory in proportion; add --yes to go on, or narrow an axis")
 
     cells, hits = [], [0] * len(rules)
     for (mlabel, mname, overrides), (slabel, sname, sset), values, seed in itertools.product(
