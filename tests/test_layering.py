@@ -22,6 +22,7 @@ ROOMS = {
     "toml_files": "core", "files": "core", "commandline": "core", "resources": "core", "metrics": "metrics", "perturbations": "perturbations", "methods": "methods",
     "datasets": "datasets", "recipe": "recipe", "split": "recipe", "runs": "runs", "reports": "reports",
     "engine": "engine", "train": "train", "sweep": "sweep", "cli": "cli", "plugin": "plugin",
+    "analysis": "recipe",  # analyses of data (realism): read datasets, run methods' front ends, like a recipe
 }
 
 #: What each room may import, besides itself: the layers of docs/design.md, bottom up.

@@ -39,6 +39,7 @@ class Dataset(ConfiguredPlugin):
     description: ClassVar[str] = ""
     Config: ClassVar[type] = NoParams
     gt_provenance: ClassVar[str] = "official"
+    data_version: ClassVar[int | None] = None  # a generated dataset's version, part of every split's identity
 
     def __init__(self, params=None, data_root: Path | None = None):
         self.params = params if params is not None else self.Config()

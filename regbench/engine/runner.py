@@ -77,6 +77,9 @@ def plan_run(opts: RunOptions, runs_dir: Path = DEFAULT_RUNS_DIR) -> RunPlan:
     method = recipe.build_method(opts.threads)  # loads the plugins; validates -o before any work
     _warn_untrained(method)
     split = recipe.build_split()
+    note = method.training_data_note(split) if hasattr(method, "training_data_note") else None
+    if note:  # weights of another simulated world than the split's
+        warnings.warn(note, DataWarning, stacklevel=2)
     fingerprint, identity = recipe.fingerprint(method, split)
     run_dir = Path(opts.out) if opts.out else \
         Path(runs_dir) / f"{recipe.method}_{split.name}_seed{recipe.seed}_{fingerprint[:6]}"

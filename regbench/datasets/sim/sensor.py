@@ -14,10 +14,29 @@ import numpy as np
 
 from .meshes import Mesh, to_o3d
 from .scene import LABEL, REFLECTIVITY
+from .texture import displaced_range, displacement
 
 UPPER_BLOCK_DEG = (2.0, -8.33)
 LOWER_BLOCK_DEG = (-8.83, -24.9)
 NO_HIT = len(REFLECTIVITY)  # material id of a ray that hit nothing
+# The lasers do not sit at the sensor's origin: each block fires from its own height in the head (HDL-64E
+# calibrations give vertical offsets of about 0.2 m for the upper block and 0.15 m for the lower one). So the
+# lowest lasers meet the ground ~9 % further out than from the origin, as KITTI's near-ground returns show.
+BLOCK_HEIGHT_M = (0.20, 0.15)
+# The ego car in the sensor frame (KITTI's Passat, the sensor 1.73 m up on its roof rack): (min xyz, max xyz) of
+# its body; the lowest lasers end on the bonnet and the boot ahead and behind.
+EGO_BOXES_M = (((-2.2, -0.92, -1.53), (2.1, 0.92, -0.85)),)
+
+
+def ego_blocked(origins: np.ndarray, directions: np.ndarray, boxes=EGO_BOXES_M) -> np.ndarray:
+    """(R,) True for the rays (sensor frame) that meet one of the ``boxes`` (slab test)."""
+    blocked = np.zeros(len(directions), dtype=bool)
+    d = np.where(np.abs(directions) < 1e-9, 1e-9, directions).astype(np.float64)
+    for lo, hi in boxes:
+        t0, t1 = (np.asarray(lo) - origins) / d, (np.asarray(hi) - origins) / d
+        near, far = np.minimum(t0, t1).max(axis=1), np.maximum(t0, t1).min(axis=1)
+        blocked |= (far >= np.maximum(near, 0.0))
+    return blocked
 
 
 def beam_elevations(beams: int) -> np.ndarray:
@@ -94,6 +113,11 @@ class Sensor:
         az, el = np.meshgrid(azimuth, el, indexing="ij")  # column-major firing order
         self.directions = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1)
         self.directions = self.directions.reshape(-1, 3).astype(np.float32)
+        beam = np.tile(np.arange(beams), columns)
+        height = np.where(np.arange(beams) < beams // 2, *BLOCK_HEIGHT_M)[beam]
+        origins = np.c_[np.zeros((len(beam), 2)), height]
+        fired = ~ego_blocked(origins, self.directions)  # the others end on the ego car
+        self.directions, self.origins = self.directions[fired], origins[fired].astype(np.float32)
 
     @property
     def rays_per_scan(self) -> int:
@@ -108,7 +132,8 @@ class Sensor:
 
         R, origin = pose[:3, :3].astype(np.float32), pose[:3, 3].astype(np.float32)
         dirs_world = self.directions @ R.T
-        rays = o3d.core.Tensor(np.concatenate([np.broadcast_to(origin, dirs_world.shape), dirs_world], axis=1))
+        starts = origin + self.origins @ R.T
+        rays = o3d.core.Tensor(np.concatenate([starts, dirs_world], axis=1))
         t, material, normal, owner = static.cast(rays)
         if dynamic is not None:
             t_dyn, mat_dyn, normal_dyn, owner_dyn = dynamic.cast(rays)
@@ -118,6 +143,16 @@ class Sensor:
             normal = np.where(closer[:, None], normal_dyn, normal)
             owner = np.where(closer, owner_dyn, owner)
 
+        t = np.array(t, dtype=np.float32)
+        static_hit = np.isfinite(t)
+        if dynamic is not None:
+            static_hit &= ~closer
+        # world-fixed relief of the static surfaces (texture.py): the hit moves along its ray
+        k = np.flatnonzero(static_hit)
+        if len(k):
+            world = starts[k] + t[k, None] * dirs_world[k]
+            delta = displacement(material[k], world, normal[k])
+            t[k] = displaced_range(t[k], delta, normal[k], dirs_world[k])
         n = len(t)
         noise = rng.standard_normal(n, dtype=np.float32)
         speckle = rng.standard_normal(n, dtype=np.float32)
@@ -138,7 +173,7 @@ class Sensor:
         intensity = refl * (0.3 + 0.7 * cos) * (1.0 - 0.3 * near) * (1.0 + 0.05 * speckle)
         label = np.append(LABEL, 0)[material] | (np.minimum(owner, 0xFFFF).astype(np.uint32) << 16)
         return Scan(
-            points=(self.directions[keep] * r[keep, None]).astype(np.float32),
+            points=(self.origins[keep] + self.directions[keep] * r[keep, None]).astype(np.float32),
             intensity=np.clip(intensity[keep], 0.0, 1.0).astype(np.float32),
             label=label[keep].astype(np.uint32),
         )
