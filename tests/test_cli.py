@@ -247,9 +247,11 @@ def test_sim_end_to_end_run_and_report(tmp_path):
     accuracy = report.split("## Accuracy, paper convention")[1].split("##")[0]
     icp_row = next(line for line in accuracy.splitlines() if line.startswith("| icp-p2l"))
     assert icp_row.split("|")[2].strip().startswith("**"), accuracy
+    # the -s overrides name the column group, so its plot files too
+    assert "sim-noise [frames=8 beams=16 azimuth_step_deg=0.6]" in report
     plots = sorted(p.name for p in (tmp_path / "report-plots").iterdir())
-    assert plots == ["ecdf_sim-noise_rre.png", "ecdf_sim-noise_rre.svg", "ecdf_sim-noise_rte.png",
-                     "ecdf_sim-noise_rte.svg"]
+    stem = "ecdf_sim-noise_frames_8_beams_16_azimuth_step_deg_0.6_"
+    assert plots == [f"{stem}_{m}.{ext}" for m in ("rre", "rte") for ext in ("png", "svg")]
     code, text = _run("report", *runs, "--format", "latex", "--no-plots")
     assert code == 0 and "\\begin{tabular}" in text and "\\textbf" in text
 

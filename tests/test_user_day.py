@@ -199,7 +199,7 @@ def test_the_terminal_summary_prints_the_reports_numbers(tiny_kitti, tmp_path):
     assert code == 0, text
     terminal = next(line for line in text.splitlines() if line.startswith("│") and any(c.isdigit() for c in line))
     terminal = [c.strip() for c in terminal.strip("│").split("│")]
-    code, report = _run("report", out, "--no-plots")
+    code, report = _run("report", out, "--no-plots", "--no-ci")  # the terminal prints the numbers alone
     assert code == 0, report
 
     def row(title: str) -> list[str]:

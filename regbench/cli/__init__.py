@@ -61,6 +61,8 @@ def _exit_now(code) -> None:
 # Every command lives in a module of its own, imported only when invoked (or listed by --help).
 _LAZY_COMMANDS = {
     "analyze": "regbench.cli.analyze:analyze",
+    "compare": "regbench.cli.compare:compare",
+    "robustness": "regbench.cli.robustness:robustness",
     "data": "regbench.cli.data:data",
     "export": "regbench.cli.export:export",
     "info": "regbench.cli.listing:info",

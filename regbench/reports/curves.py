@@ -8,7 +8,8 @@
   the length of their ground-truth translation and gives the same three numbers per bin.
 - A **sequence breakdown** gives them per sequence where a split's pairs span several.
 
-Every number is :func:`regbench.reports.tables.run_summary` over the run's stored pairs (or a subset of them).
+Every number is the metrics' own over the run's stored pairs (or a subset of them): :func:`curve_numbers`, equal to
+:func:`regbench.reports.tables.run_summary`'s (tested).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from ..metrics.pose_error import DEFAULT_THRESHOLDS, Thresholds
-from .tables import Run, run_summary, unique_runs
+from .tables import Run, unique_runs
 from .variants import differing_keys, flat_split_parameters
 
 # (summary key, axis label): the numbers of every curve and breakdown
@@ -96,23 +97,45 @@ def robustness_frame(series: Series, thresholds: Thresholds = DEFAULT_THRESHOLDS
     """One row per (row label, x): ``row, x, clean, run_id, split`` and the numbers of :data:`CURVE_NUMBERS`."""
     rows = []
     for x, run in series.points:
-        summary = run_summary(run, thresholds)
-        rows.append({"row": run.row, "x": x, "clean": run.run_id in series.clean, "run_id": run.run_id, "split": run.split_group, "pairs": summary["pairs"],
-                     **{key: summary[key] for key, _ in CURVE_NUMBERS}})
+        summary = curve_numbers(run.pairs, thresholds)
+        rows.append({"row": run.row, "x": x, "clean": run.run_id in series.clean, "run_id": run.run_id,
+                     "split": run.split_group, **summary})
     frame = pd.DataFrame(rows)
     order = {row: i for i, row in enumerate(dict.fromkeys(frame["row"]))}
     return frame.sort_values(["row", "x"], key=lambda c: c.map(order) if c.name == "row" else c,
                              kind="stable").reset_index(drop=True)
 
 
+def curve_numbers(pairs: pd.DataFrame, thresholds: Thresholds, mask: np.ndarray | None = None,
+                  errors: tuple | None = None) -> dict:
+    """``pairs`` and the numbers of :data:`CURVE_NUMBERS` of some pairs, as the metrics define them (RR over
+    all pairs, failed ones never a success; medians over all pairs, failures at their initial guess), straight
+    from the error columns (equal to :func:`~regbench.reports.tables.run_summary`'s: tested); ``errors``: the
+    frame's :func:`_errors`, where the caller has them."""
+    rte, rre, ok = errors or _errors(pairs, thresholds)
+    if mask is not None:
+        rte, rre, ok = rte[mask], rre[mask], ok[mask]
+    n = rte.size
+    nan = float("nan")
+    return {"pairs": n, "rr_pct": 100.0 * ok.mean() if n else nan,
+            "iso_rte_median_cm": 100.0 * float(np.median(rte)) if n else nan,
+            "iso_rre_median_deg": float(np.median(rre)) if n else nan}
+
+
+def _errors(pairs: pd.DataFrame, thresholds: Thresholds) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(RTE, RRE, success) of every pair."""
+    from .paired import success
+
+    return pairs["rte_m"].to_numpy(np.float64), pairs["rre_deg"].to_numpy(np.float64), success(pairs, thresholds)
+
+
 def _subset_rows(run: Run, masks: Iterable[tuple[object, np.ndarray]], thresholds: Thresholds) -> list[dict]:
+    errors = _errors(run.pairs, thresholds)  # read once: a run's sequences and distance bins are subsets of it
     rows = []
     for key, mask in masks:
         if not mask.any():
             continue
-        summary = run_summary(Run(run.meta, run.pairs[mask], run.group), thresholds)
-        rows.append({"row": run.row, "key": key, "pairs": summary["pairs"],
-                     **{k: summary[k] for k, _ in CURVE_NUMBERS}})
+        rows.append({"row": run.row, "key": key, **curve_numbers(run.pairs, thresholds, mask, errors)})
     return rows
 
 
@@ -158,8 +181,7 @@ def distance_frame(runs: list[Run], thresholds: Thresholds = DEFAULT_THRESHOLDS,
 def sequences(pairs: pd.DataFrame) -> np.ndarray:
     """The sequence of each pair: the part of its id before ``/`` (ids are ``SEQ/TARGET-SOURCE``), "" for ids
     without one."""
-    ids = pairs["pair_id"].astype(str)
-    return np.where(ids.str.contains("/", regex=False), ids.str.rsplit("/", n=1).str[0], "")
+    return np.array([i.rsplit("/", 1)[0] if "/" in i else "" for i in map(str, pairs["pair_id"])], dtype=object)
 
 
 def sequence_frame(runs: list[Run], thresholds: Thresholds = DEFAULT_THRESHOLDS) -> pd.DataFrame:
@@ -276,17 +298,39 @@ def _x_text(x: float) -> str:
     return f"{x:g}"
 
 
+def on_common_pairs(series: Series) -> Series:
+    """The series with every point cut to the pairs (seed and id) all its points have, so that a clean point
+    of 50 pairs is never joined to noisy points of 10."""
+    from dataclasses import replace
+
+    from .paired import pair_keys
+
+    keys = [set(pair_keys(run)) for _, run in series.points]
+    common = set.intersection(*keys) if keys else set()
+    if not common or all(len(k) == len(common) for k in keys):
+        return series
+    points = tuple((x, replace(run, pairs=run.pairs[np.isin(pair_keys(run), list(common))].reset_index(drop=True)))
+                   for x, run in series.points)
+    return replace(series, points=points)
+
+
 def extra_sections(runs: Iterable[Run], thresholds: Thresholds = DEFAULT_THRESHOLDS,
-                   figures: bool = True) -> tuple[list[PlainTable], list[tuple[str, object]]]:
+                   figures: bool = True, compared=None) -> tuple[list[PlainTable], list[tuple[str, object]]]:
     """The robustness, distance and sequence tables of ``runs``, and (with ``figures``) their figures as
-    (file stem, matplotlib Figure)."""
+    (file stem, matplotlib Figure); with ``compared`` (:func:`~regbench.reports.tables.comparison`), the
+    critical-difference tables across splits too (their figures are :mod:`regbench.reports.cd`'s)."""
     from .style import row_colours
 
     runs = unique_runs(runs)
     colours = row_colours(run.row for run in runs)  # the ECDF figures' colours, row for row
     tables: list[PlainTable] = []
     figs: list[tuple[str, object]] = []
+    if compared is not None:
+        from .cd import critical_differences
+
+        tables += [cd_table(result) for result in critical_differences(compared, thresholds)]
     for series in robustness_series(runs):
+        series = on_common_pairs(series)
         frame = robustness_frame(series, thresholds)
         synthetic = _synthetic(run for _, run in series.points)
         rows = tuple((r["row"], _x_text(r["x"]) + (" (clean)" if r["clean"] else ""), r["split"],
@@ -325,3 +369,20 @@ def extra_sections(runs: Iterable[Run], thresholds: Thresholds = DEFAULT_THRESHO
     if rows:
         tables.append(PlainTable("odometry", odometry.TITLE, odometry.NOTE, odometry.HEADER, rows))
     return tables, figs
+
+
+def cd_table(result) -> PlainTable:
+    """A critical-difference analysis (:class:`regbench.reports.cd.CriticalDifference`) as a plain table: each
+    row's average rank, best first."""
+    from .cd import MEASURES
+
+    order = np.argsort(result.ranks, kind="stable")
+    rows = tuple((result.rows[i], f"{result.ranks[i]:.2f}") for i in order)
+    note = (f"Average rank of each row by {MEASURES[result.measure][0]} over the splits {', '.join(result.groups)} "
+            f"(1 = best; ties share the mean rank). Friedman chi2 = {result.chi2:.2f}, p = {result.p:.3g}; rows "
+            f"whose average ranks differ by less than the Nemenyi critical difference {result.cd:.2f} (alpha = "
+            f"{result.alpha:g}, Demšar 2006) cannot be told apart"
+            + ("" if result.p < result.alpha else "; Friedman's test finds no difference, so neither can Nemenyi's")
+            + ".")
+    return PlainTable(f"cd_{result.measure}", f"Critical difference across splits: {MEASURES[result.measure][0]}",
+                      note, ("Row", "Average rank"), rows)

@@ -12,7 +12,7 @@ from .tables import Run
 
 def build_report(runs: Iterable[Run], fmt: str = "md",
                  thresholds: Thresholds = DEFAULT_THRESHOLDS,
-                 published: Iterable[str] = ()) -> str:
+                 published: Iterable[str] = (), options=None) -> str:
     """The whole report over ``runs`` as text: a header, then the accuracy (paper and isotropic), recall and
     compute tables, with one row per label (or method) and one column group per split, then the robustness,
     distance and per-sequence tables where the runs make them.
@@ -26,7 +26,9 @@ def build_report(runs: Iterable[Run], fmt: str = "md",
             ``rr_thresholds``; published numbers are not part of it).
         thresholds: registration-recall thresholds.
         published: ``--published`` arguments (``posdiffnet_aaai24``, ``posdiffnet_aaai24:kitti_training``):
-            published rows beside the measured ones of the same split and convention.
+            published rows beside the measured ones of the same split, convention and protocol.
+        options: on which pairs rows are compared, the intervals and the tests
+            (:class:`~regbench.reports.paired.ReportOptions`).
 
     Raises:
         RegbenchError: no runs, an unknown format or published set, or two different runs that would share a
@@ -36,5 +38,5 @@ def build_report(runs: Iterable[Run], fmt: str = "md",
         from .html import build_html
 
         runs, values = report_inputs(runs, fmt, published)
-        return build_html(runs, thresholds, values)
-    return build_text_report(runs, fmt, thresholds, published)
+        return build_html(runs, thresholds, values, options)
+    return build_text_report(runs, fmt, thresholds, published, options)
