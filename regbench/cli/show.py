@@ -120,7 +120,7 @@ def render(clean: Pair, perturbed: Pair, title: str, out: Path, extent_m: float 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from .show_run import fit_extent
+    from .show_run import fit_extent, save_panels, style_panel
 
     extent = extent_m or fit_extent(clean)
     fig = Figure(figsize=(14, 7.4), layout="constrained")
@@ -136,20 +136,8 @@ def render(clean: Pair, perturbed: Pair, title: str, out: Path, extent_m: float 
         ax.plot(0, 0, marker="+", color="black", markersize=12, linestyle="none", label="target sensor")
         ax.plot(*pair.T_gt[:2, 3], marker="x", color="black", markersize=9, linestyle="none", label="source sensor")
         ax.set_title(f"{label} ({pair.gt_provenance} ground truth)")
-        ax.set_xlabel("x (m)")
-        ax.set_aspect("equal")
-        ax.grid(True, alpha=0.25)
-        legend = ax.legend(loc="upper right", fontsize="small", markerscale=1.0)
-        for handle in legend.legend_handles[:2]:
-            handle.set_sizes([30.0])
-            handle.set_alpha(1.0)
-    axes[0].set_ylabel("y (m)")
-    axes[0].set_xlim(-extent, extent)
-    axes[0].set_ylim(-extent, extent)
-    fig.suptitle(title)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110, bbox_inches="tight", pad_inches=0.2,
-                metadata={"Software": None} if out.suffix.lower() == ".png" else None)
+        style_panel(ax)
+    save_panels(fig, axes, extent, title, out)
 
 
 def save_pair_clouds(clean: Pair, perturbed: Pair, folder: Path, about: dict[str, Any]) -> list[Path]:

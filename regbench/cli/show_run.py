@@ -133,19 +133,31 @@ def render_estimate(pair: Pair, T_est: np.ndarray, title: str, out: Path, extent
         ax.plot(0, 0, marker="+", color="black", markersize=12, linestyle="none", label="target sensor")
         ax.plot(*T[:2, 3], marker="x", color="black", markersize=9, linestyle="none", label=f"source sensor ({label})")
         ax.set_title(f"source moved by the {label}")
-        ax.set_xlabel("x (m)")
-        ax.set_aspect("equal")
-        ax.grid(True, alpha=0.25)
-        legend = ax.legend(loc="upper right", fontsize="small")
-        for handle in legend.legend_handles[:2]:
-            handle.set_sizes([30.0])
-            handle.set_alpha(1.0)
+        style_panel(ax)
+    save_panels(fig, axes, extent, title, out)
+
+
+def style_panel(ax) -> None:
+    """A bird's-eye panel's axis, grid and legend (its first two entries, the clouds, drawn large)."""
+    ax.set_xlabel("x (m)")
+    ax.set_aspect("equal")
+    ax.grid(True, alpha=0.25)
+    legend = ax.legend(loc="upper right", fontsize="small")
+    for handle in legend.legend_handles[:2]:
+        handle.set_sizes([30.0])
+        handle.set_alpha(1.0)
+
+
+def save_panels(fig, axes, extent: float, title: str, out: Path) -> None:
+    """Square panels of +-``extent`` metres, the title, and the figure written to ``out`` (PNG without a
+    software stamp, so the same pair draws the same bytes)."""
     axes[0].set_ylabel("y (m)")
     axes[0].set_xlim(-extent, extent)
     axes[0].set_ylim(-extent, extent)
     fig.suptitle(title)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110, bbox_inches="tight", pad_inches=0.2, metadata={"Software": None})
+    fig.savefig(out, dpi=110, bbox_inches="tight", pad_inches=0.2,
+                metadata={"Software": None} if out.suffix.lower() == ".png" else None)
 
 
 def save_estimate_clouds(pair: Pair, T_est: np.ndarray, folder: Path, fmt: str) -> list[Path]:
