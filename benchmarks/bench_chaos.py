@@ -66,7 +66,7 @@ def session_processes(sid: int, marker: str | None = None, ray_dir: Path | None 
     every process whose environment holds it, and with ``ray_dir``, every process whose command line names it
     (Ray's processes, should one of them have left the session)."""
     tag = f"\0{MARKER}={marker}\0".encode() if marker else None
-    named = str(ray_dir).encode() if ray_dir else None
+    named = f"{ray_dir}/".encode() if ray_dir else None  # its session folder is inside
     out = []
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit() or int(entry.name) == os.getpid():
